@@ -24,7 +24,7 @@ pub struct Rng {
 impl Rng {
     /// The stream for `seed` and the index path `path`.
     pub fn stream(seed: u64, path: &[u64]) -> Self {
-        let mut x = seed ^ 0x5EED_0F_71AC;
+        let mut x = seed ^ 0x005E_ED0F_71AC;
         let mut h = splitmix64(&mut x);
         for &p in path {
             let mut y = h ^ p.wrapping_mul(0xD1B5_4A32_D192_ED03);

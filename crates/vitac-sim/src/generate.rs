@@ -1,0 +1,407 @@
+//! From a preset, a seed and an index to an [`Episode`]: sample the hidden
+//! physics, run the grasp, render every sensor from the same states.
+//!
+//! Each episode's random stream is derived from (seed, index) alone, and
+//! each sensor forks its own stream from it, so an episode's bytes do not
+//! depend on thread count, on the other episodes, or on which sensors are on.
+
+use std::collections::BTreeMap;
+
+use vitac_data::rng::Rng;
+use vitac_data::*;
+
+use crate::grasp::{self, Body, GraspPlan, Hidden, State};
+use crate::objects::ObjectSpec;
+use crate::presets::{ForceSampling, Hand, Preset};
+use crate::sensors::camera::{CameraScene, Occlusion};
+use crate::sensors::force_array::{self, T_APPROACH, T_HOLD, T_RELEASE, T_SQUEEZE};
+use crate::sensors::tactile::TactileScene;
+use crate::sensors::taxel::TaxelScene;
+use crate::sensors::{sample_times, NoiseTable};
+
+/// Physics step, s.
+pub const DT: f64 = 2e-3;
+
+/// Episode id for an index.
+pub fn episode_id(index: usize) -> String {
+    format!("ep{index:05}")
+}
+
+fn pick<T: Copy>(rng: &mut Rng, probs: &[f64; 3], values: [T; 3]) -> T {
+    let u = rng.uniform() * probs.iter().sum::<f64>();
+    if u < probs[0] {
+        values[0]
+    } else if u < probs[0] + probs[1] {
+        values[1]
+    } else {
+        values[2]
+    }
+}
+
+/// Simulates episode `index` of `preset` with `seed`.
+pub fn episode(preset: &Preset, seed: u64, index: usize) -> Episode {
+    let mut rng = Rng::stream(seed, &[index as u64]);
+    let class_id = index % preset.objects.len();
+    let spec = &preset.objects[class_id];
+    let cal = &preset.calibration[class_id];
+    let occlusion = pick(
+        &mut rng,
+        &preset.occlusion,
+        [Occlusion::None, Occlusion::Third, Occlusion::TwoThirds],
+    );
+    let tactile_quality = pick(
+        &mut rng,
+        &preset.tactile_quality,
+        [Quality::Good, Quality::Medium, Quality::Poor],
+    );
+    let mut quality = BTreeMap::new();
+    quality.insert(
+        "vision".to_string(),
+        [Quality::Good, Quality::Medium, Quality::Poor][occlusion as usize],
+    );
+    quality.insert("tactile".to_string(), tactile_quality);
+    let hidden = Hidden::sample(
+        spec,
+        cal,
+        &preset.variation,
+        preset.lift_accel,
+        preset.shake_accel,
+        &mut rng,
+    );
+    let object = ObjectInfo {
+        name: spec.name.to_string(),
+        class_id: class_id as u32,
+        material: spec.material.to_string(),
+        hardness: spec.hardness,
+        shape: spec.shape.name().to_string(),
+    };
+    let mut hidden_map = hidden.to_map();
+    match preset.hand {
+        Hand::ThreeFinger => three_finger_episode(
+            preset,
+            spec,
+            &hidden,
+            object,
+            quality,
+            occlusion,
+            tactile_quality,
+            &mut rng,
+            index,
+            hidden_map,
+        ),
+        Hand::ParallelJaw => {
+            let force = match preset.force {
+                ForceSampling::CalibratedIntegers => {
+                    rng.int(cal.force_range.0 as i64, cal.force_range.1 as i64) as f64
+                }
+                ForceSampling::AroundFmin(lo, hi) => {
+                    (rng.range(lo, hi) * cal.f_min * 10.0).round() / 10.0
+                }
+            };
+            let width = preset.width_mm.map(|(below, above)| {
+                let d = spec.shape.grasp_width() * 1e3;
+                (rng.range(d - below, d - above)).round() / 1e3
+            });
+            let mut plan = GraspPlan::fruit(force);
+            plan.exploration = preset.exploration;
+            plan.width = width;
+            plan.shake = rng.chance(preset.shake_prob);
+            if !plan.shake {
+                hidden_map.insert("shake_accel".into(), 0.0);
+            }
+            let body = Body::new(spec, &hidden);
+            let traj = grasp::simulate(&body, &hidden, &plan, &preset.pad(), DT);
+            hidden_map.insert("peak_pressure_pa".into(), traj.peak_pressure);
+            hidden_map.insert("max_slide_m".into(), traj.max_drop);
+            hidden_map.insert("max_rotation_rad".into(), traj.max_rotation);
+            hidden_map.insert("grasp_load_n".into(), traj.grasp_load);
+            let streams =
+                render_parallel_jaw(preset, spec, &body, &traj, &plan, occlusion, &mut rng);
+            let tasks = &preset.tasks;
+            let slip = preset.slip_rate.map(|rate| {
+                let end = plan.duration();
+                let n = (end * rate).floor() as usize;
+                let t: Vec<f64> = (0..n).map(|k| k as f64 / rate).collect();
+                let slip = t.iter().map(|&t| traj.at(t).slipping as u8).collect();
+                SlipTrack { t, slip }
+            });
+            Episode {
+                id: episode_id(index),
+                object,
+                force: ForceParams {
+                    force_threshold_n: force,
+                    gripper_width_mm: width.map(|w| w * 1e3),
+                },
+                labels: Labels {
+                    grasp_state: tasks.contains(&"grasp_state").then(|| traj.grasp_state()),
+                    outcome: Some(traj.outcome()),
+                    slip,
+                    quality,
+                },
+                phases: traj.phases.clone(),
+                streams,
+                hidden: hidden_map,
+            }
+        }
+    }
+}
+
+fn render_parallel_jaw(
+    preset: &Preset,
+    spec: &ObjectSpec,
+    body: &Body,
+    traj: &grasp::Trajectory,
+    plan: &GraspPlan,
+    occlusion: Occlusion,
+    rng: &mut Rng,
+) -> Vec<Stream> {
+    let end = plan.duration();
+    let mut streams = Vec::new();
+    let tactile_clock = preset
+        .tactile
+        .as_ref()
+        .map(|(cfg, _)| rng.range(0.0, 1.0 / cfg.rate_hz));
+    let camera_clock = rng.range(0.0, 1.0);
+    if let Some((cfg, rec)) = &preset.camera {
+        let mut srng = rng.fork(1);
+        let (rate, offset) = match (preset.aligned, &preset.tactile, tactile_clock) {
+            (true, Some((t, _)), Some(off)) => (t.rate_hz, off),
+            _ => (cfg.rate_hz, camera_clock / cfg.rate_hz),
+        };
+        let times = sample_times(rate, offset, rec, &traj.phases, end);
+        let scene = CameraScene::new(cfg, spec, body.shape, occlusion, false, &mut srng);
+        let noise = NoiseTable::new(&mut srng);
+        let n = cfg.width * cfg.height * 3;
+        let mut px = vec![0u8; n * times.len()];
+        for (k, &t) in times.iter().enumerate() {
+            scene.render(
+                traj.at(t),
+                &mut noise.frame(k as u64),
+                &mut px[k * n..(k + 1) * n],
+            );
+        }
+        streams.push(Stream {
+            info: StreamInfo {
+                name: "camera".into(),
+                kind: StreamKind::Rgb,
+                sensor: "rgb-camera".into(),
+                rate_hz: rate,
+                sample_shape: vec![cfg.height, cfg.width, 3],
+            },
+            t: times,
+            data: StreamData::Frames(px),
+        });
+    }
+    if let (Some((cfg, rec)), Some(offset)) = (&preset.tactile, tactile_clock) {
+        let mut srng = rng.fork(2);
+        let times = sample_times(cfg.rate_hz, offset, rec, &traj.phases, end);
+        let scene = TactileScene::new(cfg, &spec.texture, body.surface.radii, &mut srng);
+        let noise = NoiseTable::new(&mut srng);
+        let n = cfg.width * cfg.height * 3;
+        let mut px = vec![0u8; n * times.len()];
+        for (k, &t) in times.iter().enumerate() {
+            scene.render(
+                traj.at(t),
+                &mut noise.frame(k as u64),
+                &mut px[k * n..(k + 1) * n],
+            );
+        }
+        streams.push(Stream {
+            info: StreamInfo {
+                name: "tactile".into(),
+                kind: StreamKind::TactileImage,
+                sensor: cfg.sensor.into(),
+                rate_hz: cfg.rate_hz,
+                sample_shape: vec![cfg.height, cfg.width, 3],
+            },
+            t: times,
+            data: StreamData::Frames(px),
+        });
+    }
+    if let Some((cfg, rec)) = &preset.taxel {
+        for (side, name) in ["taxel_left", "taxel_right"].iter().enumerate() {
+            let mut srng = rng.fork(3 + side as u64);
+            let offset = srng.range(0.0, 1.0 / cfg.rate_hz);
+            let times = sample_times(cfg.rate_hz, offset, rec, &traj.phases, end);
+            let scene = TaxelScene::new(cfg, &mut srng);
+            let mut values = Vec::with_capacity(times.len() * cfg.grid * cfg.grid * 3);
+            for &t in &times {
+                let s = traj.at(t);
+                let speed = slip_speed(traj, t);
+                scene.sample(s, speed, &mut srng, &mut values);
+            }
+            streams.push(Stream {
+                info: StreamInfo {
+                    name: name.to_string(),
+                    kind: StreamKind::Taxel,
+                    sensor: "xela-4x4".into(),
+                    rate_hz: cfg.rate_hz,
+                    sample_shape: vec![cfg.grid * cfg.grid, 3],
+                },
+                t: times,
+                data: StreamData::Array(values),
+            });
+        }
+    }
+    if let Some((rate, rec)) = &preset.gripper {
+        let mut srng = rng.fork(6);
+        let times = sample_times(*rate, srng.range(0.0, 1.0 / rate), rec, &traj.phases, end);
+        let mut values = Vec::with_capacity(times.len() * 2);
+        for &t in &times {
+            let s = traj.at(t);
+            let phase = traj
+                .phases
+                .iter()
+                .rev()
+                .find(|p| t >= p.start)
+                .map(|p| p.phase)
+                .unwrap_or(Phase::BeforeGrasp);
+            let commanded = match phase {
+                Phase::BeforeGrasp => 0.0,
+                Phase::Pinch | Phase::Slide => plan.explore_force,
+                _ => plan.force_threshold,
+            };
+            values.push(commanded as f32);
+            values.push((s.finger_gap * 1e3 + srng.gauss(0.0, 0.02)) as f32);
+        }
+        streams.push(Stream {
+            info: StreamInfo {
+                name: "gripper".into(),
+                kind: StreamKind::Gripper,
+                sensor: "parallel-jaw".into(),
+                rate_hz: *rate,
+                sample_shape: vec![2],
+            },
+            t: times,
+            data: StreamData::Array(values),
+        });
+    }
+    streams
+}
+
+/// Object speed relative to the fingers around time `t`, m/s.
+fn slip_speed(traj: &grasp::Trajectory, t: f64) -> f64 {
+    let a = traj.at(t - traj.dt);
+    let b = traj.at(t);
+    ((b.drop - a.drop) / traj.dt).max(0.0)
+}
+
+#[allow(clippy::too_many_arguments)]
+fn three_finger_episode(
+    preset: &Preset,
+    spec: &ObjectSpec,
+    hidden: &Hidden,
+    object: ObjectInfo,
+    quality: BTreeMap<String, Quality>,
+    occlusion: Occlusion,
+    tactile_quality: Quality,
+    rng: &mut Rng,
+    index: usize,
+    hidden_map: BTreeMap<String, f64>,
+) -> Episode {
+    let shape = spec.shape.scaled(hidden.size_scale);
+    let phases = vec![
+        PhaseMarker {
+            phase: Phase::BeforeGrasp,
+            start: 0.0,
+            end: T_APPROACH,
+        },
+        PhaseMarker {
+            phase: Phase::Grasp,
+            start: T_APPROACH,
+            end: T_APPROACH + T_SQUEEZE,
+        },
+        PhaseMarker {
+            phase: Phase::Hold,
+            start: T_APPROACH + T_SQUEEZE,
+            end: T_APPROACH + T_SQUEEZE + T_HOLD + T_RELEASE,
+        },
+    ];
+    let mut streams = Vec::new();
+    if let Some(cfg) = &preset.force_array {
+        let mut srng = rng.fork(7);
+        // Foams creep under load; rubber a little; hard plastic not at all.
+        let creep = [0.25, 0.08, 0.01][spec.hardness.index()];
+        let (t, v) = force_array::squeeze(
+            cfg,
+            &shape,
+            hidden.modulus,
+            creep,
+            tactile_quality,
+            &mut srng,
+        );
+        streams.push(Stream {
+            info: StreamInfo {
+                name: "force_array".into(),
+                kind: StreamKind::ForceArray,
+                sensor: "fsr-10".into(),
+                rate_hz: cfg.rate_hz,
+                sample_shape: vec![force_array::SENSORS],
+            },
+            t,
+            data: StreamData::Array(v),
+        });
+    }
+    if let Some((cfg, rec)) = &preset.camera {
+        let mut srng = rng.fork(1);
+        let times = sample_times(
+            cfg.rate_hz,
+            srng.range(0.0, 1.0 / cfg.rate_hz),
+            rec,
+            &phases,
+            phases[2].end,
+        );
+        let scene = CameraScene::new(cfg, spec, shape, occlusion, true, &mut srng);
+        let noise = NoiseTable::new(&mut srng);
+        let held = State {
+            finger_gap: shape.grasp_width(),
+            finger_z: 0.02,
+            load: 1.0,
+            ..State::default()
+        };
+        let n = cfg.width * cfg.height * 3;
+        let mut px = vec![0u8; n * times.len()];
+        for k in 0..times.len() {
+            scene.render(
+                &held,
+                &mut noise.frame(k as u64),
+                &mut px[k * n..(k + 1) * n],
+            );
+        }
+        streams.insert(
+            0,
+            Stream {
+                info: StreamInfo {
+                    name: "camera".into(),
+                    kind: StreamKind::Rgb,
+                    sensor: "rgb-camera".into(),
+                    rate_hz: cfg.rate_hz,
+                    sample_shape: vec![cfg.height, cfg.width, 3],
+                },
+                t: times,
+                data: StreamData::Frames(px),
+            },
+        );
+    }
+    Episode {
+        id: episode_id(index),
+        object,
+        force: ForceParams {
+            force_threshold_n: preset
+                .force_array
+                .as_ref()
+                .map(|c| c.target_force)
+                .unwrap_or(0.0),
+            gripper_width_mm: None,
+        },
+        labels: Labels {
+            grasp_state: None,
+            outcome: None,
+            slip: None,
+            quality,
+        },
+        phases,
+        streams,
+        hidden: hidden_map,
+    }
+}

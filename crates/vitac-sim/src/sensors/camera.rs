@@ -1,0 +1,331 @@
+//! The external RGB camera: a front view of the gripper and the object.
+//!
+//! Drawn from the simulated geometry at about 1.5 mm per pixel (160 px over
+//! 240 mm): the object's silhouette, colour, pattern and pose, the fingers'
+//! positions, the lift, and slip as the object moving down (and turning)
+//! relative to the fingers. The pads' indentation of the object is well under
+//! a pixel; it shows only as anti-aliased edge pixels, as it would.
+//! Per-episode lighting varies; an optional occluder hides 1/3 or 2/3 of the
+//! object from one side.
+
+use vitac_data::rng::Rng;
+
+use super::{to_u8, NoiseCursor, Tile};
+use crate::grasp::State;
+use crate::objects::{ObjectSpec, Shape};
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct CameraConfig {
+    pub width: usize,
+    pub height: usize,
+    pub rate_hz: f64,
+    /// Horizontal field of view at the object, m.
+    pub fov: f64,
+    /// Gaussian pixel noise, grey levels.
+    pub noise: f32,
+}
+
+impl CameraConfig {
+    /// 160 x 120 at 60 Hz over 240 mm (1.5 mm per pixel).
+    pub fn default_160() -> Self {
+        CameraConfig {
+            width: 160,
+            height: 120,
+            rate_hz: 60.0,
+            fov: 0.24,
+            noise: 2.0,
+        }
+    }
+    pub fn pixel(&self) -> f64 {
+        self.fov / self.width as f64
+    }
+}
+
+/// How much of the object an occluder hides: 0, 1/3 or 2/3.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Occlusion {
+    None,
+    Third,
+    TwoThirds,
+}
+
+impl Occlusion {
+    pub fn fraction(self) -> f64 {
+        match self {
+            Occlusion::None => 0.0,
+            Occlusion::Third => 1.0 / 3.0,
+            Occlusion::TwoThirds => 2.0 / 3.0,
+        }
+    }
+}
+
+/// Finger geometry in the camera view, m.
+const FINGER_WIDTH: f64 = 0.018;
+const FINGER_HEIGHT: f64 = 0.05;
+const PAD_THICK: f64 = 0.004;
+
+pub struct CameraScene {
+    cfg: CameraConfig,
+    background: Vec<f32>,
+    shape: Shape,
+    colour: [f32; 3],
+    colour2: [f32; 3],
+    pattern: Tile,
+    fill: Option<f64>,
+    light: [f32; 3],
+    gain: f32,
+    occlusion: Occlusion,
+    occluder_colour: [f32; 3],
+    /// World height of the image centre, m.
+    view_z: f64,
+    /// Fingers contact the object this high above its centre (three-finger hand: 0).
+    three_finger: bool,
+}
+
+impl CameraScene {
+    pub fn new(
+        cfg: &CameraConfig,
+        spec: &ObjectSpec,
+        shape: Shape,
+        occlusion: Occlusion,
+        three_finger: bool,
+        rng: &mut Rng,
+    ) -> Self {
+        let (w, h) = (cfg.width, cfg.height);
+        let view_z = shape.height() / 2.0 + 0.035;
+        let wall = [
+            rng.range(150.0, 200.0) as f32,
+            rng.range(150.0, 200.0) as f32,
+            rng.range(150.0, 200.0) as f32,
+        ];
+        let table = [
+            rng.range(90.0, 140.0) as f32,
+            rng.range(70.0, 110.0) as f32,
+            rng.range(50.0, 90.0) as f32,
+        ];
+        let grain = Tile::waves(rng, 64, 0.004, 0.02, 6);
+        let mut background = vec![0f32; w * h * 3];
+        let px = cfg.pixel();
+        for j in 0..h {
+            let z = view_z - (j as f64 + 0.5 - h as f64 / 2.0) * px;
+            for i in 0..w {
+                let x = (i as f64 + 0.5 - w as f64 / 2.0) * px;
+                let o = (j * w + i) * 3;
+                for c in 0..3 {
+                    background[o + c] = if z > 0.0 {
+                        wall[c] * (1.0 - 0.15 * (j as f32 / h as f32))
+                    } else {
+                        table[c] * (1.0 + 0.06 * grain.sample(x, z * 4.0))
+                    };
+                }
+            }
+        }
+        let lx = rng.range(-0.6, 0.6);
+        let lz = rng.range(0.3, 0.8);
+        let ly = (1.0 - lx * lx - lz * lz).max(0.1).sqrt();
+        let n = (lx * lx + ly * ly + lz * lz).sqrt();
+        let jitter =
+            |c: f64, rng: &mut Rng| ((c * rng.range(0.92, 1.08)).clamp(0.0, 1.0) * 255.0) as f32;
+        let colour = [
+            jitter(spec.colour[0], rng),
+            jitter(spec.colour[1], rng),
+            jitter(spec.colour[2], rng),
+        ];
+        let colour2 = [
+            jitter(spec.colour2[0], rng),
+            jitter(spec.colour2[1], rng),
+            jitter(spec.colour2[2], rng),
+        ];
+        CameraScene {
+            cfg: cfg.clone(),
+            background,
+            shape,
+            colour,
+            colour2,
+            pattern: Tile::waves(
+                rng,
+                64,
+                shape.grasp_width() / 24.0,
+                shape.grasp_width() / 3.0,
+                5,
+            ),
+            fill: spec.fill,
+            light: [(lx / n) as f32, (lz / n) as f32, (ly / n) as f32],
+            gain: rng.range(0.8, 1.2) as f32,
+            occlusion,
+            occluder_colour: [
+                rng.range(40.0, 90.0) as f32,
+                rng.range(60.0, 110.0) as f32,
+                rng.range(80.0, 140.0) as f32,
+            ],
+            view_z,
+            three_finger,
+        }
+    }
+
+    /// Object centre in the world (x, z), m, for a state.
+    pub fn object_centre(&self, s: &State) -> (f64, f64) {
+        let rest = self.shape.height() / 2.0;
+        let z = if s.dropped {
+            rest
+        } else {
+            (rest + s.finger_z - s.drop).max(rest)
+        };
+        (0.0, z)
+    }
+
+    /// Renders one frame into `out` (`[H, W, 3]` bytes).
+    pub fn render(&self, s: &State, noise: &mut NoiseCursor, out: &mut [u8]) {
+        let cfg = &self.cfg;
+        let (w, h) = (cfg.width, cfg.height);
+        let px = cfg.pixel();
+        let (ox, oz) = self.object_centre(s);
+        let (sin_r, cos_r) = (s.rotation.sin(), s.rotation.cos());
+        let half_w = self.shape.grasp_width() / 2.0;
+        let half_h = self.shape.height() / 2.0;
+        let squeeze = s.contact.approach();
+        let finger_zc = self.shape.height() / 2.0 + s.finger_z;
+        let pad_x = s.finger_gap / 2.0;
+        let occ_x = -half_w - 0.01 + (2.0 * half_w + 0.01) * self.occlusion.fraction();
+        for j in 0..h {
+            let z = self.view_z - (j as f64 + 0.5 - h as f64 / 2.0) * px;
+            for i in 0..w {
+                let x = (i as f64 + 0.5 - w as f64 / 2.0) * px;
+                let o = (j * w + i) * 3;
+                let mut rgb = [
+                    self.background[o],
+                    self.background[o + 1],
+                    self.background[o + 2],
+                ];
+                // Object, in its own rotated frame.
+                let (dx, dz) = (x - ox, z - oz);
+                let (u, v) = (dx * cos_r + dz * sin_r, -dx * sin_r + dz * cos_r);
+                if let Some((cover, shade, pat)) =
+                    self.object_pixel(u, v, half_w, half_h, squeeze, px)
+                {
+                    let mut col = [0f32; 3];
+                    let mix = (0.5 + 0.5 * pat).clamp(0.0, 1.0);
+                    for c in 0..3 {
+                        col[c] = (self.colour[c] * (1.0 - 0.35 * mix)
+                            + self.colour2[c] * 0.35 * mix)
+                            * shade
+                            * self.gain;
+                    }
+                    let mut alpha = cover;
+                    if let Some(fill) = self.fill {
+                        // Transparent bottle: water below the fill line is bluer and more opaque.
+                        let water = v < -half_h + 2.0 * half_h * fill;
+                        alpha *= if water { 0.75 } else { 0.35 };
+                        if water {
+                            col = [col[0] * 0.45, col[1] * 0.7, col[2] * 1.0];
+                        }
+                    }
+                    for c in 0..3 {
+                        rgb[c] = rgb[c] * (1.0 - alpha) + col[c] * alpha;
+                    }
+                }
+                // Fingers (parallel jaw) with their pads, and the gripper body.
+                let fz = (z - finger_zc).abs();
+                let body = z > finger_zc + FINGER_HEIGHT / 2.0
+                    && z < finger_zc + FINGER_HEIGHT / 2.0 + 0.02
+                    && x.abs() < pad_x + FINGER_WIDTH;
+                if self.three_finger {
+                    if fz < FINGER_HEIGHT / 3.0 && (x.abs() - pad_x).abs() < FINGER_WIDTH / 3.0 {
+                        rgb = [70.0, 70.0, 75.0];
+                    }
+                } else {
+                    let cover_z = ((FINGER_HEIGHT / 2.0 - fz) / px + 0.5).clamp(0.0, 1.0) as f32;
+                    let xa = x.abs();
+                    let cover_pad = ((xa - pad_x) / px + 0.5).clamp(0.0, 1.0) as f32
+                        * ((pad_x + PAD_THICK - xa) / px + 0.5).clamp(0.0, 1.0) as f32;
+                    let cover_finger = ((xa - pad_x - PAD_THICK) / px + 0.5).clamp(0.0, 1.0) as f32
+                        * ((pad_x + PAD_THICK + FINGER_WIDTH - xa) / px + 0.5).clamp(0.0, 1.0)
+                            as f32;
+                    let pad_col = [55.0, 55.0, 60.0];
+                    let fin_col = [150.0, 152.0, 158.0];
+                    for c in 0..3 {
+                        rgb[c] = rgb[c] * (1.0 - cover_z * cover_pad)
+                            + pad_col[c] * self.gain * cover_z * cover_pad;
+                        rgb[c] = rgb[c] * (1.0 - cover_z * cover_finger)
+                            + fin_col[c] * self.gain * cover_z * cover_finger;
+                    }
+                    if body {
+                        rgb = [90.0 * self.gain, 92.0 * self.gain, 98.0 * self.gain];
+                    }
+                }
+                // Occluder in front of the object, from its left side.
+                if self.occlusion != Occlusion::None && x < occ_x && z < self.shape.height() + 0.12
+                {
+                    rgb = self.occluder_colour;
+                }
+                for c in 0..3 {
+                    out[o + c] = to_u8(rgb[c] + cfg.noise * noise.next());
+                }
+            }
+        }
+    }
+
+    /// Coverage, shading and pattern value of the object at object-frame (u, v), m.
+    fn object_pixel(
+        &self,
+        u: f64,
+        v: f64,
+        half_w: f64,
+        half_h: f64,
+        squeeze: f64,
+        px: f64,
+    ) -> Option<(f32, f32, f32)> {
+        let l = self.light;
+        // Flattening at the two pads, sub-pixel: limits |u| to half_w - squeeze.
+        let flat = ((half_w - squeeze - u.abs()) / px + 0.5).clamp(0.0, 1.0);
+        match self.shape {
+            Shape::Sphere { radius } => {
+                let d = (u * u + v * v).sqrt();
+                let cover = ((radius - d) / px + 0.5).clamp(0.0, 1.0) * flat;
+                if cover <= 0.0 {
+                    return None;
+                }
+                let (nx, nz) = ((u / radius) as f32, (v / radius) as f32);
+                let ny = (1.0 - nx * nx - nz * nz).max(0.0).sqrt();
+                let lambert = (nx * l[0] + nz * l[1] + ny * l[2]).max(0.0);
+                Some((
+                    cover as f32,
+                    0.35 + 0.65 * lambert,
+                    self.pattern.sample(u, v),
+                ))
+            }
+            Shape::Cylinder { radius, height } => {
+                let cover = ((radius - u.abs()) / px + 0.5).clamp(0.0, 1.0)
+                    * ((height / 2.0 - v.abs()) / px + 0.5).clamp(0.0, 1.0)
+                    * flat;
+                if cover <= 0.0 {
+                    return None;
+                }
+                let nx = (u / radius) as f32;
+                let ny = (1.0 - nx * nx).max(0.0).sqrt();
+                let lambert = (nx * l[0] + ny * l[2]).max(0.0);
+                // A label band around the middle shows the object's own motion.
+                let band = if v.abs() < height * 0.15 {
+                    1.0
+                } else {
+                    self.pattern.sample(u, v) * 0.5
+                };
+                Some((cover as f32, 0.4 + 0.6 * lambert, band))
+            }
+            Shape::Box { .. } => {
+                let cover = ((half_w - u.abs()) / px + 0.5).clamp(0.0, 1.0)
+                    * ((half_h - v.abs()) / px + 0.5).clamp(0.0, 1.0)
+                    * flat;
+                if cover <= 0.0 {
+                    return None;
+                }
+                let logo = if u.abs() < half_w * 0.5 && (v - half_h * 0.3).abs() < half_h * 0.2 {
+                    1.0
+                } else {
+                    -1.0
+                };
+                Some((cover as f32, 0.55 + 0.45 * l[2].max(0.0), logo))
+            }
+        }
+    }
+}

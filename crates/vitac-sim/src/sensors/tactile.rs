@@ -1,0 +1,325 @@
+//! GelSight / DIGIT-style photometric tactile images.
+//!
+//! The gel surface's indentation field is built from the contact: inside the
+//! contact it takes the object's shape (its paraboloid, clipped to the
+//! window) plus its surface texture, shifted by the object's slide; outside,
+//! the incompressible layer's bulge decays over about one gel thickness. The
+//! image is rendered from the surface normals under three coloured
+//! directional lights (Lambertian, relative to the flat gel), over a sensor
+//! background with vignetting, so the opaque membrane hides the object's
+//! colour. A printed marker grid moves with the in-plane displacement field:
+//! outward under normal load, with the object in the stick region under
+//! shear while the slip annulus lags, and with the pad's twist.
+//!
+//! Reference magnitudes (real GelSight photos of a ball pressed into the gel,
+//! from the `taxim` calibration pack, MIT licence; checked by statistics, not
+//! used at run time): no-contact background about (152, 143, 150) at the
+//! centre, falling to (0.67, 0.85, 0.90) of that in the corners; contact
+//! colour shifts up to about +-75 grey levels at the steepest slopes; red
+//! brightens on the right flank of a dent, green on the top, blue on the
+//! bottom; residual noise about 1 grey level.
+
+use vitac_data::rng::Rng;
+
+use super::{to_u8, NoiseCursor, Tile};
+use crate::contact::Pad;
+use crate::grasp::State;
+use crate::objects::Texture;
+
+/// Tactile sensor configuration.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TactileConfig {
+    /// Sensor model written into the stream: `gelsight` or `digit`.
+    pub sensor: &'static str,
+    pub width: usize,
+    pub height: usize,
+    pub rate_hz: f64,
+    pub pad: Pad,
+    /// Background at the image centre, grey levels.
+    pub background: [f32; 3],
+    /// Corner brightness relative to the centre, per channel.
+    pub vignette: [f32; 3],
+    /// In-plane light directions (unit, image coordinates, y down) of R, G, B.
+    pub light_dirs: [(f32, f32); 3],
+    /// Light elevation above the gel plane, radians.
+    pub light_elevation: f32,
+    /// Marker grid spacing, m (0: no markers).
+    pub marker_spacing: f64,
+    pub marker_radius: f64,
+    /// Gaussian pixel noise, grey levels.
+    pub noise: f32,
+}
+
+impl TactileConfig {
+    /// GelSight-style sensor: 200 x 150 at 30 Hz over a 24 x 18 mm window.
+    pub fn gelsight() -> Self {
+        TactileConfig {
+            sensor: "gelsight",
+            width: 200,
+            height: 150,
+            rate_hz: 30.0,
+            pad: Pad::gelsight(),
+            background: [152.0, 143.0, 150.0],
+            vignette: [0.67, 0.85, 0.90],
+            // Flanks facing a light brighten in its colour: red on the right
+            // flank (surface normal tilted left), green top, blue bottom.
+            light_dirs: [(-1.0, 0.0), (0.0, 1.0), (0.0, -1.0)],
+            light_elevation: 50f32.to_radians(),
+            marker_spacing: 2.0e-3,
+            marker_radius: 0.28e-3,
+            noise: 1.0,
+        }
+    }
+    /// DIGIT-style sensor: LEDs at other positions, stronger vignetting.
+    pub fn digit() -> Self {
+        TactileConfig {
+            sensor: "digit",
+            pad: Pad::digit(),
+            background: [137.0, 112.0, 146.0],
+            vignette: [0.45, 0.80, 0.65],
+            light_dirs: [(0.0, 1.0), (-1.0, 0.0), (0.0, -1.0)],
+            light_elevation: 45f32.to_radians(),
+            marker_spacing: 1.6e-3,
+            marker_radius: 0.22e-3,
+            noise: 1.2,
+            ..Self::gelsight()
+        }
+    }
+    /// Metres per pixel.
+    pub fn pixel(&self) -> f64 {
+        self.pad.window.0 / self.width as f64
+    }
+}
+
+/// Per-episode rendering state of one tactile sensor.
+pub struct TactileScene {
+    cfg: TactileConfig,
+    background: Vec<f32>,
+    texture: Option<(Tile, f64)>,
+    /// Contact centre in the window, m from the window centre.
+    centre: (f64, f64),
+    /// Surface curvature radii (x, y), m.
+    radii: (f64, f64),
+    markers: Vec<(f64, f64)>,
+    /// Per-episode gain of the lights (sensor-to-sensor and LED variation).
+    gain: f32,
+}
+
+impl TactileScene {
+    pub fn new(cfg: &TactileConfig, texture: &Texture, radii: (f64, f64), rng: &mut Rng) -> Self {
+        let (w, h) = (cfg.width, cfg.height);
+        let tint: [f32; 3] = [
+            rng.range(0.97, 1.03) as f32,
+            rng.range(0.97, 1.03) as f32,
+            rng.range(0.97, 1.03) as f32,
+        ];
+        let mut background = vec![0f32; w * h * 3];
+        for j in 0..h {
+            let yn = (j as f32 + 0.5) / h as f32 * 2.0 - 1.0;
+            for i in 0..w {
+                let xn = (i as f32 + 0.5) / w as f32 * 2.0 - 1.0;
+                let r2 = (xn * xn + yn * yn) / 2.0;
+                for c in 0..3 {
+                    let v = 1.0 - (1.0 - cfg.vignette[c]) * r2;
+                    // A faint LED gradient toward the bottom, as on the reference frames.
+                    let grad = [-6.0 * yn, 0.0, 5.0 * yn][c];
+                    background[(j * w + i) * 3 + c] = cfg.background[c] * v * tint[c] + grad;
+                }
+            }
+        }
+        let texture = match *texture {
+            Texture::Smooth => None,
+            Texture::Rough { amplitude, period } => {
+                Some((Tile::waves(rng, 128, period / 6.0, period, 12), amplitude))
+            }
+            Texture::Dimpled { amplitude, period } => {
+                Some((Tile::waves(rng, 128, period / 6.0, period, 4), amplitude))
+            }
+            Texture::Ribbed { amplitude, period } => {
+                let n = 128;
+                let spacing = period / 8.0;
+                let v = (0..n * n)
+                    .map(|k| {
+                        ((k / n) as f64 / 8.0 * std::f64::consts::TAU).sin() as f32
+                            * std::f32::consts::SQRT_2
+                    })
+                    .collect();
+                Some((Tile { n, spacing, v }, amplitude))
+            }
+        };
+        let (ww, wh) = cfg.pad.window;
+        let mut markers = Vec::new();
+        if cfg.marker_spacing > 0.0 {
+            let nx = (ww / cfg.marker_spacing).floor() as i64;
+            let ny = (wh / cfg.marker_spacing).floor() as i64;
+            for j in 0..ny {
+                for i in 0..nx {
+                    let x = (i as f64 - (nx - 1) as f64 / 2.0) * cfg.marker_spacing;
+                    let y = (j as f64 - (ny - 1) as f64 / 2.0) * cfg.marker_spacing;
+                    markers.push((x, y));
+                }
+            }
+        }
+        // Where on the window the object lands varies a little from grasp to grasp.
+        let centre = (
+            rng.gauss(0.0, 0.8e-3).clamp(-2e-3, 2e-3),
+            rng.gauss(0.0, 0.8e-3).clamp(-2e-3, 2e-3),
+        );
+        TactileScene {
+            cfg: cfg.clone(),
+            background,
+            texture,
+            centre,
+            radii,
+            markers,
+            gain: rng.range(0.9, 1.1) as f32,
+        }
+    }
+
+    /// Indentation depth into the gel (m, positive into the gel) at window point (x, y).
+    #[inline]
+    fn depth(&self, s: &State, x: f64, y: f64) -> f64 {
+        let c = &s.contact;
+        if c.load <= 0.0 {
+            return 0.0;
+        }
+        let (dx, dy) = (x - self.centre.0, y - self.centre.1);
+        let rho2 = (dx / c.ax).powi(2) + (dy / c.ay).powi(2);
+        let shape = c.delta_gel - dx * dx / (2.0 * self.radii.0) - dy * dy / (2.0 * self.radii.1);
+        if rho2 < 1.0 {
+            let tex = match &self.texture {
+                Some((tile, amp)) => {
+                    amp * tile.sample(dx - s.surface_offset.0, dy - s.surface_offset.1) as f64
+                        * (1.0 - rho2).min(0.3)
+                        / 0.3
+                }
+                None => 0.0,
+            };
+            shape + tex
+        } else {
+            // Bulge of the incompressible layer decaying outside the contact.
+            let edge = c.delta_gel
+                - c.ax * c.ax / (2.0 * self.radii.0) * (dx * dx / (dx * dx + dy * dy).max(1e-18))
+                - c.ay * c.ay / (2.0 * self.radii.1) * (dy * dy / (dx * dx + dy * dy).max(1e-18));
+            let dist = (rho2.sqrt() - 1.0) * (c.ax * c.ay).sqrt();
+            edge.min(0.0) * (-dist / (0.5 * self.cfg.pad.thickness)).exp()
+        }
+    }
+
+    /// In-plane displacement (m) of the gel surface point at rest position (x, y).
+    pub fn displacement(&self, s: &State, x: f64, y: f64) -> (f64, f64) {
+        let c = &s.contact;
+        if c.load <= 0.0 {
+            return (0.0, 0.0);
+        }
+        let (dx, dy) = (x - self.centre.0, y - self.centre.1);
+        let rho = ((dx / c.ax).powi(2) + (dy / c.ay).powi(2)).sqrt();
+        let r = (dx * dx + dy * dy).sqrt().max(1e-9);
+        let h = self.cfg.pad.thickness;
+        let a = (c.ax * c.ay).sqrt();
+        let outside = (-(rho - 1.0).max(0.0) * a / h).exp();
+        // Normal load: incompressible flow pushes the surface outward, peaking inside the contact.
+        let ur = if rho < 1.0 {
+            1.2 * c.delta_gel * rho * (1.0 - rho * rho)
+        } else {
+            0.0
+        };
+        // Shear: the stick region moves with the object; the slip annulus lags.
+        let stick = s.stick_ratio;
+        let f = if rho <= stick {
+            1.0
+        } else if rho < 1.0 {
+            1.0 - 0.6 * (rho - stick) / (1.0 - stick).max(1e-6)
+        } else {
+            0.4 * outside
+        };
+        let twist = s.twist * if rho < 1.0 { 1.0 } else { outside };
+        (
+            ur * dx / r + f * s.shear.0 - twist * dy,
+            ur * dy / r + f * s.shear.1 + twist * dx,
+        )
+    }
+
+    /// Renders one frame into `out` (`[H, W, 3]` bytes).
+    pub fn render(&self, s: &State, noise: &mut NoiseCursor, out: &mut [u8]) {
+        let cfg = &self.cfg;
+        let (w, h) = (cfg.width, cfg.height);
+        let px = cfg.pixel();
+        let x_of = |i: usize| (i as f64 + 0.5 - w as f64 / 2.0) * px;
+        let y_of = |j: usize| (j as f64 + 0.5 - h as f64 / 2.0) * px;
+        // Depth map over the image (plus a one-pixel border for gradients).
+        let mut depth = vec![0f32; (w + 2) * (h + 2)];
+        let active = s.contact.load > 0.0;
+        if active {
+            for j in 0..h + 2 {
+                let y = y_of(j) - px;
+                for i in 0..w + 2 {
+                    depth[j * (w + 2) + i] = self.depth(s, x_of(i) - px, y) as f32;
+                }
+            }
+        }
+        let el = cfg.light_elevation;
+        let (ce, se) = (el.cos(), el.sin());
+        let inv2px = 1.0 / (2.0 * px as f32);
+        for j in 0..h {
+            for i in 0..w {
+                let k = (j + 1) * (w + 2) + (i + 1);
+                let (gx, gy) = if active {
+                    (
+                        (depth[k + 1] - depth[k - 1]) * inv2px,
+                        (depth[k + w + 2] - depth[k - w - 2]) * inv2px,
+                    )
+                } else {
+                    (0.0, 0.0)
+                };
+                // Gel height is minus the depth: normal ~ (dz/dx, dz/dy, 1) in image axes.
+                let inv_n = 1.0 / (1.0 + gx * gx + gy * gy).sqrt();
+                let o = (j * w + i) * 3;
+                for c in 0..3 {
+                    let (lx, ly) = cfg.light_dirs[c];
+                    let lambert = ((gx * lx + gy * ly) * ce + se) * inv_n / se;
+                    let v = self.background[o + c] * (1.0 + self.gain * (lambert - 1.0))
+                        + cfg.noise * noise.next();
+                    out[o + c] = to_u8(v);
+                }
+            }
+        }
+        self.draw_markers(s, out);
+    }
+
+    fn draw_markers(&self, s: &State, out: &mut [u8]) {
+        let cfg = &self.cfg;
+        let (w, h) = (cfg.width as i64, cfg.height as i64);
+        let px = cfg.pixel();
+        let rad = cfg.marker_radius / px;
+        for &(mx, my) in &self.markers {
+            let (ux, uy) = self.displacement(s, mx, my);
+            let cx = (mx + ux) / px + w as f64 / 2.0;
+            let cy = (my + uy) / px + h as f64 / 2.0;
+            let r = rad.ceil() as i64 + 1;
+            for j in (cy as i64 - r).max(0)..(cy as i64 + r + 1).min(h) {
+                for i in (cx as i64 - r).max(0)..(cx as i64 + r + 1).min(w) {
+                    let d = ((i as f64 + 0.5 - cx).powi(2) + (j as f64 + 0.5 - cy).powi(2)).sqrt();
+                    // Anti-aliased dot: sub-pixel marker motion changes edge pixels.
+                    let cover = (rad + 0.5 - d).clamp(0.0, 1.0) as f32;
+                    if cover > 0.0 {
+                        let o = ((j * w + i) * 3) as usize;
+                        for c in 0..3 {
+                            let v = out[o + c] as f32;
+                            out[o + c] = to_u8(v * (1.0 - 0.7 * cover));
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    pub fn config(&self) -> &TactileConfig {
+        &self.cfg
+    }
+
+    /// Rest positions of the markers, m from the window centre.
+    pub fn markers(&self) -> &[(f64, f64)] {
+        &self.markers
+    }
+}
