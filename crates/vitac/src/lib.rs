@@ -1,9 +1,18 @@
 //! vitac: visual-tactile fusion perception for robotic grasping. The library
 //! facade over the data layer (`vitac_data`), the simulator (`vitac_sim`) and
 //! the models (`vitac_models`), and everything the `vitac` binary does:
-//! dataset inspection ([`inspect`]), contact sheets of single episodes
-//! ([`sheet`]) and the small raster behind the PNG figures ([`raster`]).
+//! simulation and its benchmark ([`simulate`]), dataset inspection
+//! ([`inspect`]), contact sheets of single episodes ([`sheet`]) on a small
+//! raster ([`raster`]), non-sensor baselines ([`baselines`]) and the quick
+//! start ([`quickstart`]).
 
+pub mod baselines;
 pub mod inspect;
+pub mod progress;
+pub mod quickstart;
 pub mod raster;
 pub mod sheet;
+pub mod simulate;
+
+pub use vitac_data as data;
+pub use vitac_sim as sim;

@@ -11,7 +11,9 @@ pub fn encode_rgb(width: usize, height: usize, rgb: &[u8]) -> Vec<u8> {
         let mut enc = png::Encoder::new(&mut out, width as u32, height as u32);
         enc.set_color(png::ColorType::Rgb);
         enc.set_depth(png::BitDepth::Eight);
-        enc.set_compression(png::Compression::Default);
+        // `Fast` (fdeflate) is both smaller and several times faster than `Default`
+        // on noisy sensor frames.
+        enc.set_compression(png::Compression::Fast);
         enc.set_filter(png::FilterType::Paeth);
         // Writing into a Vec cannot fail, and the sizes are ours.
         let mut w = enc.write_header().expect("png header into memory");

@@ -33,7 +33,7 @@ impl CameraConfig {
             height: 120,
             rate_hz: 60.0,
             fov: 0.24,
-            noise: 2.0,
+            noise: 1.0,
         }
     }
     pub fn pixel(&self) -> f64 {
@@ -179,89 +179,128 @@ impl CameraScene {
         let cfg = &self.cfg;
         let (w, h) = (cfg.width, cfg.height);
         let px = cfg.pixel();
+        let mut img = self.background.clone();
+        let x_of = |i: usize| (i as f64 + 0.5 - w as f64 / 2.0) * px;
+        let z_of = |j: usize| self.view_z - (j as f64 + 0.5 - h as f64 / 2.0) * px;
+        // Pixel range covering world x in [x0, x1] and z in [z0, z1].
+        let bbox = |x0: f64, x1: f64, z0: f64, z1: f64| {
+            let i0 = ((x0 / px + w as f64 / 2.0).floor() - 1.0).clamp(0.0, w as f64) as usize;
+            let i1 = ((x1 / px + w as f64 / 2.0).ceil() + 1.0).clamp(0.0, w as f64) as usize;
+            let j0 = (((self.view_z - z1) / px + h as f64 / 2.0).floor() - 1.0).clamp(0.0, h as f64)
+                as usize;
+            let j1 = (((self.view_z - z0) / px + h as f64 / 2.0).ceil() + 1.0).clamp(0.0, h as f64)
+                as usize;
+            (i0, i1, j0, j1)
+        };
         let (ox, oz) = self.object_centre(s);
         let (sin_r, cos_r) = (s.rotation.sin(), s.rotation.cos());
         let half_w = self.shape.grasp_width() / 2.0;
         let half_h = self.shape.height() / 2.0;
         let squeeze = s.contact.approach();
-        let finger_zc = self.shape.height() / 2.0 + s.finger_z;
-        let pad_x = s.finger_gap / 2.0;
-        let occ_x = -half_w - 0.01 + (2.0 * half_w + 0.01) * self.occlusion.fraction();
-        for j in 0..h {
-            let z = self.view_z - (j as f64 + 0.5 - h as f64 / 2.0) * px;
-            for i in 0..w {
-                let x = (i as f64 + 0.5 - w as f64 / 2.0) * px;
-                let o = (j * w + i) * 3;
-                let mut rgb = [
-                    self.background[o],
-                    self.background[o + 1],
-                    self.background[o + 2],
-                ];
-                // Object, in its own rotated frame.
-                let (dx, dz) = (x - ox, z - oz);
+        // Object, in its own rotated frame (the bounding circle covers any rotation).
+        let reach = (half_w * half_w + half_h * half_h).sqrt();
+        let (i0, i1, j0, j1) = bbox(ox - reach, ox + reach, oz - reach, oz + reach);
+        for j in j0..j1 {
+            let z = z_of(j);
+            for i in i0..i1 {
+                let (dx, dz) = (x_of(i) - ox, z - oz);
                 let (u, v) = (dx * cos_r + dz * sin_r, -dx * sin_r + dz * cos_r);
-                if let Some((cover, shade, pat)) =
+                let Some((cover, shade, pat)) =
                     self.object_pixel(u, v, half_w, half_h, squeeze, px)
-                {
-                    let mut col = [0f32; 3];
-                    let mix = (0.5 + 0.5 * pat).clamp(0.0, 1.0);
-                    for c in 0..3 {
-                        col[c] = (self.colour[c] * (1.0 - 0.35 * mix)
-                            + self.colour2[c] * 0.35 * mix)
-                            * shade
-                            * self.gain;
-                    }
-                    let mut alpha = cover;
-                    if let Some(fill) = self.fill {
-                        // Transparent bottle: water below the fill line is bluer and more opaque.
-                        let water = v < -half_h + 2.0 * half_h * fill;
-                        alpha *= if water { 0.75 } else { 0.35 };
-                        if water {
-                            col = [col[0] * 0.45, col[1] * 0.7, col[2] * 1.0];
-                        }
-                    }
-                    for c in 0..3 {
-                        rgb[c] = rgb[c] * (1.0 - alpha) + col[c] * alpha;
-                    }
-                }
-                // Fingers (parallel jaw) with their pads, and the gripper body.
-                let fz = (z - finger_zc).abs();
-                let body = z > finger_zc + FINGER_HEIGHT / 2.0
-                    && z < finger_zc + FINGER_HEIGHT / 2.0 + 0.02
-                    && x.abs() < pad_x + FINGER_WIDTH;
-                if self.three_finger {
-                    if fz < FINGER_HEIGHT / 3.0 && (x.abs() - pad_x).abs() < FINGER_WIDTH / 3.0 {
-                        rgb = [70.0, 70.0, 75.0];
-                    }
-                } else {
-                    let cover_z = ((FINGER_HEIGHT / 2.0 - fz) / px + 0.5).clamp(0.0, 1.0) as f32;
-                    let xa = x.abs();
-                    let cover_pad = ((xa - pad_x) / px + 0.5).clamp(0.0, 1.0) as f32
-                        * ((pad_x + PAD_THICK - xa) / px + 0.5).clamp(0.0, 1.0) as f32;
-                    let cover_finger = ((xa - pad_x - PAD_THICK) / px + 0.5).clamp(0.0, 1.0) as f32
-                        * ((pad_x + PAD_THICK + FINGER_WIDTH - xa) / px + 0.5).clamp(0.0, 1.0)
-                            as f32;
-                    let pad_col = [55.0, 55.0, 60.0];
-                    let fin_col = [150.0, 152.0, 158.0];
-                    for c in 0..3 {
-                        rgb[c] = rgb[c] * (1.0 - cover_z * cover_pad)
-                            + pad_col[c] * self.gain * cover_z * cover_pad;
-                        rgb[c] = rgb[c] * (1.0 - cover_z * cover_finger)
-                            + fin_col[c] * self.gain * cover_z * cover_finger;
-                    }
-                    if body {
-                        rgb = [90.0 * self.gain, 92.0 * self.gain, 98.0 * self.gain];
-                    }
-                }
-                // Occluder in front of the object, from its left side.
-                if self.occlusion != Occlusion::None && x < occ_x && z < self.shape.height() + 0.12
-                {
-                    rgb = self.occluder_colour;
-                }
+                else {
+                    continue;
+                };
+                let mix = (0.5 + 0.5 * pat).clamp(0.0, 1.0);
+                let mut col = [0f32; 3];
                 for c in 0..3 {
-                    out[o + c] = to_u8(rgb[c] + cfg.noise * noise.next());
+                    col[c] = (self.colour[c] * (1.0 - 0.35 * mix) + self.colour2[c] * 0.35 * mix)
+                        * shade
+                        * self.gain;
+                }
+                let mut alpha = cover;
+                if let Some(fill) = self.fill {
+                    // Transparent bottle: water below the fill line is bluer and more opaque.
+                    let water = v < -half_h + 2.0 * half_h * fill;
+                    alpha *= if water { 0.75 } else { 0.35 };
+                    if water {
+                        col = [col[0] * 0.45, col[1] * 0.7, col[2]];
+                    }
+                }
+                let o = (j * w + i) * 3;
+                for c in 0..3 {
+                    img[o + c] = img[o + c] * (1.0 - alpha) + col[c] * alpha;
                 }
             }
+        }
+        // Fingers with their pads, and the gripper body above them.
+        let finger_zc = self.shape.height() / 2.0 + s.finger_z;
+        let pad_x = s.finger_gap / 2.0;
+        let outer = pad_x + PAD_THICK + FINGER_WIDTH;
+        if self.three_finger {
+            let (i0, i1, j0, j1) = bbox(
+                -outer,
+                outer,
+                finger_zc - FINGER_HEIGHT / 3.0,
+                finger_zc + FINGER_HEIGHT / 3.0,
+            );
+            for j in j0..j1 {
+                for i in i0..i1 {
+                    if (x_of(i).abs() - pad_x).abs() < FINGER_WIDTH / 3.0 {
+                        let o = (j * w + i) * 3;
+                        img[o..o + 3].copy_from_slice(&[70.0, 70.0, 75.0]);
+                    }
+                }
+            }
+        } else {
+            let top = finger_zc + FINGER_HEIGHT / 2.0;
+            let (i0, i1, j0, j1) = bbox(-outer, outer, finger_zc - FINGER_HEIGHT / 2.0, top + 0.02);
+            let pad_col = [40.0 * self.gain, 40.0 * self.gain, 45.0 * self.gain];
+            let fin_col = [110.0 * self.gain, 114.0 * self.gain, 124.0 * self.gain];
+            let body_col = [80.0 * self.gain, 82.0 * self.gain, 90.0 * self.gain];
+            for j in j0..j1 {
+                let z = z_of(j);
+                let cover_z = ((FINGER_HEIGHT / 2.0 - (z - finger_zc).abs()) / px + 0.5)
+                    .clamp(0.0, 1.0) as f32;
+                let in_body = z > top && z < top + 0.02;
+                for i in i0..i1 {
+                    let xa = x_of(i).abs();
+                    let o = (j * w + i) * 3;
+                    if in_body {
+                        img[o..o + 3].copy_from_slice(&body_col);
+                        continue;
+                    }
+                    if cover_z <= 0.0 {
+                        continue;
+                    }
+                    // Anti-aliased edges: sub-pixel finger motion still changes pixels.
+                    let cover_pad = ((xa - pad_x) / px + 0.5).clamp(0.0, 1.0) as f32
+                        * ((pad_x + PAD_THICK - xa) / px + 0.5).clamp(0.0, 1.0) as f32
+                        * cover_z;
+                    let cover_fin = ((xa - pad_x - PAD_THICK) / px + 0.5).clamp(0.0, 1.0) as f32
+                        * ((outer - xa) / px + 0.5).clamp(0.0, 1.0) as f32
+                        * cover_z;
+                    for c in 0..3 {
+                        let v = img[o + c] * (1.0 - cover_pad) + pad_col[c] * cover_pad;
+                        img[o + c] = v * (1.0 - cover_fin) + fin_col[c] * cover_fin;
+                    }
+                }
+            }
+        }
+        // Occluder in front of the object, from its left side.
+        if self.occlusion != Occlusion::None {
+            let occ_x = -half_w - 0.01 + (2.0 * half_w + 0.01) * self.occlusion.fraction();
+            let (i0, i1, j0, j1) = bbox(-1.0, occ_x, -1.0, self.shape.height() + 0.12);
+            for j in j0..j1 {
+                for i in i0..i1 {
+                    if x_of(i) < occ_x && z_of(j) < self.shape.height() + 0.12 {
+                        let o = (j * w + i) * 3;
+                        img[o..o + 3].copy_from_slice(&self.occluder_colour);
+                    }
+                }
+            }
+        }
+        for (o, v) in out.iter_mut().zip(&img) {
+            *o = to_u8(v + cfg.noise * noise.next());
         }
     }
 

@@ -10,29 +10,39 @@ pub mod taxel;
 use vitac_data::rng::Rng;
 use vitac_data::Phase;
 
-/// Gaussian noise drawn once per episode and read with per-frame offsets:
-/// as random as a fresh draw for a model, at the cost of a table lookup.
+/// Gaussian noise drawn once (from a fixed seed) and read from a random
+/// start per frame: as random as a fresh draw for a model, at the cost of a
+/// sequential read. The table is the same in every process, so output stays
+/// a function of (seed, index) alone.
 #[derive(Debug, Clone)]
 pub struct NoiseTable {
-    values: Vec<f32>,
+    values: &'static [f32],
+    key: u64,
 }
 
-const NOISE_LEN: usize = 1 << 16;
+static NOISE: std::sync::OnceLock<Vec<f32>> = std::sync::OnceLock::new();
+
+// Larger than any frame, read sequentially from a random start: cache friendly.
+const NOISE_LEN: usize = 1 << 18;
 
 impl NoiseTable {
     pub fn new(rng: &mut Rng) -> Self {
+        let values = NOISE.get_or_init(|| {
+            let mut r = Rng::stream(0x0015_E000, &[]);
+            (0..NOISE_LEN).map(|_| r.normal() as f32).collect()
+        });
         NoiseTable {
-            values: (0..NOISE_LEN).map(|_| rng.normal() as f32).collect(),
+            values,
+            key: rng.next_u64(),
         }
     }
-    /// A frame's view: start offset and stride chosen from `key`.
+    /// A frame's view: a start offset chosen from `key`.
     pub fn frame(&self, key: u64) -> NoiseCursor<'_> {
-        let mut k = key;
+        let mut k = key ^ self.key;
         let a = vitac_data::rng::splitmix64(&mut k);
         NoiseCursor {
-            values: &self.values,
+            values: self.values,
             pos: (a as usize) & (NOISE_LEN - 1),
-            step: (((a >> 32) as usize) | 1) & (NOISE_LEN - 1) | 1,
         }
     }
 }
@@ -41,13 +51,12 @@ impl NoiseTable {
 pub struct NoiseCursor<'a> {
     values: &'a [f32],
     pos: usize,
-    step: usize,
 }
 
 impl NoiseCursor<'_> {
     #[inline]
     pub fn next(&mut self) -> f32 {
-        self.pos = (self.pos + self.step) & (NOISE_LEN - 1);
+        self.pos = (self.pos + 1) & (NOISE_LEN - 1);
         self.values[self.pos]
     }
 }
@@ -132,7 +141,8 @@ pub fn sample_times(
 /// Clamp a float to a byte.
 #[inline]
 pub fn to_u8(v: f32) -> u8 {
-    v.clamp(0.0, 255.0).round() as u8
+    // Round half up; `as` saturates, and NaN becomes 0.
+    (v + 0.5).clamp(0.0, 255.0) as u8
 }
 
 /// A tileable height/colour pattern sampled bilinearly.
@@ -148,6 +158,7 @@ impl Tile {
     /// Sum of `waves` random plane waves of wavelength around `period` (m),
     /// normalised to unit standard deviation.
     pub fn waves(rng: &mut Rng, n: usize, spacing: f64, period: f64, waves: usize) -> Self {
+        assert!(n.is_power_of_two(), "tile size must be a power of two");
         let size = n as f64 * spacing;
         let mut v = vec![0f32; n * n];
         for _ in 0..waves {
@@ -156,11 +167,19 @@ impl Tile {
             let ang = rng.range(0.0, std::f64::consts::TAU);
             let (kx, ky) = ((k * ang.cos()).round(), (k * ang.sin()).round());
             let phase = rng.range(0.0, std::f64::consts::TAU);
-            for j in 0..n {
-                for i in 0..n {
-                    let a =
-                        std::f64::consts::TAU * (kx * i as f64 + ky * j as f64) / n as f64 + phase;
-                    v[j * n + i] += a.sin() as f32;
+            // sin(A_i + B_j) = sin A_i cos B_j + cos A_i sin B_j: 4n sines per wave, not n^2.
+            let tau = std::f64::consts::TAU;
+            let ai: Vec<(f32, f32)> = (0..n)
+                .map(|i| (tau * kx * i as f64 / n as f64 + phase).sin_cos())
+                .map(|(s, c)| (s as f32, c as f32))
+                .collect();
+            let bj: Vec<(f32, f32)> = (0..n)
+                .map(|j| (tau * ky * j as f64 / n as f64).sin_cos())
+                .map(|(s, c)| (s as f32, c as f32))
+                .collect();
+            for (j, &(sb, cb)) in bj.iter().enumerate() {
+                for (i, &(sa, ca)) in ai.iter().enumerate() {
+                    v[j * n + i] += sa * cb + ca * sb;
                 }
             }
         }
@@ -178,11 +197,12 @@ impl Tile {
         let fy = y / self.spacing;
         let (x0, y0) = (fx.floor(), fy.floor());
         let (wx, wy) = ((fx - x0) as f32, (fy - y0) as f32);
-        let n = self.n as i64;
-        let xi = (x0 as i64).rem_euclid(n) as usize;
-        let yi = (y0 as i64).rem_euclid(n) as usize;
-        let x1 = (xi + 1) % self.n;
-        let y1 = (yi + 1) % self.n;
+        // Tiles are a power of two wide: wrapping is a mask.
+        let mask = self.n - 1;
+        let xi = (x0 as i64 as usize) & mask;
+        let yi = (y0 as i64 as usize) & mask;
+        let x1 = (xi + 1) & mask;
+        let y1 = (yi + 1) & mask;
         let a = self.v[yi * self.n + xi];
         let b = self.v[yi * self.n + x1];
         let c = self.v[y1 * self.n + xi];

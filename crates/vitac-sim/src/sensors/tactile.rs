@@ -17,7 +17,8 @@
 //! centre, falling to (0.67, 0.85, 0.90) of that in the corners; contact
 //! colour shifts up to about +-75 grey levels at the steepest slopes; red
 //! brightens on the right flank of a dent, green on the top, blue on the
-//! bottom; residual noise about 1 grey level.
+//! bottom; residual noise about 1 grey level at 640 x 480, so about 0.5 after
+//! the averaging that brings a frame down to 200 x 150.
 
 use vitac_data::rng::Rng;
 
@@ -25,6 +26,9 @@ use super::{to_u8, NoiseCursor, Tile};
 use crate::contact::Pad;
 use crate::grasp::State;
 use crate::objects::Texture;
+
+/// Fraction of the ideal incompressible thin-layer bulge a real gel shows.
+const BULGE: f64 = 0.35;
 
 /// Tactile sensor configuration.
 #[derive(Debug, Clone, PartialEq)]
@@ -67,7 +71,7 @@ impl TactileConfig {
             light_elevation: 50f32.to_radians(),
             marker_spacing: 2.0e-3,
             marker_radius: 0.28e-3,
-            noise: 1.0,
+            noise: 0.5,
         }
     }
     /// DIGIT-style sensor: LEDs at other positions, stronger vignetting.
@@ -81,7 +85,7 @@ impl TactileConfig {
             light_elevation: 45f32.to_radians(),
             marker_spacing: 1.6e-3,
             marker_radius: 0.22e-3,
-            noise: 1.2,
+            noise: 0.6,
             ..Self::gelsight()
         }
     }
@@ -89,6 +93,22 @@ impl TactileConfig {
     pub fn pixel(&self) -> f64 {
         self.pad.window.0 / self.width as f64
     }
+}
+
+/// Per-frame constants of the depth field.
+struct DepthConsts {
+    inv_ax2: f64,
+    inv_ay2: f64,
+    inv_2rx: f64,
+    inv_2ry: f64,
+    /// Equivalent contact radius, m.
+    a: f64,
+    /// Decay length of the rim outside the contact, m.
+    len: f64,
+    /// Depth at the contact edge (negative: raised), m.
+    z_edge: f64,
+    /// Linear coefficient that makes the rim leave the edge with the object's slope.
+    lin: f64,
 }
 
 /// Per-episode rendering state of one tactile sensor.
@@ -130,7 +150,7 @@ impl TactileScene {
         let texture = match *texture {
             Texture::Smooth => None,
             Texture::Rough { amplitude, period } => {
-                Some((Tile::waves(rng, 128, period / 6.0, period, 12), amplitude))
+                Some((Tile::waves(rng, 128, period / 6.0, period, 32), amplitude))
             }
             Texture::Dimpled { amplitude, period } => {
                 Some((Tile::waves(rng, 128, period / 6.0, period, 4), amplitude))
@@ -176,33 +196,34 @@ impl TactileScene {
         }
     }
 
-    /// Indentation depth into the gel (m, positive into the gel) at window point (x, y).
+    /// Indentation depth into the gel (m, positive into the gel) at window
+    /// point (x, y), with per-frame constants `k`.
     #[inline]
-    fn depth(&self, s: &State, x: f64, y: f64) -> f64 {
-        let c = &s.contact;
-        if c.load <= 0.0 {
-            return 0.0;
-        }
+    fn depth(&self, s: &State, k: &DepthConsts, x: f64, y: f64) -> f64 {
         let (dx, dy) = (x - self.centre.0, y - self.centre.1);
-        let rho2 = (dx / c.ax).powi(2) + (dy / c.ay).powi(2);
-        let shape = c.delta_gel - dx * dx / (2.0 * self.radii.0) - dy * dy / (2.0 * self.radii.1);
+        let rho2 = dx * dx * k.inv_ax2 + dy * dy * k.inv_ay2;
         if rho2 < 1.0 {
+            let shape = s.contact.delta_gel - dx * dx * k.inv_2rx - dy * dy * k.inv_2ry;
             let tex = match &self.texture {
                 Some((tile, amp)) => {
                     amp * tile.sample(dx - s.surface_offset.0, dy - s.surface_offset.1) as f64
-                        * (1.0 - rho2).min(0.3)
-                        / 0.3
+                        * ((1.0 - rho2).min(0.3) / 0.3)
                 }
                 None => 0.0,
             };
-            shape + tex
+            // The raised rim (negative depth) keeps a fraction of the ideal bulge, see below.
+            shape.max(BULGE * shape) + tex
         } else {
-            // Bulge of the incompressible layer decaying outside the contact.
-            let edge = c.delta_gel
-                - c.ax * c.ax / (2.0 * self.radii.0) * (dx * dx / (dx * dx + dy * dy).max(1e-18))
-                - c.ay * c.ay / (2.0 * self.radii.1) * (dy * dy / (dx * dx + dy * dy).max(1e-18));
-            let dist = (rho2.sqrt() - 1.0) * (c.ax * c.ay).sqrt();
-            edge.min(0.0) * (-dist / (0.5 * self.cfg.pad.thickness)).exp()
+            // Outside, the raised gel returns to its rest level over about half a gel
+            // thickness, leaving the contact edge with the object's slope (the
+            // pressure is C1 at the edge). An ideal incompressible thin layer would
+            // bulge by the full a^2/4R; real gels (nu ~ 0.45-0.49, finite pads) bulge
+            // far less, so the ring keeps a fraction BULGE of it.
+            let dist = (rho2.sqrt() - 1.0) * k.a;
+            if dist > 6.0 * k.len {
+                return 0.0;
+            }
+            (k.z_edge + k.lin * dist) * (-dist / k.len).exp()
         }
     }
 
@@ -251,10 +272,25 @@ impl TactileScene {
         let mut depth = vec![0f32; (w + 2) * (h + 2)];
         let active = s.contact.load > 0.0;
         if active {
+            let c = &s.contact;
+            let a = (c.ax * c.ay).sqrt();
+            let r = (self.radii.0 * self.radii.1).sqrt().max(1e-6);
+            let len = 0.5 * cfg.pad.thickness;
+            let z_edge = BULGE * (c.delta_gel - a * a / (2.0 * r)).min(0.0);
+            let k = DepthConsts {
+                inv_ax2: 1.0 / (c.ax * c.ax),
+                inv_ay2: 1.0 / (c.ay * c.ay),
+                inv_2rx: 0.5 / self.radii.0,
+                inv_2ry: 0.5 / self.radii.1,
+                a,
+                len,
+                z_edge,
+                lin: -BULGE * a / r + z_edge / len,
+            };
             for j in 0..h + 2 {
                 let y = y_of(j) - px;
                 for i in 0..w + 2 {
-                    depth[j * (w + 2) + i] = self.depth(s, x_of(i) - px, y) as f32;
+                    depth[j * (w + 2) + i] = self.depth(s, &k, x_of(i) - px, y) as f32;
                 }
             }
         }
