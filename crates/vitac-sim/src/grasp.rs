@@ -72,10 +72,10 @@ impl Variation {
     /// Fruit: natural variability of size, ripeness (stiffness) and skin.
     pub fn fruit() -> Self {
         Variation {
-            friction: 0.20,
+            friction: 0.30,
             size: 0.04,
             density: 0.05,
-            modulus: 0.25,
+            modulus: 0.35,
             lift_accel: 0.20,
             shake_accel: 0.30,
             com_offset: 0.10,

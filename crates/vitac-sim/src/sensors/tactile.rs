@@ -68,7 +68,7 @@ impl TactileConfig {
             // Flanks facing a light brighten in its colour: red on the right
             // flank (surface normal tilted left), green top, blue bottom.
             light_dirs: [(-1.0, 0.0), (0.0, 1.0), (0.0, -1.0)],
-            light_elevation: 50f32.to_radians(),
+            light_elevation: 35f32.to_radians(),
             marker_spacing: 2.0e-3,
             marker_radius: 0.28e-3,
             noise: 0.5,
@@ -82,7 +82,7 @@ impl TactileConfig {
             background: [137.0, 112.0, 146.0],
             vignette: [0.45, 0.80, 0.65],
             light_dirs: [(0.0, 1.0), (-1.0, 0.0), (0.0, -1.0)],
-            light_elevation: 45f32.to_radians(),
+            light_elevation: 32f32.to_radians(),
             marker_spacing: 1.6e-3,
             marker_radius: 0.22e-3,
             noise: 0.6,
