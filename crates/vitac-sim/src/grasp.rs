@@ -497,6 +497,12 @@ pub fn simulate(body: &Body, hidden: &Hidden, plan: &GraspPlan, pad: &Pad, dt: f
             }
             if drop_v > 0.0 {
                 drop += drop_v * dt;
+                // Until the lift has raised it, the object rests on the table: the
+                // fingers slide up along it rather than it falling below the table.
+                if drop > finger_z {
+                    drop = finger_z.max(0.0);
+                    drop_v = drop_v.min(finger_v.max(0.0));
+                }
                 // Slip direction normal to the limit surface: omega / v = d / lever^2.
                 rotation += drop_v * d / (lever * lever) * dt;
                 s.slipping = true;

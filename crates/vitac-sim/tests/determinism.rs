@@ -1,0 +1,48 @@
+//! Same preset, seed and count give the same episodes and the same bytes on
+//! disk, whatever the thread count.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use vitac_sim::Preset;
+
+fn files(root: &Path) -> BTreeMap<String, Vec<u8>> {
+    let mut out = BTreeMap::new();
+    let mut stack = vec![root.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                stack.push(p);
+            } else {
+                out.insert(p.strip_prefix(root).unwrap().display().to_string(), std::fs::read(&p).unwrap());
+            }
+        }
+    }
+    out
+}
+
+fn with_threads<T: Send>(n: usize, f: impl FnOnce() -> T + Send) -> T {
+    rayon::ThreadPoolBuilder::new().num_threads(n).build().unwrap().install(f)
+}
+
+#[test]
+fn same_seed_same_bytes_whatever_the_thread_count() {
+    let preset = Preset::by_name("fruit-grasp").unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let (a, b) = (dir.path().join("a"), dir.path().join("b"));
+    with_threads(1, || vitac_sim::simulate_to_disk(&preset, 5, 42, &a, &|| {})).unwrap();
+    with_threads(3, || vitac_sim::simulate_to_disk(&preset, 5, 42, &b, &|| {})).unwrap();
+    let (fa, fb) = (files(&a), files(&b));
+    assert!(fa.len() > 5 * 20, "frames, arrays, timestamps and metadata were written");
+    assert_eq!(fa.keys().collect::<Vec<_>>(), fb.keys().collect::<Vec<_>>());
+    for (k, v) in &fa {
+        assert!(v == &fb[k], "{k} differs between 1 and 3 threads");
+    }
+    // In memory too, and a different seed gives different episodes.
+    let m1 = with_threads(2, || vitac_sim::simulate(&preset, 3, 42, &|| {}));
+    let m2 = with_threads(1, || vitac_sim::simulate(&preset, 3, 42, &|| {}));
+    assert_eq!(m1, m2);
+    let other = vitac_sim::simulate(&preset, 3, 43, &|| {});
+    assert_ne!(m1[0].streams, other[0].streams);
+}
