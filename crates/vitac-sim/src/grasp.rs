@@ -72,10 +72,10 @@ impl Variation {
     /// Fruit: natural variability of size, ripeness (stiffness) and skin.
     pub fn fruit() -> Self {
         Variation {
-            friction: 0.30,
+            friction: 0.35,
             size: 0.04,
             density: 0.05,
-            modulus: 0.35,
+            modulus: 0.45,
             lift_accel: 0.20,
             shake_accel: 0.30,
             com_offset: 0.10,
@@ -630,9 +630,10 @@ impl Hidden {
         let mass = spec.mass * size_scale.powi(3) * density_scale;
         let modulus = rng.lognormal(spec.modulus, v.modulus);
         let half = spec.shape.grasp_width() / 2.0 * size_scale;
-        // Firmer (riper-less) tissue tolerates more pressure: p_dmg ~ sqrt(E).
+        // Firmer (less ripe) tissue tolerates more pressure: p_dmg ~ E^(3/4), a modelling
+        // choice that makes the pinch (which reveals E) informative about damage.
         let damage_pressure =
-            cal.damage_pressure * (modulus / spec.modulus).sqrt() * rng.lognormal(1.0, v.damage);
+            cal.damage_pressure * (modulus / spec.modulus).powf(0.75) * rng.lognormal(1.0, v.damage);
         Hidden {
             friction: rng.lognormal(spec.friction, v.friction),
             size_scale,

@@ -15,7 +15,10 @@ fn files(root: &Path) -> BTreeMap<String, Vec<u8>> {
             if p.is_dir() {
                 stack.push(p);
             } else {
-                out.insert(p.strip_prefix(root).unwrap().display().to_string(), std::fs::read(&p).unwrap());
+                out.insert(
+                    p.strip_prefix(root).unwrap().display().to_string(),
+                    std::fs::read(&p).unwrap(),
+                );
             }
         }
     }
@@ -23,7 +26,11 @@ fn files(root: &Path) -> BTreeMap<String, Vec<u8>> {
 }
 
 fn with_threads<T: Send>(n: usize, f: impl FnOnce() -> T + Send) -> T {
-    rayon::ThreadPoolBuilder::new().num_threads(n).build().unwrap().install(f)
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(n)
+        .build()
+        .unwrap()
+        .install(f)
 }
 
 #[test]
@@ -31,10 +38,19 @@ fn same_seed_same_bytes_whatever_the_thread_count() {
     let preset = Preset::by_name("fruit-grasp").unwrap();
     let dir = tempfile::tempdir().unwrap();
     let (a, b) = (dir.path().join("a"), dir.path().join("b"));
-    with_threads(1, || vitac_sim::simulate_to_disk(&preset, 5, 42, &a, &|| {})).unwrap();
-    with_threads(3, || vitac_sim::simulate_to_disk(&preset, 5, 42, &b, &|| {})).unwrap();
+    with_threads(1, || {
+        vitac_sim::simulate_to_disk(&preset, 5, 42, &a, &|| {})
+    })
+    .unwrap();
+    with_threads(3, || {
+        vitac_sim::simulate_to_disk(&preset, 5, 42, &b, &|| {})
+    })
+    .unwrap();
     let (fa, fb) = (files(&a), files(&b));
-    assert!(fa.len() > 5 * 20, "frames, arrays, timestamps and metadata were written");
+    assert!(
+        fa.len() > 5 * 20,
+        "frames, arrays, timestamps and metadata were written"
+    );
     assert_eq!(fa.keys().collect::<Vec<_>>(), fb.keys().collect::<Vec<_>>());
     for (k, v) in &fa {
         assert!(v == &fb[k], "{k} differs between 1 and 3 threads");

@@ -59,7 +59,11 @@ fn slip_moves_the_object_down_relative_to_the_fingers_in_the_camera() {
     // Friction well below what 3 N holds: the apple slides during the lift.
     let (body, _, _, slip) = apple(0.12, 3.0);
     let (_, _, _, held) = apple(0.6, 3.0);
-    assert!(slip.max_drop > 5e-3, "the low-friction grasp slides ({} m)", slip.max_drop);
+    assert!(
+        slip.max_drop > 5e-3,
+        "the low-friction grasp slides ({} m)",
+        slip.max_drop
+    );
     assert!(held.max_drop < 1e-4);
     let cfg = CameraConfig::default_160();
     let spec = fruits().into_iter().find(|o| o.name == "apple").unwrap();
@@ -77,17 +81,28 @@ fn slip_moves_the_object_down_relative_to_the_fingers_in_the_camera() {
         let px = render(t.at(time));
         red_centroid_row(&px, cfg.width) - finger_row(&px, cfg.width)
     };
-    let lift_start = held.phases.iter().find(|p| p.phase == vitac_data::Phase::Lift).unwrap().start;
+    let lift_start = held
+        .phases
+        .iter()
+        .find(|p| p.phase == vitac_data::Phase::Lift)
+        .unwrap()
+        .start;
     let end = held.phases.last().unwrap().end - 0.01;
     let held_shift = gap(&held, end) - gap(&held, lift_start - 0.05);
-    assert!(held_shift.abs() < 0.5, "a held apple stays put relative to the fingers ({held_shift} px)");
+    assert!(
+        held_shift.abs() < 0.5,
+        "a held apple stays put relative to the fingers ({held_shift} px)"
+    );
     // The last state before the apple leaves the fingers: it has slid `drop` metres.
     let sliding = slip.states.iter().filter(|s| !s.dropped).last().unwrap();
     assert!(sliding.drop > 10e-3);
     let slip_shift = gap(&slip, sliding.t) - gap(&slip, lift_start - 0.05);
     let expected = sliding.drop / cfg.pixel();
     // Within 20 %: the fingers hide a different part of the disc once it has slid.
-    assert!((slip_shift - expected).abs() < 0.2 * expected, "slip shows as {slip_shift} px (expected ~{expected})");
+    assert!(
+        (slip_shift - expected).abs() < 0.2 * expected,
+        "slip shows as {slip_shift} px (expected ~{expected})"
+    );
 }
 
 /// Darkness-weighted centroid of the marker dot near pixel (cx, cy), within +-5 px.
@@ -106,14 +121,23 @@ fn dot_centroid(px: &[u8], w: usize, h: usize, cx: f64, cy: f64) -> (f64, f64) {
 }
 
 /// Mean displacement (px) of the markers within `radius` m of the window centre, b relative to a.
-fn marker_shift(a: &[u8], b: &[u8], scene: &TactileScene, cfg: &TactileConfig, radius: f64) -> (f64, f64) {
+fn marker_shift(
+    a: &[u8],
+    b: &[u8],
+    scene: &TactileScene,
+    cfg: &TactileConfig,
+    radius: f64,
+) -> (f64, f64) {
     let (w, h) = (cfg.width, cfg.height);
     let (mut dx, mut dy, mut n) = (0.0, 0.0, 0.0);
     for &(mx, my) in scene.markers() {
         if (mx * mx + my * my).sqrt() > radius {
             continue;
         }
-        let (cx, cy) = (mx / cfg.pixel() + w as f64 / 2.0, my / cfg.pixel() + h as f64 / 2.0);
+        let (cx, cy) = (
+            mx / cfg.pixel() + w as f64 / 2.0,
+            my / cfg.pixel() + h as f64 / 2.0,
+        );
         let (ax, ay) = dot_centroid(a, w, h, cx, cy);
         let (bx, by) = dot_centroid(b, w, h, cx, cy);
         dx += bx - ax;
@@ -137,28 +161,56 @@ fn shear_and_slip_move_the_markers_and_the_texture_in_the_tactile_image() {
         scene.render(s, &mut noise.frame(1), &mut px);
         px
     };
-    let slide = traj.phases.iter().find(|p| p.phase == vitac_data::Phase::Slide).unwrap();
+    let slide = traj
+        .phases
+        .iter()
+        .find(|p| p.phase == vitac_data::Phase::Slide)
+        .unwrap();
     let before = traj.at(slide.start + 0.01);
     let sliding = traj.at(slide.end - 0.01);
-    assert!(sliding.surface_offset.1 > 1e-3, "the slide reaches gross slip");
+    assert!(
+        sliding.surface_offset.1 > 1e-3,
+        "the slide reaches gross slip"
+    );
     // Same state without the shear: only the marker field differs.
-    let unsheared = State { shear: (0.0, 0.0), ..*sliding };
+    let unsheared = State {
+        shear: (0.0, 0.0),
+        ..*sliding
+    };
     let (dx, dy) = marker_shift(&render(&unsheared), &render(sliding), &scene, &cfg, 3e-3);
     // Markers near the contact centre are dragged down by the shear (mu_k P / k_t), not sideways.
     let expected_px = sliding.shear.1 / cfg.pixel();
     // Sub-pixel at 0.12 mm/px, but the anti-aliased dots still move their centroids.
     assert!(expected_px > 0.5);
-    assert!(dy > 0.5 * expected_px && dy < 1.2 * expected_px, "markers moved {dy} px down, shear {expected_px} px");
-    assert!(dx.abs() < 0.2 * dy, "markers moved sideways {dx} px (down {dy})");
+    assert!(
+        dy > 0.5 * expected_px && dy < 1.2 * expected_px,
+        "markers moved {dy} px down, shear {expected_px} px"
+    );
+    assert!(
+        dx.abs() < 0.2 * dy,
+        "markers moved sideways {dx} px (down {dy})"
+    );
     let _ = before;
     // Gross slip slides the texture through the contact: the image changes where markers are not.
     let a = render(traj.at(slide.end - 0.21));
     let b = render(sliding);
-    let diff: f64 = a.iter().zip(&b).map(|(p, q)| (*p as f64 - *q as f64).abs()).sum::<f64>() / n as f64;
+    let diff: f64 = a
+        .iter()
+        .zip(&b)
+        .map(|(p, q)| (*p as f64 - *q as f64).abs())
+        .sum::<f64>()
+        / n as f64;
     let static_diff: f64 = {
         let c = render(traj.at(slide.start - 0.21));
         let d = render(traj.at(slide.start - 0.01));
-        c.iter().zip(&d).map(|(p, q)| (*p as f64 - *q as f64).abs()).sum::<f64>() / n as f64
+        c.iter()
+            .zip(&d)
+            .map(|(p, q)| (*p as f64 - *q as f64).abs())
+            .sum::<f64>()
+            / n as f64
     };
-    assert!(diff > 2.0 * static_diff + 0.5, "sliding texture changes the image ({diff} vs {static_diff})");
+    assert!(
+        diff > 2.0 * static_diff + 0.5,
+        "sliding texture changes the image ({diff} vs {static_diff})"
+    );
 }

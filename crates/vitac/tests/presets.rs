@@ -18,10 +18,19 @@ fn every_preset_simulates_validates_and_shows() {
         let ep = ds.load_index(1).unwrap();
         assert!(!ep.streams.is_empty(), "{name} records streams");
         for s in &ep.streams {
-            assert!(!s.is_empty(), "{name}: stream {} recorded nothing", s.info.name);
+            assert!(
+                !s.is_empty(),
+                "{name}: stream {} recorded nothing",
+                s.info.name
+            );
         }
         let sheet = vitac::sheet::render_contact_sheet(&ep);
-        assert!(sheet.w >= 400 && sheet.h >= 200, "{name}: sheet {}x{}", sheet.w, sheet.h);
+        assert!(
+            sheet.w >= 400 && sheet.h >= 200,
+            "{name}: sheet {}x{}",
+            sheet.w,
+            sheet.h
+        );
         vitac::sheet::contact_sheet(&ep, &dir.path().join(format!("{name}.png"))).unwrap();
     }
 }
@@ -29,13 +38,20 @@ fn every_preset_simulates_validates_and_shows() {
 #[test]
 fn unaligned_and_aligned_clocks_are_what_the_presets_say() {
     let ep = vitac::sim::episode(&Preset::by_name("slip-taxel").unwrap(), 3, 0);
-    let (l, r) = (ep.stream("taxel_left").unwrap(), ep.stream("taxel_right").unwrap());
+    let (l, r) = (
+        ep.stream("taxel_left").unwrap(),
+        ep.stream("taxel_right").unwrap(),
+    );
     let cam = ep.stream("camera").unwrap();
     assert_ne!(l.t[0], r.t[0], "each taxel sensor has its own clock");
     assert!((l.t[1] - l.t[0] - 0.01).abs() < 1e-9, "taxels at 100 Hz");
     assert!(cam.t.iter().all(|t| !l.t.contains(t)));
     let ep = vitac::sim::episode(&Preset::by_name("slip-gelsight").unwrap(), 3, 0);
-    assert_eq!(ep.stream("camera").unwrap().t, ep.stream("tactile").unwrap().t, "aligned on one clock");
+    assert_eq!(
+        ep.stream("camera").unwrap().t,
+        ep.stream("tactile").unwrap().t,
+        "aligned on one clock"
+    );
 }
 
 /// fruit-grasp labels without rendering (labels do not depend on the sensors).
@@ -59,13 +75,21 @@ fn labels_do_not_depend_on_which_sensors_are_on() {
 #[test]
 fn fruit_grasp_classes_balance_and_force_plus_object_stays_below_its_bound() {
     let eps = fruit_labels(2000, 11);
-    let y: Vec<usize> = eps.iter().map(|e| e.labels.grasp_state.unwrap().index()).collect();
+    let y: Vec<usize> = eps
+        .iter()
+        .map(|e| e.labels.grasp_state.unwrap().index())
+        .collect();
     for g in GraspState::ALL {
         let share = y.iter().filter(|&&c| c == g.index()).count() as f64 / y.len() as f64;
         assert!((0.25..0.42).contains(&share), "{}: {share}", g.name());
     }
     let s = split::stratified(&y, 0.0, 0.3, 1);
-    let pick = |ix: &[usize]| (ix.iter().map(|&i| &eps[i]).collect::<Vec<_>>(), ix.iter().map(|&i| y[i]).collect::<Vec<_>>());
+    let pick = |ix: &[usize]| {
+        (
+            ix.iter().map(|&i| &eps[i]).collect::<Vec<_>>(),
+            ix.iter().map(|&i| y[i]).collect::<Vec<_>>(),
+        )
+    };
     let (tx, ty) = pick(&s.train);
     let (vx, vy) = pick(&s.test);
     let acc = |f| LogisticRegression::fit(&tx, &ty, 3, 5, f).accuracy(&vx, &vy);
@@ -74,7 +98,13 @@ fn fruit_grasp_classes_balance_and_force_plus_object_stays_below_its_bound() {
     eprintln!("fruit-grasp, 2000 episodes, 30 % held out: force+object {force_obj:.3}, revealed {revealed:.3}, force only {:.3}", acc(BaselineFeatures::Force));
     // The stated bound (README, presets.rs): force + object id at most ~70 %.
     assert!(force_obj <= 0.72, "force + object id reaches {force_obj}");
-    assert!(force_obj > 0.5, "the force parameters do carry signal ({force_obj})");
+    assert!(
+        force_obj > 0.5,
+        "the force parameters do carry signal ({force_obj})"
+    );
     // What the exploration reveals (friction, size, stiffness) allows clearly more.
-    assert!(revealed > force_obj + 0.1, "revealed {revealed} vs {force_obj}");
+    assert!(
+        revealed > force_obj + 0.1,
+        "revealed {revealed} vs {force_obj}"
+    );
 }
