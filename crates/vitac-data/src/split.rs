@@ -143,7 +143,7 @@ mod tests {
     fn k_fold_partitions_every_index_once() {
         let labels: Vec<u8> = (0..50).map(|i| (i % 3) as u8).collect();
         let folds = k_fold(&labels, 5, 2);
-        let mut seen = vec![0; 50];
+        let mut seen = [0; 50];
         for f in &folds {
             assert_eq!(f.train.len() + f.test.len(), 50);
             for &i in &f.test {

@@ -356,7 +356,9 @@ pub fn simulate(body: &Body, hidden: &Hidden, plan: &GraspPlan, pad: &Pad, dt: f
     let mut cache_load = f64::NAN;
     let mut cache_contact = Contact::default();
     let mut contact_at = |load: f64| {
-        if !((load - cache_load).abs() <= 1e-3 * load.max(1e-3)) {
+        // NaN (the first call) also recomputes.
+        let fresh = (load - cache_load).abs() <= 1e-3 * load.max(1e-3);
+        if !fresh {
             cache_load = load;
             cache_contact = normal_contact(load, &body.surface, pad);
         }
@@ -632,8 +634,9 @@ impl Hidden {
         let half = spec.shape.grasp_width() / 2.0 * size_scale;
         // Firmer (less ripe) tissue tolerates more pressure: p_dmg ~ E^(3/4), a modelling
         // choice that makes the pinch (which reveals E) informative about damage.
-        let damage_pressure =
-            cal.damage_pressure * (modulus / spec.modulus).powf(0.75) * rng.lognormal(1.0, v.damage);
+        let damage_pressure = cal.damage_pressure
+            * (modulus / spec.modulus).powf(0.75)
+            * rng.lognormal(1.0, v.damage);
         Hidden {
             friction: rng.lognormal(spec.friction, v.friction),
             size_scale,

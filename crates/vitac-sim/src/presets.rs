@@ -192,8 +192,8 @@ fn base(name: &'static str, summary: &'static str, objects: Vec<ObjectSpec>) -> 
 /// STR-CMFNet's fruit grasping: 5 fruits, camera + GelSight, pinch and slide
 /// before the grasp; the 3-class label is what the lift does at the commanded force.
 /// Camera and GelSight are recorded at 4 Hz over the exploration (8 frames
-/// each: 4 pinch, 4 slide, the clip STR-CMFNet reads) and at 2 Hz over lift
-/// and hold (4 frames each, for the `through-lift` contrast and for checks).
+/// each: 4 pinch, 4 slide, the clip STR-CMFNet reads) and at 1.5 Hz over
+/// lift and hold (3 frames each, for the `through-lift` contrast and checks).
 pub fn fruit_grasp(extended: bool) -> Preset {
     let fruits = objects::fruits();
     let objects = if extended {
@@ -215,13 +215,13 @@ pub fn fruit_grasp(extended: bool) -> Preset {
         objects,
     );
     p.exploration = true;
-    p.camera = Some((CameraConfig::default_160(), exploration_records(15, 30)));
+    p.camera = Some((CameraConfig::default_160(), exploration_records(15, 40)));
     let tactile = if extended {
         TactileConfig::digit()
     } else {
         TactileConfig::gelsight()
     };
-    p.tactile = Some((tactile, exploration_records(8, 15)));
+    p.tactile = Some((tactile, exploration_records(8, 20)));
     if extended {
         p.width_mm = Some((4.0, 0.0));
     }
@@ -333,8 +333,8 @@ pub fn material() -> Preset {
 pub fn bottle() -> Preset {
     let mut p = base("bottle", "PET bottle empty / half / full, camera + GelSight, occlusion none / 1/3 / 2/3; grasp state, fill level", objects::bottles());
     p.exploration = true;
-    p.camera = Some((CameraConfig::default_160(), exploration_records(15, 30)));
-    p.tactile = Some((TactileConfig::gelsight(), exploration_records(8, 15)));
+    p.camera = Some((CameraConfig::default_160(), exploration_records(15, 40)));
+    p.tactile = Some((TactileConfig::gelsight(), exploration_records(8, 20)));
     p.occlusion = [1.0 / 3.0, 1.0 / 3.0, 1.0 / 3.0];
     p.tasks = vec!["grasp_state", "outcome", "slip", "object_class", "quality"];
     p

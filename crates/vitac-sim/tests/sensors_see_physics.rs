@@ -94,7 +94,7 @@ fn slip_moves_the_object_down_relative_to_the_fingers_in_the_camera() {
         "a held apple stays put relative to the fingers ({held_shift} px)"
     );
     // The last state before the apple leaves the fingers: it has slid `drop` metres.
-    let sliding = slip.states.iter().filter(|s| !s.dropped).last().unwrap();
+    let sliding = slip.states.iter().rfind(|s| !s.dropped).unwrap();
     assert!(sliding.drop > 10e-3);
     let slip_shift = gap(&slip, sliding.t) - gap(&slip, lift_start - 0.05);
     let expected = sliding.drop / cfg.pixel();

@@ -139,7 +139,7 @@ mod tests {
         // Header exactly as numpy 1.26 writes it for np.zeros((3,), '<f4').
         let mut bytes = b"\x93NUMPY\x01\x00".to_vec();
         let mut h = "{'descr': '<f4', 'fortran_order': False, 'shape': (3,), }".to_string();
-        while (10 + h.len() + 1) % 64 != 0 {
+        while !(10 + h.len() + 1).is_multiple_of(64) {
             h.push(' ');
         }
         h.push('\n');

@@ -193,7 +193,29 @@ impl CameraScene {
             (i0, i1, j0, j1)
         };
         let (ox, oz) = self.object_centre(s);
-        let (sin_r, cos_r) = (s.rotation.sin(), s.rotation.cos());
+        // Once it has fallen out, the object stands on the table again.
+        let rotation = if s.dropped { 0.0 } else { s.rotation };
+        let (sin_r, cos_r) = (rotation.sin(), rotation.cos());
+        let finger_zc = self.shape.height() / 2.0 + s.finger_z;
+        let pad_x = s.finger_gap / 2.0;
+        let outer = pad_x + PAD_THICK + FINGER_WIDTH;
+        let top = finger_zc + FINGER_HEIGHT / 2.0;
+        if !self.three_finger {
+            // The gripper body first: a tall object stands in front of it.
+            let body_col = [80.0 * self.gain, 82.0 * self.gain, 90.0 * self.gain];
+            let (i0, i1, j0, j1) = bbox(-outer, outer, top, top + 0.02);
+            for j in j0..j1 {
+                let z = z_of(j);
+                if z > top && z < top + 0.02 {
+                    for i in i0..i1 {
+                        if x_of(i).abs() < outer {
+                            let o = (j * w + i) * 3;
+                            img[o..o + 3].copy_from_slice(&body_col);
+                        }
+                    }
+                }
+            }
+        }
         let half_w = self.shape.grasp_width() / 2.0;
         let half_h = self.shape.height() / 2.0;
         let squeeze = s.contact.approach();
@@ -211,12 +233,11 @@ impl CameraScene {
                     continue;
                 };
                 let mix = (0.5 + 0.5 * pat).clamp(0.0, 1.0);
-                let mut col = [0f32; 3];
-                for c in 0..3 {
-                    col[c] = (self.colour[c] * (1.0 - 0.35 * mix) + self.colour2[c] * 0.35 * mix)
+                let mut col: [f32; 3] = std::array::from_fn(|c| {
+                    (self.colour[c] * (1.0 - 0.35 * mix) + self.colour2[c] * 0.35 * mix)
                         * shade
-                        * self.gain;
-                }
+                        * self.gain
+                });
                 let mut alpha = cover;
                 if let Some(fill) = self.fill {
                     // Transparent bottle: water below the fill line is bluer and more opaque.
@@ -232,10 +253,7 @@ impl CameraScene {
                 }
             }
         }
-        // Fingers with their pads, and the gripper body above them.
-        let finger_zc = self.shape.height() / 2.0 + s.finger_z;
-        let pad_x = s.finger_gap / 2.0;
-        let outer = pad_x + PAD_THICK + FINGER_WIDTH;
+        // Fingers with their pads, in front of the object.
         if self.three_finger {
             let (i0, i1, j0, j1) = bbox(
                 -outer,
@@ -252,26 +270,19 @@ impl CameraScene {
                 }
             }
         } else {
-            let top = finger_zc + FINGER_HEIGHT / 2.0;
-            let (i0, i1, j0, j1) = bbox(-outer, outer, finger_zc - FINGER_HEIGHT / 2.0, top + 0.02);
+            let (i0, i1, j0, j1) = bbox(-outer, outer, finger_zc - FINGER_HEIGHT / 2.0, top);
             let pad_col = [40.0 * self.gain, 40.0 * self.gain, 45.0 * self.gain];
             let fin_col = [110.0 * self.gain, 114.0 * self.gain, 124.0 * self.gain];
-            let body_col = [80.0 * self.gain, 82.0 * self.gain, 90.0 * self.gain];
             for j in j0..j1 {
                 let z = z_of(j);
                 let cover_z = ((FINGER_HEIGHT / 2.0 - (z - finger_zc).abs()) / px + 0.5)
                     .clamp(0.0, 1.0) as f32;
-                let in_body = z > top && z < top + 0.02;
+                if cover_z <= 0.0 {
+                    continue;
+                }
                 for i in i0..i1 {
                     let xa = x_of(i).abs();
                     let o = (j * w + i) * 3;
-                    if in_body {
-                        img[o..o + 3].copy_from_slice(&body_col);
-                        continue;
-                    }
-                    if cover_z <= 0.0 {
-                        continue;
-                    }
                     // Anti-aliased edges: sub-pixel finger motion still changes pixels.
                     let cover_pad = ((xa - pad_x) / px + 0.5).clamp(0.0, 1.0) as f32
                         * ((pad_x + PAD_THICK - xa) / px + 0.5).clamp(0.0, 1.0) as f32
@@ -300,7 +311,7 @@ impl CameraScene {
             }
         }
         for (o, v) in out.iter_mut().zip(&img) {
-            *o = to_u8(v + cfg.noise * noise.next());
+            *o = to_u8(v + cfg.noise * noise.sample());
         }
     }
 

@@ -130,7 +130,7 @@ pub fn squeeze(
             .collect()
     };
     while t < end {
-        if t >= T_APPROACH && t < T_APPROACH + T_SQUEEZE && stop_at.is_none() {
+        if (T_APPROACH..T_APPROACH + T_SQUEEZE).contains(&t) && stop_at.is_none() {
             travel += cfg.close_speed * dt;
             if forces(travel).iter().sum::<f64>() >= target {
                 stop_at = Some(t);

@@ -55,7 +55,7 @@ pub struct NoiseCursor<'a> {
 
 impl NoiseCursor<'_> {
     #[inline]
-    pub fn next(&mut self) -> f32 {
+    pub fn sample(&mut self) -> f32 {
         self.pos = (self.pos + 1) & (NOISE_LEN - 1);
         self.values[self.pos]
     }
@@ -115,7 +115,7 @@ pub fn sample_times(
                     if t >= stop {
                         break;
                     }
-                    if n % stride.max(&1) == 0 {
+                    if n.is_multiple_of(*stride.max(&1)) {
                         out.push(t);
                     }
                     n += 1;

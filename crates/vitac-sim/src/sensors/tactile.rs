@@ -315,7 +315,7 @@ impl TactileScene {
                     let (lx, ly) = cfg.light_dirs[c];
                     let lambert = ((gx * lx + gy * ly) * ce + se) * inv_n / se;
                     let v = self.background[o + c] * (1.0 + self.gain * (lambert - 1.0))
-                        + cfg.noise * noise.next();
+                        + cfg.noise * noise.sample();
                     out[o + c] = to_u8(v);
                 }
             }
