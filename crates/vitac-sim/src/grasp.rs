@@ -810,6 +810,33 @@ mod tests {
     }
 
     #[test]
+    fn over_force_starts_at_the_calibrated_damage_force() {
+        let spec = fruits().into_iter().find(|o| o.name == "apple").unwrap();
+        let pad = Pad::gelsight();
+        let cal = Calibration::new(&spec, &pad, 5.0, &Variation::fruit());
+        let (body, hidden, plan, _) = apple_setup(1.0);
+        let h = Hidden {
+            damage_pressure: cal.damage_pressure,
+            ..hidden
+        };
+        let state = |f: f64| {
+            simulate(
+                &body,
+                &h,
+                &GraspPlan {
+                    force_threshold: f,
+                    ..plan.clone()
+                },
+                &pad,
+                2e-3,
+            )
+            .grasp_state()
+        };
+        assert_eq!(state(cal.f_damage - 0.2), GraspState::Safe);
+        assert_eq!(state(cal.f_damage + 0.2), GraspState::OverForce);
+    }
+
+    #[test]
     fn calibration_brackets_the_safe_band() {
         let v = Variation::fruit();
         for spec in fruits() {

@@ -13,7 +13,22 @@
 //!
 //! Recorded frames: a preset records the samples its models use (the
 //! exploration at a stride, or key frames), which keeps a 600-episode
-//! `fruit-grasp` dataset within a few hundred MB.
+//! `fruit-grasp` dataset under 500 MB (about 800 kB per episode).
+//!
+//! Class balance and the non-sensor bar, measured (2-core machine, seeds as
+//! given; reproduce with `vitac quickstart` and the `presets` tests):
+//! - `fruit-grasp`: slip 32 % / safe 34 % / over-force 34 % (600 episodes,
+//!   seed 0). Held-out accuracy of logistic regression on the force
+//!   parameters + object id: 63 % (2000 episodes, 30 % held out, seed 11;
+//!   56 % on the quick start's 151 test episodes), majority class 34 %; the
+//!   same model given the friction, size and stiffness the exploration
+//!   reveals: 89 %. The test holds the force + object figure at or below 72 %.
+//! - `fruit-grasp-extended`: slip 39 % / safe 30 % / over-force 31 % (240
+//!   episodes, seed 3); widths that stop the fingers short of the threshold
+//!   end in slip.
+//! - `bottle`: slip 23 % / safe 36 % / over-force 41 % (120 episodes, seed 3).
+//! - `grasp-outcome`: success 51 % / failure 49 % (240 episodes, seed 3).
+//! - `slip-taxel`: 2.5 % of 100 Hz steps slipping, outcome success 54 %.
 
 use vitac_data::Phase;
 
@@ -223,7 +238,7 @@ pub fn fruit_grasp(extended: bool) -> Preset {
     };
     p.tactile = Some((tactile, exploration_records(8, 20)));
     if extended {
-        p.width_mm = Some((4.0, 0.0));
+        p.width_mm = Some((8.0, 2.0));
     }
     p.tasks = vec!["grasp_state", "outcome", "slip"];
     p
