@@ -93,11 +93,21 @@ fn run(cli: Cli) -> Result<()> {
             if episodes < 20 {
                 bail!("--episodes must be at least 20 for a held-out evaluation, found {episodes}");
             }
-            if out.join("fruit-grasp").exists() {
-                bail!(
-                    "{} already exists; remove it or pass another --out",
-                    out.join("fruit-grasp").display()
-                );
+            let data = out.join("fruit-grasp");
+            if data.exists() {
+                // A previous quick start's simulated data may be replaced; anything else is left alone.
+                let ours = vitac::data::Dataset::open(&data)
+                    .map(|d| d.info.provenance.generator.starts_with("vitac-sim"))
+                    .unwrap_or(false);
+                if !ours {
+                    bail!("{} exists and is not a simulated quick-start dataset; remove it or pass another --out", data.display());
+                }
+                std::fs::remove_dir_all(&data).with_context(|| {
+                    format!(
+                        "{}: cannot replace the previous quick-start data",
+                        data.display()
+                    )
+                })?;
             }
             let report = vitac::quickstart::run(&out, episodes, seed, cli.quiet)?;
             println!("{report}");
