@@ -41,7 +41,8 @@ pub struct TactileConfig {
     pub pad: Pad,
     /// Background at the image centre, grey levels.
     pub background: [f32; 3],
-    /// Corner brightness relative to the centre, per channel.
+    /// Brightness of the corner squares (1/8 of the width) over the centre
+    /// third, per channel: the statistic measured on the reference photos.
     pub vignette: [f32; 3],
     /// In-plane light directions (unit, image coordinates, y down) of R, G, B.
     pub light_dirs: [(f32, f32); 3],
@@ -133,6 +134,9 @@ impl TactileScene {
             rng.range(0.97, 1.03) as f32,
             rng.range(0.97, 1.03) as f32,
         ];
+        // Quadratic falloff 1 - k r^2 (r^2 = 1 at the corner) whose corner squares
+        // (mean r^2 ~ 0.73) over the centre third (mean r^2 ~ 0.037) give `vignette`.
+        let falloff = cfg.vignette.map(|t| (1.0 - t) / (0.73 - 0.037 * t));
         let mut background = vec![0f32; w * h * 3];
         for j in 0..h {
             let yn = (j as f32 + 0.5) / h as f32 * 2.0 - 1.0;
@@ -140,7 +144,7 @@ impl TactileScene {
                 let xn = (i as f32 + 0.5) / w as f32 * 2.0 - 1.0;
                 let r2 = (xn * xn + yn * yn) / 2.0;
                 for c in 0..3 {
-                    let v = 1.0 - (1.0 - cfg.vignette[c]) * r2;
+                    let v = 1.0 - falloff[c] * r2;
                     // A faint LED gradient toward the bottom, as on the reference frames.
                     let grad = [-6.0 * yn, 0.0, 5.0 * yn][c];
                     background[(j * w + i) * 3 + c] = cfg.background[c] * v * tint[c] + grad;
@@ -352,6 +356,11 @@ impl TactileScene {
 
     pub fn config(&self) -> &TactileConfig {
         &self.cfg
+    }
+
+    /// Where the contact centre lands in this episode, m from the window centre.
+    pub fn contact_centre(&self) -> (f64, f64) {
+        self.centre
     }
 
     /// Rest positions of the markers, m from the window centre.
