@@ -5,6 +5,7 @@
 pub mod episode;
 pub mod error;
 pub mod format;
+pub mod prep;
 pub mod rng;
 pub mod split;
 

@@ -1,0 +1,92 @@
+//! Area-weighted resizing of RGB frames: each output pixel averages the
+//! source area it covers (fractional edges weighted), so downscaling does not
+//! alias marker grids or textures; upscaling falls back to bilinear.
+
+/// Separable weights: for each output index, (first source index, weights).
+fn axis_weights(src: usize, dst: usize) -> Vec<(usize, Vec<f32>)> {
+    let scale = src as f64 / dst as f64;
+    (0..dst)
+        .map(|o| {
+            if scale <= 1.0 {
+                // Bilinear for upscaling (pixel centres aligned).
+                let x = ((o as f64 + 0.5) * scale - 0.5).clamp(0.0, (src - 1) as f64);
+                let i = x.floor() as usize;
+                let f = (x - i as f64) as f32;
+                if i + 1 < src {
+                    (i, vec![1.0 - f, f])
+                } else {
+                    (i, vec![1.0])
+                }
+            } else {
+                let (a, b) = (o as f64 * scale, (o as f64 + 1.0) * scale);
+                let first = a.floor() as usize;
+                let last = (b.ceil() as usize).min(src);
+                let w: Vec<f32> = (first..last).map(|i| ((b.min(i as f64 + 1.0) - a.max(i as f64)) / scale) as f32).collect();
+                (first, w)
+            }
+        })
+        .collect()
+}
+
+/// Resizes `[h, w, 3]` u8 to `[nh, nw, 3]` u8.
+pub fn resize_rgb(src: &[u8], w: usize, h: usize, nw: usize, nh: usize) -> Vec<u8> {
+    if (w, h) == (nw, nh) {
+        return src.to_vec();
+    }
+    let wx = axis_weights(w, nw);
+    let wy = axis_weights(h, nh);
+    // Horizontal pass into floats, then vertical.
+    let mut tmp = vec![0f32; h * nw * 3];
+    for y in 0..h {
+        for (ox, (first, ws)) in wx.iter().enumerate() {
+            for c in 0..3 {
+                let mut acc = 0.0;
+                for (k, wgt) in ws.iter().enumerate() {
+                    acc += wgt * src[(y * w + first + k) * 3 + c] as f32;
+                }
+                tmp[(y * nw + ox) * 3 + c] = acc;
+            }
+        }
+    }
+    let mut out = vec![0u8; nh * nw * 3];
+    for (oy, (first, ws)) in wy.iter().enumerate() {
+        for x in 0..nw {
+            for c in 0..3 {
+                let mut acc = 0.0;
+                for (k, wgt) in ws.iter().enumerate() {
+                    acc += wgt * tmp[((first + k) * nw + x) * 3 + c];
+                }
+                out[(oy * nw + x) * 3 + c] = (acc + 0.5).clamp(0.0, 255.0) as u8;
+            }
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn halving_averages_two_by_two_blocks() {
+        // 4x2 image: left block values 10/20/30/40, right block 100s.
+        let mut src = vec![0u8; 4 * 2 * 3];
+        let vals = [10u8, 20, 100, 100, 30, 40, 100, 100];
+        for (k, v) in vals.iter().enumerate() {
+            src[k * 3..k * 3 + 3].copy_from_slice(&[*v, *v, *v]);
+        }
+        let out = resize_rgb(&src, 4, 2, 2, 1);
+        assert_eq!(out, vec![25, 25, 25, 100, 100, 100]);
+    }
+
+    #[test]
+    fn non_integer_ratios_preserve_the_mean() {
+        let (w, h) = (200, 150);
+        let src: Vec<u8> = (0..w * h * 3).map(|k| ((k * 37) % 251) as u8).collect();
+        let out = resize_rgb(&src, w, h, 80, 60);
+        let mean = |v: &[u8]| v.iter().map(|&x| x as f64).sum::<f64>() / v.len() as f64;
+        assert!((mean(&src) - mean(&out)).abs() < 0.6);
+        let same = resize_rgb(&src, w, h, w, h);
+        assert_eq!(same, src);
+    }
+}
