@@ -1,6 +1,15 @@
-//! vitac-models: Burn modules of the fusion networks and their baselines.
+//! vitac-models: Burn modules of the fusion networks and their baselines,
+//! no I/O. Shared blocks in [`nn`], one file per model in [`models`], the
+//! one interface in [`io`] and the one registry in [`zoo`].
 //!
-//! Empty until the training engine lands (issue: training and evaluation
-//! engine, with STR-CMFNet end to end); the layout it will follow is in
-//! DESIGN.md: shared blocks in `nn/`, one file per model in `models/`, and
-//! `zoo.rs`, the one registry from a model name to its config and constructor.
+//! Burn 0.22 picks the backend at run time from a `Device`, so every model
+//! is written once; the default build has the pure-Rust `flex` CPU backend.
+
+pub mod io;
+pub mod models;
+pub mod nn;
+pub mod zoo;
+
+pub use burn;
+pub use io::{AttentionMap, InputError, Inputs, Outputs};
+pub use zoo::{Model, ModelConfig, ZooError};

@@ -7,6 +7,7 @@
 //! start ([`quickstart`]).
 
 pub mod baselines;
+pub mod batch;
 pub mod inspect;
 pub mod progress;
 pub mod quickstart;

@@ -29,16 +29,30 @@ impl Window {
 /// Time span `[start, end)` of `window` in `ep`, or None if its phases are absent.
 pub fn window_of(ep: &Episode, window: Window) -> Option<(f64, f64)> {
     let span = |from: &[Phase]| {
-        let ms: Vec<_> = ep.phases.iter().filter(|p| from.contains(&p.phase)).collect();
+        let ms: Vec<_> = ep
+            .phases
+            .iter()
+            .filter(|p| from.contains(&p.phase))
+            .collect();
         if ms.is_empty() {
             None
         } else {
-            Some((ms.iter().map(|p| p.start).fold(f64::INFINITY, f64::min), ms.iter().map(|p| p.end).fold(f64::NEG_INFINITY, f64::max)))
+            Some((
+                ms.iter().map(|p| p.start).fold(f64::INFINITY, f64::min),
+                ms.iter().map(|p| p.end).fold(f64::NEG_INFINITY, f64::max),
+            ))
         }
     };
     match window {
         Window::Exploration => span(&[Phase::Pinch, Phase::Slide]),
-        Window::ThroughLift => span(&[Phase::Pinch, Phase::Slide, Phase::Grasp, Phase::Lift, Phase::Hold, Phase::Shake]),
+        Window::ThroughLift => span(&[
+            Phase::Pinch,
+            Phase::Slide,
+            Phase::Grasp,
+            Phase::Lift,
+            Phase::Hold,
+            Phase::Shake,
+        ]),
         Window::Lift => span(&[Phase::Lift, Phase::Hold, Phase::Shake]),
         Window::All => Some((0.0, ep.duration() + 1e-9)),
     }
@@ -47,14 +61,20 @@ pub fn window_of(ep: &Episode, window: Window) -> Option<(f64, f64)> {
 /// `n` sample indices of `stream` inside `[start, end)`, spread evenly over
 /// the samples there (first and last included). None if fewer than `n`.
 pub fn clip_indices(stream: &Stream, (start, end): (f64, f64), n: usize) -> Option<Vec<usize>> {
-    let inside: Vec<usize> = (0..stream.len()).filter(|&i| stream.t[i] >= start && stream.t[i] < end).collect();
+    let inside: Vec<usize> = (0..stream.len())
+        .filter(|&i| stream.t[i] >= start && stream.t[i] < end)
+        .collect();
     if inside.len() < n || n == 0 {
         return None;
     }
     if n == 1 {
         return Some(vec![inside[inside.len() - 1]]);
     }
-    Some((0..n).map(|k| inside[(k * (inside.len() - 1) + (n - 1) / 2) / (n - 1)]).collect())
+    Some(
+        (0..n)
+            .map(|k| inside[(k * (inside.len() - 1) + (n - 1) / 2) / (n - 1)])
+            .collect(),
+    )
 }
 
 /// For each time in `times`, the index of `stream`'s nearest sample.
@@ -70,7 +90,13 @@ mod tests {
     fn stream(t: Vec<f64>) -> Stream {
         let n = t.len();
         Stream {
-            info: StreamInfo { name: "s".into(), kind: StreamKind::Gripper, sensor: "x".into(), rate_hz: 10.0, sample_shape: vec![2] },
+            info: StreamInfo {
+                name: "s".into(),
+                kind: StreamKind::Gripper,
+                sensor: "x".into(),
+                rate_hz: 10.0,
+                sample_shape: vec![2],
+            },
             t,
             data: StreamData::Array(vec![0.0; 2 * n]),
         }

@@ -27,7 +27,15 @@ pub struct Augment {
 
 impl Default for Augment {
     fn default() -> Self {
-        Augment { flip_prob: 0.5, camera_jitter: 0.2, camera_hue: 0.05, blur_prob: 0.3, blur_sigma: 1.0, tactile_jitter: 0.1, tactile_noise: 0.01 }
+        Augment {
+            flip_prob: 0.5,
+            camera_jitter: 0.2,
+            camera_hue: 0.05,
+            blur_prob: 0.3,
+            blur_sigma: 1.0,
+            tactile_jitter: 0.1,
+            tactile_noise: 0.01,
+        }
     }
 }
 
@@ -49,7 +57,18 @@ pub struct ClipAugment {
 impl ClipAugment {
     /// No change.
     pub fn identity() -> Self {
-        ClipAugment { flip: false, brightness: 1.0, contrast: 1.0, saturation: 1.0, hue: 0.0, blur: 0.0, tactile_brightness: 1.0, tactile_contrast: 1.0, tactile_noise: 0.0, noise_seed: 0 }
+        ClipAugment {
+            flip: false,
+            brightness: 1.0,
+            contrast: 1.0,
+            saturation: 1.0,
+            hue: 0.0,
+            blur: 0.0,
+            tactile_brightness: 1.0,
+            tactile_contrast: 1.0,
+            tactile_noise: 0.0,
+            noise_seed: 0,
+        }
     }
 
     /// Draws one clip's augmentation from `rng` (derive it from (seed, epoch, index)).
@@ -61,7 +80,11 @@ impl ClipAugment {
             contrast: j(rng, a.camera_jitter),
             saturation: j(rng, a.camera_jitter),
             hue: a.camera_hue * (2.0 * rng.uniform() as f32 - 1.0),
-            blur: if rng.chance(a.blur_prob) { a.blur_sigma * rng.uniform() as f32 } else { 0.0 },
+            blur: if rng.chance(a.blur_prob) {
+                a.blur_sigma * rng.uniform() as f32
+            } else {
+                0.0
+            },
             tactile_brightness: j(rng, a.tactile_jitter),
             tactile_contrast: j(rng, a.tactile_jitter),
             tactile_noise: a.tactile_noise * rng.uniform() as f32,
@@ -87,9 +110,19 @@ impl ClipAugment {
             for k in 0..plane {
                 let (r, g, b) = (f[k], f[plane + k], f[2 * plane + k]);
                 let y = 0.299 * r + 0.587 * g + 0.114 * b;
-                let (i, q) = (0.596 * r - 0.274 * g - 0.322 * b, 0.211 * r - 0.523 * g + 0.312 * b);
-                let (i, q) = ((i * c - q * s) * self.saturation, (i * s + q * c) * self.saturation);
-                let rgb = [y + 0.956 * i + 0.621 * q, y - 0.272 * i - 0.647 * q, y - 1.106 * i + 1.703 * q];
+                let (i, q) = (
+                    0.596 * r - 0.274 * g - 0.322 * b,
+                    0.211 * r - 0.523 * g + 0.312 * b,
+                );
+                let (i, q) = (
+                    (i * c - q * s) * self.saturation,
+                    (i * s + q * c) * self.saturation,
+                );
+                let rgb = [
+                    y + 0.956 * i + 0.621 * q,
+                    y - 0.272 * i - 0.647 * q,
+                    y - 1.106 * i + 1.703 * q,
+                ];
                 for ch in 0..3 {
                     let v = (rgb[ch] - mean) * self.contrast + mean;
                     f[ch * plane + k] = (v * self.brightness).clamp(0.0, 1.0);
@@ -108,8 +141,13 @@ impl ClipAugment {
             }
             let mean: f32 = f.iter().sum::<f32>() / f.len() as f32;
             for v in f.iter_mut() {
-                let n = if self.tactile_noise > 0.0 { self.tactile_noise * rng.normal() as f32 } else { 0.0 };
-                *v = (((*v - mean) * self.tactile_contrast + mean) * self.tactile_brightness + n).clamp(0.0, 1.0);
+                let n = if self.tactile_noise > 0.0 {
+                    self.tactile_noise * rng.normal() as f32
+                } else {
+                    0.0
+                };
+                *v = (((*v - mean) * self.tactile_contrast + mean) * self.tactile_brightness + n)
+                    .clamp(0.0, 1.0);
             }
         }
     }
@@ -125,7 +163,9 @@ fn flip_planes(f: &mut [f32], w: usize, h: usize) {
 /// Separable Gaussian blur of one plane, edges clamped.
 fn blur_plane(p: &mut [f32], w: usize, h: usize, sigma: f32) {
     let r = (2.5 * sigma).ceil() as i64;
-    let k: Vec<f32> = (-r..=r).map(|x| (-(x * x) as f32 / (2.0 * sigma * sigma)).exp()).collect();
+    let k: Vec<f32> = (-r..=r)
+        .map(|x| (-(x * x) as f32 / (2.0 * sigma * sigma)).exp())
+        .collect();
     let norm: f32 = k.iter().sum();
     let mut tmp = vec![0f32; p.len()];
     for y in 0..h {
@@ -155,7 +195,9 @@ mod tests {
     use super::*;
 
     fn frames(t: usize, w: usize, h: usize) -> Vec<f32> {
-        (0..t * 3 * w * h).map(|k| ((k * 13) % 97) as f32 / 97.0).collect()
+        (0..t * 3 * w * h)
+            .map(|k| ((k * 13) % 97) as f32 / 97.0)
+            .collect()
     }
 
     #[test]
@@ -168,7 +210,11 @@ mod tests {
             assert!((a - b).abs() < 1e-5);
         }
         let mut g = orig.clone();
-        ClipAugment { flip: true, ..ClipAugment::identity() }.tactile(&mut g, w, h);
+        ClipAugment {
+            flip: true,
+            ..ClipAugment::identity()
+        }
+        .tactile(&mut g, w, h);
         // Rows keep their order (no vertical flip), columns mirror, every frame alike.
         for fr in 0..2 {
             for c in 0..3 {
@@ -187,17 +233,34 @@ mod tests {
         // A grey-free pixel: tactile brightness scales all channels alike (normals' code kept).
         let (w, h) = (1, 1);
         let mut t = vec![0.6, 0.3, 0.2];
-        ClipAugment { tactile_brightness: 1.2, ..ClipAugment::identity() }.tactile(&mut t, w, h);
+        ClipAugment {
+            tactile_brightness: 1.2,
+            ..ClipAugment::identity()
+        }
+        .tactile(&mut t, w, h);
         assert!((t[0] / t[1] - 2.0).abs() < 1e-4 && (t[1] / t[2] - 1.5).abs() < 1e-4);
         let mut c = vec![0.6, 0.3, 0.2];
-        ClipAugment { hue: 0.5, ..ClipAugment::identity() }.camera(&mut c, w, h);
-        assert!((c[0] / c[1] - 2.0).abs() > 0.05, "hue rotation changes channel ratios");
+        ClipAugment {
+            hue: 0.5,
+            ..ClipAugment::identity()
+        }
+        .camera(&mut c, w, h);
+        assert!(
+            (c[0] / c[1] - 2.0).abs() > 0.05,
+            "hue rotation changes channel ratios"
+        );
     }
 
     #[test]
     fn draws_are_reproducible() {
         let a = Augment::default();
-        assert_eq!(ClipAugment::draw(&a, &mut Rng::stream(1, &[2, 3])), ClipAugment::draw(&a, &mut Rng::stream(1, &[2, 3])));
-        assert_ne!(ClipAugment::draw(&a, &mut Rng::stream(1, &[2, 3])), ClipAugment::draw(&a, &mut Rng::stream(1, &[2, 4])));
+        assert_eq!(
+            ClipAugment::draw(&a, &mut Rng::stream(1, &[2, 3])),
+            ClipAugment::draw(&a, &mut Rng::stream(1, &[2, 3]))
+        );
+        assert_ne!(
+            ClipAugment::draw(&a, &mut Rng::stream(1, &[2, 3])),
+            ClipAugment::draw(&a, &mut Rng::stream(1, &[2, 4]))
+        );
     }
 }

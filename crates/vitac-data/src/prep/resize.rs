@@ -21,7 +21,9 @@ fn axis_weights(src: usize, dst: usize) -> Vec<(usize, Vec<f32>)> {
                 let (a, b) = (o as f64 * scale, (o as f64 + 1.0) * scale);
                 let first = a.floor() as usize;
                 let last = (b.ceil() as usize).min(src);
-                let w: Vec<f32> = (first..last).map(|i| ((b.min(i as f64 + 1.0) - a.max(i as f64)) / scale) as f32).collect();
+                let w: Vec<f32> = (first..last)
+                    .map(|i| ((b.min(i as f64 + 1.0) - a.max(i as f64)) / scale) as f32)
+                    .collect();
                 (first, w)
             }
         })

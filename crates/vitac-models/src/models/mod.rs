@@ -1,0 +1,3 @@
+//! One file per model.
+
+pub mod str_cmfnet;

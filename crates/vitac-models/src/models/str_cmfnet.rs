@@ -1,0 +1,637 @@
+//! STR-CMFNet ("STR-CMFNet: A Visual-Tactile Spatio-Temporal Rectification
+//! and Cross-Modal Fusion Network for Slip Detection"): grasp state (slip /
+//! safe / over-force) for a candidate force threshold, from camera and
+//! GelSight / DIGIT clips of the exploration and the force parameters,
+//! eq. (1): argmax FC(X_final || P_force).
+//!
+//! Design decisions (the paper leaves them open; they change the cost about
+//! tenfold, so `vitac bench` reports GFLOPs):
+//! - Four hierarchical stages, dims 64-128-256-512 (paper), in the manner of
+//!   the CMX / SegFormer backbones the FRM comes from: per-frame patch
+//!   embedding to a 10 x 10 grid for both streams (camera 160x120 / 16x12
+//!   patches, tactile 200x150 / 20x15), so the streams line up for
+//!   rectification; 2x2 patch merging between stages (10 -> 5 -> 3 -> 2).
+//! - Inside a stage, pre-norm divided space-time blocks (attention over a
+//!   frame's tokens, then over time at each position, then the MLP). "The
+//!   number of layers is set to 8": two blocks per stage.
+//! - Heads: the paper's 16 heads give a head size of 4 at dim 64, too small
+//!   to attend with; we keep a head size of 32 (2-4-8-16 heads), so the last
+//!   stage has the paper's 16.
+//! - Fusion layers (FRM before a block, cross-attention after it): 4 by
+//!   default, one per stage (the first block of each); the 2- and 6-layer
+//!   variants of Table 2 spread them evenly over the 8 blocks.
+//! - Cross-attention is per frame (a frame's visual tokens attend the same
+//!   frame's tactile tokens), since the time grid is shared.
+//! - Each stage's output is average-pooled over time and space for both
+//!   streams; the stages are concatenated with the normalised force
+//!   parameters (statistics stored in the config, so with the model) -> FC.
+//! - Single-modality variants (`modality = vision | tactile`) build only that
+//!   stream; FRM and cross-attention, which need two streams, are off, and
+//!   the head reads that stream's pooled features.
+//! - T fixes parameter shapes (the temporal MLP maps 4T to 2T): clips of
+//!   another length are rejected by [`StrCmfNet::check_inputs`].
+
+use burn::module::Module;
+use burn::nn::{Dropout, DropoutConfig, Linear, LinearConfig};
+use burn::tensor::{Device, Tensor};
+use serde::{Deserialize, Serialize};
+
+use crate::io::{AttentionMap, InputError, Inputs, Outputs};
+use crate::nn::cross_modal::CrossModalFusion;
+use crate::nn::frm::FeatureRectification;
+use crate::nn::patch::{merged, PatchEmbed, PatchMerge};
+use crate::nn::space_time::SpaceTimeBlock;
+
+/// The FRM ablation of the paper's Table 2.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum FrmMode {
+    /// L_T = L_S = `lambda` (0.5).
+    Full,
+    /// L_T = 1, L_S = 0.
+    TimeOnly,
+    /// L_T = 0, L_S = 1.
+    SpaceOnly,
+    Off,
+}
+
+/// Which streams the network reads.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Modality {
+    Both,
+    Vision,
+    Tactile,
+}
+
+impl Modality {
+    pub fn vision(self) -> bool {
+        self != Modality::Tactile
+    }
+    pub fn tactile(self) -> bool {
+        self != Modality::Vision
+    }
+}
+
+/// STR-CMFNet configuration; every ablation is a field.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StrCmfNetConfig {
+    /// Frames per clip, T.
+    pub frames: usize,
+    /// Camera frame (width, height) and patch (width, height).
+    pub vision_size: (usize, usize),
+    pub vision_patch: (usize, usize),
+    pub tactile_size: (usize, usize),
+    pub tactile_patch: (usize, usize),
+    pub dims: [usize; 4],
+    pub heads: [usize; 4],
+    pub blocks: [usize; 4],
+    pub mlp_ratio: usize,
+    pub frm: FrmMode,
+    /// L_T = L_S for `FrmMode::Full` (eq. 7), 0.5 in the paper.
+    pub lambda: f32,
+    pub cross_attention: bool,
+    /// One W_q, W_k, W_v for both directions (eq. 9) or one set per direction.
+    pub shared_qkv: bool,
+    /// FRM + cross-attention layers, spread evenly over the blocks (2, 4 or 6 in Table 2).
+    pub fusion_layers: usize,
+    pub modality: Modality,
+    /// Force parameters: 1 (threshold) or 2 (threshold, gripper width).
+    pub force_params: usize,
+    /// Normalisation statistics of the force parameters (from the training set).
+    pub force_mean: Vec<f32>,
+    pub force_std: Vec<f32>,
+    pub classes: usize,
+    pub dropout: f64,
+}
+
+impl StrCmfNetConfig {
+    /// The paper's numbers (see the module doc for the choices it leaves open).
+    /// On a 2-core CPU this is a benchmark, not something to train in CI.
+    pub fn paper() -> Self {
+        StrCmfNetConfig {
+            frames: 8,
+            vision_size: (160, 120),
+            vision_patch: (16, 12),
+            tactile_size: (200, 150),
+            tactile_patch: (20, 15),
+            dims: [64, 128, 256, 512],
+            heads: [2, 4, 8, 16],
+            blocks: [2, 2, 2, 2],
+            mlp_ratio: 4,
+            frm: FrmMode::Full,
+            lambda: 0.5,
+            cross_attention: true,
+            shared_qkv: true,
+            fusion_layers: 4,
+            modality: Modality::Both,
+            force_params: 1,
+            force_mean: vec![0.0],
+            force_std: vec![1.0],
+            classes: 3,
+            dropout: 0.1,
+        }
+    }
+
+    /// Quick-start size: dims 32-48-64-96, one block per stage, camera 80x60 and
+    /// tactile 100x75 cut into the paper's patch sizes (a 5 x 5 grid, half the paper's).
+    pub fn small() -> Self {
+        StrCmfNetConfig {
+            vision_size: (80, 60),
+            tactile_size: (100, 75),
+            dims: [32, 48, 64, 96],
+            heads: [2, 2, 4, 4],
+            blocks: [1, 1, 1, 1],
+            mlp_ratio: 2,
+            ..Self::paper()
+        }
+    }
+
+    /// Test size: a few seconds per training test.
+    pub fn micro() -> Self {
+        StrCmfNetConfig {
+            frames: 4,
+            vision_size: (40, 30),
+            vision_patch: (8, 6),
+            tactile_size: (40, 30),
+            tactile_patch: (8, 6),
+            dims: [16, 16, 24, 24],
+            heads: [2, 2, 2, 2],
+            blocks: [1, 1, 1, 1],
+            mlp_ratio: 2,
+            dropout: 0.0,
+            ..Self::paper()
+        }
+    }
+
+    /// (L_T, L_S) of eq. 7 for the FRM mode.
+    pub fn lambdas(&self) -> (f32, f32) {
+        match self.frm {
+            FrmMode::Full => (self.lambda, self.lambda),
+            FrmMode::TimeOnly => (1.0, 0.0),
+            FrmMode::SpaceOnly => (0.0, 1.0),
+            FrmMode::Off => (0.0, 0.0),
+        }
+    }
+
+    /// Token grid (w, h) of the first stage; both streams must agree when both are used.
+    pub fn grid(&self) -> (usize, usize) {
+        if self.modality.vision() {
+            (
+                self.vision_size.0 / self.vision_patch.0,
+                self.vision_size.1 / self.vision_patch.1,
+            )
+        } else {
+            (
+                self.tactile_size.0 / self.tactile_patch.0,
+                self.tactile_size.1 / self.tactile_patch.1,
+            )
+        }
+    }
+
+    /// Block indices (0-based, over all stages) preceded by a fusion layer.
+    pub fn fusion_blocks(&self) -> Vec<usize> {
+        let total: usize = self.blocks.iter().sum();
+        let n = self.fusion_layers.min(total);
+        let mut v: Vec<usize> = (0..n)
+            .map(|i| ((i * total) as f64 / n as f64).round() as usize)
+            .collect();
+        v.dedup();
+        v
+    }
+
+    /// Checks the configuration; the message says what to change.
+    pub fn validate(&self) -> Result<(), String> {
+        if self.frames == 0 {
+            return Err("frames must be at least 1".into());
+        }
+        for (name, size, patch) in [
+            ("vision", self.vision_size, self.vision_patch),
+            ("tactile", self.tactile_size, self.tactile_patch),
+        ] {
+            if patch.0 == 0 || patch.1 == 0 || size.0 % patch.0 != 0 || size.1 % patch.1 != 0 {
+                return Err(format!(
+                    "{name} frames of {}x{} do not split into {}x{} patches",
+                    size.0, size.1, patch.0, patch.1
+                ));
+            }
+        }
+        if self.modality == Modality::Both {
+            let gv = (
+                self.vision_size.0 / self.vision_patch.0,
+                self.vision_size.1 / self.vision_patch.1,
+            );
+            let gt = (
+                self.tactile_size.0 / self.tactile_patch.0,
+                self.tactile_size.1 / self.tactile_patch.1,
+            );
+            if gv != gt {
+                return Err(format!("vision grid {gv:?} and tactile grid {gt:?} differ; rectification needs one grid"));
+            }
+        }
+        for s in 0..4 {
+            if self.heads[s] == 0 || self.dims[s] % self.heads[s] != 0 {
+                return Err(format!(
+                    "stage {}: dim {} is not divisible by {} heads",
+                    s + 1,
+                    self.dims[s],
+                    self.heads[s]
+                ));
+            }
+            if self.blocks[s] == 0 {
+                return Err(format!("stage {} has no blocks", s + 1));
+            }
+        }
+        if self.force_mean.len() != self.force_params || self.force_std.len() != self.force_params {
+            return Err(format!(
+                "force statistics must have {} entries",
+                self.force_params
+            ));
+        }
+        Ok(())
+    }
+
+    pub fn init(&self, device: &Device) -> StrCmfNet {
+        let grid = self.grid();
+        let mut grids = vec![grid];
+        for _ in 1..4 {
+            let g = *grids.last().unwrap_or(&grid);
+            grids.push((merged(g.0), merged(g.1)));
+        }
+        let two = self.modality == Modality::Both;
+        let (lt, ls) = self.lambdas();
+        let fusion = self.fusion_blocks();
+        let mut blocks_v = Vec::new();
+        let mut blocks_t = Vec::new();
+        let mut frms = Vec::new();
+        let mut cross = Vec::new();
+        let mut block = 0;
+        for s in 0..4 {
+            for _ in 0..self.blocks[s] {
+                let (d, h) = (self.dims[s], self.heads[s]);
+                if self.modality.vision() {
+                    blocks_v.push(SpaceTimeBlock::new(d, h, self.mlp_ratio, device));
+                }
+                if self.modality.tactile() {
+                    blocks_t.push(SpaceTimeBlock::new(d, h, self.mlp_ratio, device));
+                }
+                let here = two && fusion.contains(&block);
+                frms.push(
+                    (here && self.frm != FrmMode::Off)
+                        .then(|| FeatureRectification::new(self.frames, d, lt, ls, device)),
+                );
+                cross.push(
+                    (here && self.cross_attention)
+                        .then(|| CrossModalFusion::new(d, h, self.shared_qkv, device)),
+                );
+                block += 1;
+            }
+        }
+        let merges = |on: bool| -> Vec<PatchMerge> {
+            if on {
+                (0..3)
+                    .map(|s| PatchMerge::new(self.dims[s], self.dims[s + 1], grids[s], device))
+                    .collect()
+            } else {
+                vec![]
+            }
+        };
+        let streams = self.modality.vision() as usize + self.modality.tactile() as usize;
+        let pooled: usize = self.dims.iter().sum::<usize>() * streams;
+        StrCmfNet {
+            vision_embed: self.modality.vision().then(|| {
+                PatchEmbed::new(
+                    self.frames,
+                    self.vision_size,
+                    self.vision_patch,
+                    self.dims[0],
+                    device,
+                )
+            }),
+            tactile_embed: self.modality.tactile().then(|| {
+                PatchEmbed::new(
+                    self.frames,
+                    self.tactile_size,
+                    self.tactile_patch,
+                    self.dims[0],
+                    device,
+                )
+            }),
+            vision_blocks: blocks_v,
+            tactile_blocks: blocks_t,
+            vision_merges: merges(self.modality.vision()),
+            tactile_merges: merges(self.modality.tactile()),
+            frms,
+            cross,
+            head: LinearConfig::new(pooled + self.force_params, self.classes).init(device),
+            dropout: DropoutConfig::new(self.dropout).init(),
+            config: self.clone(),
+        }
+    }
+
+    /// Multiply-accumulate count of one forward pass at batch 1, x2 = FLOPs.
+    pub fn flops(&self) -> f64 {
+        let t = self.frames as f64;
+        let mut flops = 0.0;
+        let streams = (self.modality.vision() as usize + self.modality.tactile() as usize) as f64;
+        let (gw, gh) = self.grid();
+        // Patch embedding: every pixel times 3 -> dims[0].
+        let px = (self.vision_size.0 * self.vision_size.1) as f64
+            * self.modality.vision() as u8 as f64
+            + (self.tactile_size.0 * self.tactile_size.1) as f64
+                * self.modality.tactile() as u8 as f64;
+        flops += 2.0 * t * px * 3.0 * self.dims[0] as f64;
+        let mut grid = (gw, gh);
+        let fusion = self.fusion_blocks();
+        let mut block = 0;
+        for s in 0..4 {
+            let d = self.dims[s] as f64;
+            let n = (grid.0 * grid.1) as f64;
+            // Attention projections (4 d^2 per token) and scores (2 n d per token), space and time; MLP 2 r d^2.
+            let attn = |tokens: f64, len: f64| tokens * (4.0 * d * d + 2.0 * len * d);
+            let per_block = 2.0
+                * (attn(t * n, n) + attn(t * n, t) + t * n * 2.0 * self.mlp_ratio as f64 * d * d);
+            for _ in 0..self.blocks[s] {
+                flops += streams * per_block;
+                if self.modality == Modality::Both && fusion.contains(&block) {
+                    if self.cross_attention {
+                        flops += 2.0 * 2.0 * attn(t * n, n) + 2.0 * 2.0 * t * n * 2.0 * d * d;
+                    }
+                    if self.frm != FrmMode::Off {
+                        flops += 2.0 * t * n * 2.0 * d * (d / 4.0).max(4.0);
+                    }
+                }
+                block += 1;
+            }
+            if s < 3 {
+                let next = (merged(grid.0), merged(grid.1));
+                flops += streams
+                    * 2.0
+                    * t
+                    * (next.0 * next.1) as f64
+                    * 4.0
+                    * d
+                    * self.dims[s + 1] as f64;
+                grid = next;
+            }
+        }
+        flops
+    }
+}
+
+#[derive(Module, Debug)]
+pub struct StrCmfNet {
+    pub vision_embed: Option<PatchEmbed>,
+    pub tactile_embed: Option<PatchEmbed>,
+    pub vision_blocks: Vec<SpaceTimeBlock>,
+    pub tactile_blocks: Vec<SpaceTimeBlock>,
+    pub vision_merges: Vec<PatchMerge>,
+    pub tactile_merges: Vec<PatchMerge>,
+    /// One entry per block: the FRM before it, if that block is a fusion layer.
+    pub frms: Vec<Option<FeatureRectification>>,
+    /// One entry per block: the cross-attention after it.
+    pub cross: Vec<Option<CrossModalFusion>>,
+    pub head: Linear,
+    pub dropout: Dropout,
+    #[module(skip)]
+    pub config: StrCmfNetConfig,
+}
+
+impl StrCmfNet {
+    /// Rejects inputs whose shapes the parameters were not made for.
+    pub fn check_inputs(&self, x: &Inputs) -> Result<(), InputError> {
+        let c = &self.config;
+        let want = |name: &'static str,
+                    size: (usize, usize),
+                    t: Option<&Tensor<5>>|
+         -> Result<(), InputError> {
+            let t = t.ok_or(InputError::Missing(name))?;
+            let [_, frames, ch, h, w] = t.dims();
+            if frames != c.frames {
+                return Err(InputError::Shape {
+                    input: name,
+                    expected: format!("T = {} frames (fixed by the model's parameters)", c.frames),
+                    found: format!("{frames}"),
+                });
+            }
+            if (ch, w, h) != (3, size.0, size.1) {
+                return Err(InputError::Shape {
+                    input: name,
+                    expected: format!("3 x {} x {}", size.1, size.0),
+                    found: format!("{ch} x {h} x {w}"),
+                });
+            }
+            Ok(())
+        };
+        if c.modality.vision() {
+            want("vision", c.vision_size, x.vision.as_ref())?;
+        }
+        if c.modality.tactile() {
+            want("tactile", c.tactile_size, x.tactile.as_ref())?;
+        }
+        let f = x.force.as_ref().ok_or(InputError::Missing("force"))?;
+        if f.dims()[1] != c.force_params {
+            return Err(InputError::Shape {
+                input: "force",
+                expected: format!("{} force parameters", c.force_params),
+                found: format!("{}", f.dims()[1]),
+            });
+        }
+        Ok(())
+    }
+
+    /// vision, tactile: `[B, T, 3, H, W]`; force: `[B, P]` raw (N, mm) -> logits `[B, classes]`.
+    pub fn forward(&self, x: &Inputs) -> Outputs {
+        let c = &self.config;
+        let mut v = match (&self.vision_embed, &x.vision) {
+            (Some(e), Some(img)) => Some(e.forward(img.clone())),
+            _ => None,
+        };
+        let mut t = match (&self.tactile_embed, &x.tactile) {
+            (Some(e), Some(img)) => Some(e.forward(img.clone())),
+            _ => None,
+        };
+        let mut pooled: Vec<Tensor<2>> = Vec::new();
+        let mut attention = Vec::new();
+        let mut block = 0;
+        for s in 0..4 {
+            for _ in 0..c.blocks[s] {
+                if let (Some(frm), Some(vv), Some(tt)) = (&self.frms[block], v.clone(), t.clone()) {
+                    let (a, b) = frm.forward(vv, tt);
+                    v = Some(a);
+                    t = Some(b);
+                }
+                v = v.map(|vv| self.vision_blocks[block].forward(vv));
+                t = t.map(|tt| self.tactile_blocks[block].forward(tt));
+                if let (Some(ca), Some(vv), Some(tt)) = (&self.cross[block], v.clone(), t.clone()) {
+                    let fused = ca.forward(vv, tt);
+                    attention.push(AttentionMap {
+                        name: format!("stage{}.block{}.vision_to_tactile", s + 1, block),
+                        weights: fused.vision_to_tactile,
+                    });
+                    attention.push(AttentionMap {
+                        name: format!("stage{}.block{}.tactile_to_vision", s + 1, block),
+                        weights: fused.tactile_to_vision,
+                    });
+                    v = Some(fused.vision);
+                    t = Some(fused.tactile);
+                }
+                block += 1;
+            }
+            for stream in [&v, &t].into_iter().flatten() {
+                let [b, frames, d, h, w] = stream.dims();
+                pooled.push(
+                    stream
+                        .clone()
+                        .reshape([b, frames, d, h * w])
+                        .mean_dim(3)
+                        .mean_dim(1)
+                        .reshape([b, d]),
+                );
+            }
+            if s < 3 {
+                v = v.map(|vv| self.vision_merges[s].forward(vv));
+                t = t.map(|tt| self.tactile_merges[s].forward(tt));
+            }
+        }
+        let device = pooled[0].device();
+        let force = x
+            .force
+            .clone()
+            .unwrap_or_else(|| Tensor::zeros([pooled[0].dims()[0], c.force_params], &device));
+        let mean =
+            Tensor::<1>::from_floats(c.force_mean.as_slice(), &device).reshape([1, c.force_params]);
+        let std =
+            Tensor::<1>::from_floats(c.force_std.as_slice(), &device).reshape([1, c.force_params]);
+        pooled.push((force - mean) / std);
+        let features = self.dropout.forward(Tensor::cat(pooled, 1));
+        Outputs {
+            logits: vec![self.head.forward(features)],
+            attention,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::tensor::Distribution;
+
+    fn inputs(c: &StrCmfNetConfig, b: usize, device: &Device) -> Inputs {
+        let clip = |size: (usize, usize)| {
+            Tensor::<5>::random(
+                [b, c.frames, 3, size.1, size.0],
+                Distribution::Uniform(0.0, 1.0),
+                device,
+            )
+        };
+        Inputs {
+            vision: Some(clip(c.vision_size)),
+            tactile: Some(clip(c.tactile_size)),
+            force: Some(Tensor::random(
+                [b, c.force_params],
+                Distribution::Uniform(4.0, 16.0),
+                device,
+            )),
+        }
+    }
+
+    #[test]
+    fn every_ablation_gives_logits_of_the_right_shape() {
+        let device = Device::flex();
+        for frm in [
+            FrmMode::Full,
+            FrmMode::TimeOnly,
+            FrmMode::SpaceOnly,
+            FrmMode::Off,
+        ] {
+            for cross_attention in [true, false] {
+                for fusion_layers in [2, 4, 6] {
+                    for modality in [Modality::Both, Modality::Vision, Modality::Tactile] {
+                        let c = StrCmfNetConfig {
+                            frm,
+                            cross_attention,
+                            fusion_layers,
+                            modality,
+                            blocks: [2, 2, 2, 2],
+                            ..StrCmfNetConfig::micro()
+                        };
+                        let m = c.init(&device);
+                        let x = inputs(&c, 2, &device);
+                        m.check_inputs(&x).unwrap();
+                        let out = m.forward(&x);
+                        assert_eq!(
+                            out.logits[0].dims(),
+                            [2, 3],
+                            "{frm:?} {cross_attention} {fusion_layers} {modality:?}"
+                        );
+                        let expect_maps = if modality == Modality::Both && cross_attention {
+                            2 * c.fusion_blocks().len()
+                        } else {
+                            0
+                        };
+                        assert_eq!(out.attention.len(), expect_maps);
+                        let frms = m.frms.iter().filter(|f| f.is_some()).count();
+                        assert_eq!(
+                            frms,
+                            if modality == Modality::Both && frm != FrmMode::Off {
+                                fusion_layers
+                            } else {
+                                0
+                            }
+                        );
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn fusion_layers_spread_evenly_and_presets_are_valid() {
+        let c = StrCmfNetConfig::paper();
+        assert_eq!(c.fusion_blocks(), vec![0, 2, 4, 6], "one per stage");
+        assert_eq!(
+            StrCmfNetConfig {
+                fusion_layers: 2,
+                ..c.clone()
+            }
+            .fusion_blocks(),
+            vec![0, 4]
+        );
+        assert_eq!(
+            StrCmfNetConfig {
+                fusion_layers: 6,
+                ..c.clone()
+            }
+            .fusion_blocks(),
+            vec![0, 1, 3, 4, 5, 7]
+        );
+        for p in [
+            StrCmfNetConfig::paper(),
+            StrCmfNetConfig::small(),
+            StrCmfNetConfig::micro(),
+        ] {
+            p.validate().unwrap();
+        }
+        assert_eq!(c.grid(), (10, 10));
+        assert_eq!(StrCmfNetConfig::small().grid(), (5, 5));
+        // The paper preset costs several times the small one.
+        assert!(c.flops() > 5.0 * StrCmfNetConfig::small().flops());
+    }
+
+    #[test]
+    fn clips_of_another_length_are_rejected() {
+        let device = Device::flex();
+        let c = StrCmfNetConfig::micro();
+        let m = c.init(&device);
+        let other = StrCmfNetConfig {
+            frames: c.frames + 2,
+            ..c.clone()
+        };
+        let e = m
+            .check_inputs(&inputs(&other, 1, &device))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("T = 4"), "{e}");
+    }
+}

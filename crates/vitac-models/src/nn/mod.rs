@@ -1,0 +1,8 @@
+//! Shared building blocks. Every forward documents its shapes.
+
+pub mod attention;
+pub mod cross_modal;
+pub mod frm;
+pub mod mlp;
+pub mod patch;
+pub mod space_time;

@@ -1,0 +1,67 @@
+//! A pre-norm transformer block on clip features with divided space-time
+//! attention: attention over the tokens of each frame, then over time at each
+//! token position, then the MLP — each with a residual.
+
+use burn::module::Module;
+use burn::nn::{LayerNorm, LayerNormConfig};
+use burn::tensor::{Device, Tensor};
+
+use super::attention::MultiHeadAttention;
+use super::mlp::Mlp;
+
+#[derive(Module, Debug)]
+pub struct SpaceTimeBlock {
+    pub norm_space: LayerNorm,
+    pub space: MultiHeadAttention,
+    pub norm_time: LayerNorm,
+    pub time: MultiHeadAttention,
+    pub norm_mlp: LayerNorm,
+    pub mlp: Mlp,
+}
+
+impl SpaceTimeBlock {
+    pub fn new(dim: usize, heads: usize, mlp_ratio: usize, device: &Device) -> Self {
+        SpaceTimeBlock {
+            norm_space: LayerNormConfig::new(dim).init(device),
+            space: MultiHeadAttention::new(dim, heads, device),
+            norm_time: LayerNormConfig::new(dim).init(device),
+            time: MultiHeadAttention::new(dim, heads, device),
+            norm_mlp: LayerNormConfig::new(dim).init(device),
+            mlp: Mlp::new(dim, mlp_ratio, device),
+        }
+    }
+
+    /// x: `[B, T, C, H, W]` -> `[B, T, C, H, W]`.
+    pub fn forward(&self, x: Tensor<5>) -> Tensor<5> {
+        let [b, t, c, h, w] = x.dims();
+        // Tokens per frame: [B*T, H*W, C].
+        let tokens = x.reshape([b * t, c, h * w]).swap_dims(1, 2);
+        let n = self.norm_space.forward(tokens.clone());
+        let tokens = tokens + self.space.forward(n.clone(), n).context;
+        // Tokens per position over time: [B*H*W, T, C].
+        let per_time = tokens
+            .reshape([b, t, h * w, c])
+            .swap_dims(1, 2)
+            .reshape([b * h * w, t, c]);
+        let n = self.norm_time.forward(per_time.clone());
+        let per_time = per_time + self.time.forward(n.clone(), n).context;
+        let per_time = per_time.clone() + self.mlp.forward(self.norm_mlp.forward(per_time));
+        // Back to [B, T, C, H, W].
+        per_time
+            .reshape([b, h * w, t, c])
+            .permute([0, 2, 3, 1])
+            .reshape([b, t, c, h, w])
+    }
+}
+
+/// Clip features as per-frame token sequences: `[B, T, C, H, W]` -> `[B*T, H*W, C]`.
+pub fn frame_tokens(x: Tensor<5>) -> Tensor<3> {
+    let [b, t, c, h, w] = x.dims();
+    x.reshape([b * t, c, h * w]).swap_dims(1, 2)
+}
+
+/// Inverse of [`frame_tokens`].
+pub fn from_frame_tokens(x: Tensor<3>, b: usize, t: usize, h: usize, w: usize) -> Tensor<5> {
+    let c = x.dims()[2];
+    x.swap_dims(1, 2).reshape([b, t, c, h, w])
+}
