@@ -8,12 +8,17 @@
 
 pub mod baselines;
 pub mod batch;
+pub mod eval;
 pub mod inspect;
 pub mod progress;
 pub mod quickstart;
 pub mod raster;
+pub mod report;
+pub mod runs;
 pub mod sheet;
 pub mod simulate;
+pub mod train;
 
 pub use vitac_data as data;
+pub use vitac_models as models;
 pub use vitac_sim as sim;

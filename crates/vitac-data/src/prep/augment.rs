@@ -9,7 +9,7 @@
 use crate::rng::Rng;
 
 /// Augmentation strengths.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Augment {
     pub flip_prob: f64,
     /// Max relative brightness / contrast / saturation change of camera frames.

@@ -24,7 +24,9 @@
 //!   frame's tactile tokens), since the time grid is shared.
 //! - Each stage's output is average-pooled over time and space for both
 //!   streams; the stages are concatenated with the normalised force
-//!   parameters (statistics stored in the config, so with the model) -> FC.
+//!   parameters (statistics stored in the config, so with the model) -> FC;
+//!   a LayerNorm on the pooled features keeps their scale, which grows with
+//!   depth, from swamping the force parameters.
 //! - Single-modality variants (`modality = vision | tactile`) build only that
 //!   stream; FRM and cross-attention, which need two streams, are off, and
 //!   the head reads that stream's pooled features.
@@ -32,7 +34,7 @@
 //!   another length are rejected by [`StrCmfNet::check_inputs`].
 
 use burn::module::Module;
-use burn::nn::{Dropout, DropoutConfig, Linear, LinearConfig};
+use burn::nn::{Dropout, DropoutConfig, LayerNorm, LayerNormConfig, Linear, LinearConfig};
 use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 
@@ -230,7 +232,7 @@ impl StrCmfNetConfig {
             }
         }
         for s in 0..4 {
-            if self.heads[s] == 0 || self.dims[s] % self.heads[s] != 0 {
+            if self.heads[s] == 0 || !self.dims[s].is_multiple_of(self.heads[s]) {
                 return Err(format!(
                     "stage {}: dim {} is not divisible by {} heads",
                     s + 1,
@@ -323,6 +325,7 @@ impl StrCmfNetConfig {
             tactile_merges: merges(self.modality.tactile()),
             frms,
             cross,
+            pooled_norm: LayerNormConfig::new(pooled).init(device),
             head: LinearConfig::new(pooled + self.force_params, self.classes).init(device),
             dropout: DropoutConfig::new(self.dropout).init(),
             config: self.clone(),
@@ -391,6 +394,8 @@ pub struct StrCmfNet {
     pub frms: Vec<Option<FeatureRectification>>,
     /// One entry per block: the cross-attention after it.
     pub cross: Vec<Option<CrossModalFusion>>,
+    /// Normalises the pooled stage features (their scale grows with depth) before the head.
+    pub pooled_norm: LayerNorm,
     pub head: Linear,
     pub dropout: Dropout,
     #[module(skip)]
@@ -503,8 +508,10 @@ impl StrCmfNet {
             Tensor::<1>::from_floats(c.force_mean.as_slice(), &device).reshape([1, c.force_params]);
         let std =
             Tensor::<1>::from_floats(c.force_std.as_slice(), &device).reshape([1, c.force_params]);
-        pooled.push((force - mean) / std);
-        let features = self.dropout.forward(Tensor::cat(pooled, 1));
+        let visual = self.pooled_norm.forward(Tensor::cat(pooled, 1));
+        let features = self
+            .dropout
+            .forward(Tensor::cat(vec![visual, (force - mean) / std], 1));
         Outputs {
             logits: vec![self.head.forward(features)],
             attention,

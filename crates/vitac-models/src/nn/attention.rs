@@ -29,7 +29,7 @@ impl MultiHeadAttention {
     /// `dim` channels split into `heads` heads (`dim % heads == 0`).
     pub fn new(dim: usize, heads: usize, device: &Device) -> Self {
         assert!(
-            heads > 0 && dim % heads == 0,
+            heads > 0 && dim.is_multiple_of(heads),
             "dim {dim} is not divisible by {heads} heads"
         );
         MultiHeadAttention {

@@ -42,9 +42,12 @@ impl PatchEmbed {
         }
     }
 
-    /// x: `[B, T, 3, H, W]` -> `[B, T, C, Gh, Gw]`.
+    /// x: `[B, T, 3, H, W]` in [0, 1] -> `[B, T, C, Gh, Gw]`.
     pub fn forward(&self, x: Tensor<5>) -> Tensor<5> {
         let [b, t, c, h, w] = x.dims();
+        // Centre and scale pixels to about unit variance (sensor frames sit near
+        // mid-grey with small contrasts; unscaled, the embedding learns slowly).
+        let x = (x - 0.5).mul_scalar(4.0);
         let y = self.proj.forward(x.reshape([b * t, c, h, w]));
         let [_, d, gh, gw] = y.dims();
         y.reshape([b, t, d, gh, gw]) + self.pos_space.val() + self.pos_time.val()

@@ -1,0 +1,151 @@
+//! The engine end to end on tiny models: real gradient flow (a micro
+//! STR-CMFNet overfits 32 episodes), exact resume, and `eval` reproducing
+//! the metrics a run reported.
+
+use vitac::batch::{ClipTask, LabelKind, WindowName};
+use vitac::eval::{self, EvalPart};
+use vitac::models::models::str_cmfnet::StrCmfNetConfig;
+use vitac::models::ModelConfig;
+use vitac::sim::Preset;
+use vitac::train::{self, Source, TrainConfig, TrainOptions};
+
+fn source(n: usize, seed: u64) -> Source {
+    let p = Preset::by_name("fruit-grasp").unwrap();
+    Source::Memory {
+        name: "sim".into(),
+        classes: p.class_names(),
+        episodes: vitac::sim::simulate(&p, n, seed, &|| {}),
+    }
+}
+
+fn micro_config(epochs: usize) -> TrainConfig {
+    let m = StrCmfNetConfig::micro();
+    let task = ClipTask {
+        label: LabelKind::GraspState,
+        window: WindowName::Exploration,
+        frames: m.frames,
+        vision: Some(m.vision_size),
+        tactile: Some(m.tactile_size),
+        force_params: 1,
+    };
+    let mut c = TrainConfig::new(ModelConfig::StrCmfnet(m), task);
+    c.epochs = epochs;
+    c.lr = 3e-3;
+    c.batch_size = 8;
+    c.augment = None;
+    c.patience = 0;
+    c.warmup_epochs = 1;
+    c.val_fraction = 0.1;
+    c.test_fraction = 0.1;
+    c
+}
+
+#[test]
+fn micro_model_overfits_32_episodes() {
+    let src = source(32, 3);
+    let dir = tempfile::tempdir().unwrap();
+    // Full batch, constant learning rate: 100 steps of pure optimisation.
+    let mut cfg = micro_config(100);
+    cfg.batch_size = 32;
+    cfg.min_lr_ratio = 1.0;
+    cfg.warmup_epochs = 0;
+    let out = train::train(
+        &cfg,
+        &src,
+        dir.path(),
+        &TrainOptions {
+            quiet: true,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    let split: train::RunSplit = train::read_json(&dir.path().join("split.json")).unwrap();
+    let saved: TrainConfig = train::read_json(&dir.path().join("config.json")).unwrap();
+    let (model, _, _) = train::checkpoint::load(
+        &dir.path().join("checkpoints/last"),
+        &saved,
+        &vitac::models::burn::tensor::Device::flex(),
+    )
+    .unwrap();
+    let (y, p, _) = train::predict(&model, &src, &saved.task, &split.train, 8).unwrap();
+    let acc = y.iter().zip(&p).filter(|(a, b)| a == b).count() as f64 / y.len() as f64;
+    let first = out.history.first().unwrap().train_loss;
+    let last = out.history.last().unwrap().train_loss;
+    assert!(
+        acc == 1.0,
+        "training accuracy {acc} (loss {first} -> {last})"
+    );
+    assert!(last < 0.2 * first, "loss fell from {first} to {last}");
+}
+
+#[test]
+fn resume_ends_where_the_uninterrupted_run_ends_and_eval_reproduces_it() {
+    let src = source(40, 4);
+    let cfg = micro_config(4);
+    let a = tempfile::tempdir().unwrap();
+    let b = tempfile::tempdir().unwrap();
+    let quiet = TrainOptions {
+        quiet: true,
+        ..Default::default()
+    };
+    let full = train::train(&cfg, &src, a.path(), &quiet).unwrap();
+    let part = train::train(
+        &cfg,
+        &src,
+        b.path(),
+        &TrainOptions {
+            stop_after: Some(2),
+            ..quiet.clone()
+        },
+    )
+    .unwrap();
+    assert_eq!(part.history.len(), 2);
+    assert!(
+        part.test.is_none(),
+        "an interrupted run has no test metrics yet"
+    );
+    let resumed = train::train(
+        &cfg,
+        &src,
+        b.path(),
+        &TrainOptions {
+            resume: true,
+            ..quiet.clone()
+        },
+    )
+    .unwrap();
+    // Same metrics epoch by epoch; losses agree to float rounding (the CPU backend's
+    // parallel reductions are not bit-stable), wall times of course differ.
+    assert_eq!(resumed.history.len(), full.history.len());
+    for (r, f) in resumed.history.iter().zip(&full.history) {
+        assert_eq!(
+            (
+                r.epoch,
+                r.lr,
+                r.train_accuracy,
+                r.val_accuracy,
+                r.val_macro_f1
+            ),
+            (
+                f.epoch,
+                f.lr,
+                f.train_accuracy,
+                f.val_accuracy,
+                f.val_macro_f1
+            )
+        );
+        assert!(
+            (r.train_loss - f.train_loss).abs() < 1e-6 && (r.val_loss - f.val_loss).abs() < 1e-6,
+            "{r:?} vs {f:?}"
+        );
+    }
+    assert_eq!(resumed.test, full.test);
+    // `eval` on the run reproduces its reported test metrics.
+    let again = eval::evaluate(a.path(), &src, EvalPart::Test).unwrap();
+    assert_eq!(Some(again), full.test);
+    // A second run into the same folder is refused rather than mixed in.
+    let e = train::train(&cfg, &src, a.path(), &quiet)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("already holds a run"), "{e}");
+}
