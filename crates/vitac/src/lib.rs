@@ -8,6 +8,7 @@
 
 pub mod baselines;
 pub mod batch;
+pub mod bench;
 pub mod eval;
 pub mod inspect;
 pub mod progress;

@@ -1,8 +1,10 @@
 //! `vitac quickstart`: the main job on the built-in simulator. Simulates the
-//! fruit-grasping preset, validates what was written, shows one slip, one
-//! safe and one over-force episode as contact sheets, and measures the
-//! non-sensor baselines on held-out episodes, the bar any fusion model must
-//! clear. (Training the fusion networks joins this job with the engine.)
+//! fruit-grasping preset in memory, shows one slip, one safe and one
+//! over-force episode as contact sheets, trains the small STR-CMFNet,
+//! evaluates it on held-out episodes, and measures the non-sensor baselines
+//! (majority class, logistic regression on the force parameters, and on the
+//! force parameters plus object id) on the same held-out episodes: the bar
+//! the fusion model must clear.
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -10,9 +12,7 @@ use std::path::{Path, PathBuf};
 use vitac_data::{split, Episode, GraspState};
 
 use crate::baselines::{majority_rate, BaselineFeatures, LogisticRegression};
-use crate::inspect::{inspect, InspectReport};
 use crate::sheet::contact_sheet;
-use crate::simulate::simulate_dataset;
 
 #[derive(Debug, thiserror::Error)]
 pub enum QuickstartError {
@@ -27,8 +27,8 @@ pub enum QuickstartError {
         path: PathBuf,
         source: std::io::Error,
     },
-    #[error("the simulated dataset failed validation:\n{0}")]
-    Invalid(String),
+    #[error(transparent)]
+    Train(#[from] crate::train::TrainError),
 }
 
 /// Accuracies of the non-sensor baselines on the same held-out episodes.
@@ -94,29 +94,30 @@ impl std::fmt::Display for BaselineTable {
     }
 }
 
-/// Baselines on grasp-state episodes with a stratified split (25 % test).
-pub fn grasp_state_baselines(episodes: &[Episode], n_objects: usize, seed: u64) -> BaselineTable {
-    let labelled: Vec<&Episode> = episodes
-        .iter()
-        .filter(|e| e.labels.grasp_state.is_some())
-        .collect();
-    let y: Vec<usize> = labelled
-        .iter()
-        .filter_map(|e| e.labels.grasp_state.map(|g| g.index()))
-        .collect();
-    let s = split::stratified(&y, 0.0, 0.25, seed);
-    let pick = |ix: &[usize]| -> (Vec<&Episode>, Vec<usize>) {
-        (
-            ix.iter().map(|&i| labelled[i]).collect(),
-            ix.iter().map(|&i| y[i]).collect(),
-        )
+/// Baselines on grasp-state episodes: fitted on `train`, scored on `test` (indices into `episodes`).
+pub fn grasp_state_baselines_on(
+    episodes: &[Episode],
+    train: &[usize],
+    test: &[usize],
+    n_objects: usize,
+) -> BaselineTable {
+    let label = |i: usize| {
+        episodes[i]
+            .labels
+            .grasp_state
+            .map(|g| g.index())
+            .unwrap_or(0)
     };
-    let (tr_x, tr_y) = pick(&s.train);
-    let (te_x, te_y) = pick(&s.test);
+    let tr_x: Vec<&Episode> = train.iter().map(|&i| &episodes[i]).collect();
+    let tr_y: Vec<usize> = train.iter().map(|&i| label(i)).collect();
+    let te_x: Vec<&Episode> = test.iter().map(|&i| &episodes[i]).collect();
+    let te_y: Vec<usize> = test.iter().map(|&i| label(i)).collect();
     let acc = |f| LogisticRegression::fit(&tr_x, &tr_y, 3, n_objects, f).accuracy(&te_x, &te_y);
     let mut counts = [0usize; 3];
-    for &c in &y {
-        counts[c] += 1;
+    for e in episodes {
+        if let Some(g) = e.labels.grasp_state {
+            counts[g.index()] += 1;
+        }
     }
     BaselineTable {
         train: tr_x.len(),
@@ -129,12 +130,25 @@ pub fn grasp_state_baselines(episodes: &[Episode], n_objects: usize, seed: u64) 
     }
 }
 
+/// Baselines on grasp-state episodes with a stratified split (25 % test).
+pub fn grasp_state_baselines(episodes: &[Episode], n_objects: usize, seed: u64) -> BaselineTable {
+    let y: Vec<usize> = episodes
+        .iter()
+        .map(|e| e.labels.grasp_state.map(|g| g.index()).unwrap_or(0))
+        .collect();
+    let s = split::stratified(&y, 0.0, 0.25, seed);
+    grasp_state_baselines_on(episodes, &s.train, &s.test, n_objects)
+}
+
 /// What the quick start produced.
 #[derive(Debug)]
 pub struct QuickstartReport {
     pub out: PathBuf,
-    pub inspect: InspectReport,
+    pub episodes: usize,
     pub baselines: BaselineTable,
+    pub model: Option<crate::eval::metrics::Metrics>,
+    pub epochs: usize,
+    pub train_seconds: f64,
     pub sheets: Vec<(GraspState, String, PathBuf)>,
     pub seconds: f64,
 }
@@ -143,65 +157,128 @@ impl std::fmt::Display for QuickstartReport {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         writeln!(
             f,
-            "dataset: {} ({} episodes, valid: {})",
-            self.out.display(),
-            self.inspect.episodes,
-            self.inspect.is_valid()
+            "fruit-grasp, {} simulated episodes (in memory)",
+            self.episodes
         )?;
         writeln!(f, "{}", self.baselines)?;
+        if let Some(m) = &self.model {
+            writeln!(
+                f,
+                "  | STR-CMFNet (small), {:>2} epochs, {:>5.0} s training      | {:>7.1}% |",
+                self.epochs,
+                self.train_seconds,
+                100.0 * m.accuracy
+            )?;
+            writeln!(
+                f,
+                "model macro F1 {:.1} %; per class F1: {}",
+                100.0 * m.macro_f1,
+                m.per_class
+                    .iter()
+                    .map(|c| format!("{} {:.1} %", c.name, 100.0 * c.f1))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            )?;
+        }
         for (g, id, p) in &self.sheets {
             writeln!(f, "sheet ({}): {} -> {}", g.name(), id, p.display())?;
         }
         write!(
             f,
-            "done in {:.1} s; report: {}",
+            "done in {:.1} s; run and report: {}",
             self.seconds,
-            self.out.join("report.md").display()
+            self.out.join("run").join("report.md").display()
         )
     }
 }
 
-/// Runs the quick start into `out`.
+/// Runs the quick start into `out`: simulate in memory, train the small
+/// STR-CMFNet for `epochs` (0: skip training), evaluate it and the
+/// baselines on the same held-out episodes.
 pub fn run(
     out: &Path,
     episodes: usize,
     seed: u64,
+    epochs: usize,
     quiet: bool,
 ) -> Result<QuickstartReport, QuickstartError> {
     let start = std::time::Instant::now();
-    let data = out.join("fruit-grasp");
-    let ds = simulate_dataset("fruit-grasp", episodes, seed, &data, quiet)?;
-    let report = inspect(&data, true)?;
-    if !report.is_valid() {
-        return Err(QuickstartError::Invalid(report.to_string()));
-    }
-    let mut loaded = Vec::with_capacity(ds.len());
-    for i in 0..ds.len() {
-        loaded.push(ds.load_index(i)?);
-    }
-    let baselines = grasp_state_baselines(&loaded, ds.info.classes.len(), seed);
+    std::fs::create_dir_all(out).map_err(|e| QuickstartError::Io {
+        path: out.to_path_buf(),
+        source: e,
+    })?;
+    let source = crate::runs::load_source(
+        &crate::runs::DataSpec::Sim {
+            preset: "fruit-grasp".into(),
+            episodes,
+            seed,
+        },
+        quiet,
+    )?;
+    let crate::train::Source::Memory {
+        episodes: eps,
+        classes,
+        ..
+    } = &source
+    else {
+        unreachable!("simulated data is in memory")
+    };
     let mut sheets = Vec::new();
     for g in GraspState::ALL {
-        if let Some(ep) = loaded.iter().find(|e| e.labels.grasp_state == Some(g)) {
+        if let Some(ep) = eps.iter().find(|e| e.labels.grasp_state == Some(g)) {
             let p = out.join(format!("sheet-{}.png", g.name()));
             contact_sheet(ep, &p)?;
             sheets.push((g, ep.id.clone(), p));
         }
     }
+    let model_cfg = vitac_models::ModelConfig::preset("str-cmfnet", "small")
+        .map_err(crate::train::TrainError::from)?;
+    let task = crate::runs::task_for(&model_cfg, crate::batch::WindowName::Exploration, 1);
+    let mut cfg = crate::train::TrainConfig::new(model_cfg, task);
+    cfg.seed = seed;
+    cfg.epochs = epochs.max(1);
+    cfg.lr = 2e-3;
+    let run_dir = out.join("run");
+    if run_dir.exists() {
+        std::fs::remove_dir_all(&run_dir).map_err(|e| QuickstartError::Io {
+            path: run_dir.clone(),
+            source: e,
+        })?;
+    }
+    let split = crate::train::make_split(&cfg, &source)?;
+    let baselines = grasp_state_baselines_on(eps, &split.train, &split.test, classes.len());
+    let (model, train_seconds) = if epochs > 0 {
+        let t = std::time::Instant::now();
+        let outs = crate::runs::train_seeds(
+            &cfg,
+            &source,
+            &run_dir,
+            1,
+            &crate::train::TrainOptions {
+                quiet,
+                ..Default::default()
+            },
+        )?;
+        (
+            outs.into_iter().next().and_then(|o| o.test),
+            t.elapsed().as_secs_f64(),
+        )
+    } else {
+        (None, 0.0)
+    };
     let seconds = start.elapsed().as_secs_f64();
     let qs = QuickstartReport {
         out: out.to_path_buf(),
-        inspect: report,
+        episodes,
         baselines,
+        model,
+        epochs: cfg.epochs,
+        train_seconds,
         sheets,
         seconds,
     };
     let mut md = String::new();
-    let _ = writeln!(
-        md,
-        "# vitac quick start\n\n```\n{qs}\n```\n\n## Dataset\n\n```\n{}\n```",
-        qs.inspect
-    );
+    let _ = writeln!(md, "# vitac quick start\n\n```\n{qs}\n```");
     let p = out.join("report.md");
     std::fs::write(&p, md).map_err(|e| QuickstartError::Io { path: p, source: e })?;
     Ok(qs)

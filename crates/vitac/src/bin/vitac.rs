@@ -32,6 +32,9 @@ enum Command {
         episodes: usize,
         #[arg(long, default_value_t = 0)]
         seed: u64,
+        /// Training epochs of the small STR-CMFNet (0: baselines only).
+        #[arg(long, default_value_t = 20)]
+        epochs: usize,
     },
     /// Simulate a preset into a dataset folder.
     Simulate {
@@ -60,11 +63,94 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
-    /// Benchmarks.
+    /// Train a model (STR-CMFNet) on a dataset folder or on the simulator in memory.
+    Train(TrainArgs),
+    /// Evaluate a run's best checkpoint: its test split of DATA, or every episode with --all.
+    Eval {
+        run: PathBuf,
+        #[arg(long)]
+        data: PathBuf,
+        #[arg(long)]
+        all: bool,
+    },
+    /// Predict one episode folder (DATASET/episodes/ID) with a run: class, probabilities, latency.
+    Predict { run: PathBuf, episode: PathBuf },
+    /// Benchmarks: `vitac bench --model NAME --preset P`, or `vitac bench simulate`.
     Bench {
         #[command(subcommand)]
-        what: BenchCommand,
+        what: Option<BenchCommand>,
+        #[arg(long)]
+        model: Option<String>,
+        #[arg(long, default_value = "small")]
+        preset: String,
+        /// Inference runs at batch 1 (at least 50).
+        #[arg(long, default_value_t = 60)]
+        runs: usize,
     },
+}
+
+#[derive(clap::Args)]
+struct TrainArgs {
+    #[arg(long, default_value = "str-cmfnet")]
+    model: String,
+    /// Model preset: paper, small or micro.
+    #[arg(long, default_value = "small")]
+    preset: String,
+    /// A dataset folder (vitac format).
+    #[arg(long, conflicts_with = "sim")]
+    data: Option<PathBuf>,
+    /// A simulator preset, simulated in memory.
+    #[arg(long)]
+    sim: Option<String>,
+    #[arg(long, default_value_t = 600)]
+    episodes: usize,
+    #[arg(long, default_value_t = 0)]
+    sim_seed: u64,
+    /// Run folder.
+    #[arg(long)]
+    out: PathBuf,
+    #[arg(long)]
+    epochs: Option<usize>,
+    #[arg(long)]
+    lr: Option<f64>,
+    #[arg(long)]
+    batch: Option<usize>,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Train K runs with seeds seed..seed+K and report mean and standard deviation.
+    #[arg(long, default_value_t = 1)]
+    seeds: usize,
+    /// Continue the run in --out from its last checkpoint.
+    #[arg(long)]
+    resume: bool,
+    /// Start from another run's weights (what matches is loaded, the rest re-initialised).
+    #[arg(long)]
+    init_from: Option<PathBuf>,
+    /// Input window: exploration (the paper) or through-lift (shows the outcome; for contrast only).
+    #[arg(long, default_value = "exploration")]
+    window: String,
+    /// FRM ablation: full, time-only, space-only, off.
+    #[arg(long)]
+    frm: Option<String>,
+    /// Cross-attention: on or off.
+    #[arg(long)]
+    cross_attn: Option<String>,
+    /// FRM + cross-attention layers (2, 4 or 6).
+    #[arg(long)]
+    fusion_layers: Option<usize>,
+    /// both, vision or tactile.
+    #[arg(long)]
+    modality: Option<String>,
+    /// Feed the gripper width as a second force parameter (fruit-grasp-extended).
+    #[arg(long)]
+    with_width: bool,
+    #[arg(long)]
+    no_augment: bool,
+    #[arg(long)]
+    patience: Option<usize>,
+    /// Compute device: cpu (this build has only the CPU backend).
+    #[arg(long, default_value = "cpu")]
+    device: String,
 }
 
 #[derive(Subcommand)]
@@ -89,27 +175,14 @@ fn run(cli: Cli) -> Result<()> {
             out,
             episodes,
             seed,
+            epochs,
         } => {
-            if episodes < 20 {
-                bail!("--episodes must be at least 20 for a held-out evaluation, found {episodes}");
+            if episodes < 40 {
+                bail!(
+                    "--episodes must be at least 40 for train / val / test parts, found {episodes}"
+                );
             }
-            let data = out.join("fruit-grasp");
-            if data.exists() {
-                // A previous quick start's simulated data may be replaced; anything else is left alone.
-                let ours = vitac::data::Dataset::open(&data)
-                    .map(|d| d.info.provenance.generator.starts_with("vitac-sim"))
-                    .unwrap_or(false);
-                if !ours {
-                    bail!("{} exists and is not a simulated quick-start dataset; remove it or pass another --out", data.display());
-                }
-                std::fs::remove_dir_all(&data).with_context(|| {
-                    format!(
-                        "{}: cannot replace the previous quick-start data",
-                        data.display()
-                    )
-                })?;
-            }
-            let report = vitac::quickstart::run(&out, episodes, seed, cli.quiet)?;
+            let report = vitac::quickstart::run(&out, episodes, seed, epochs, cli.quiet)?;
             println!("{report}");
         }
         Command::Simulate {
@@ -149,12 +222,13 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::Bench {
             what:
-                BenchCommand::Simulate {
+                Some(BenchCommand::Simulate {
                     preset,
                     episodes,
                     seed,
                     scratch,
-                },
+                }),
+            ..
         } => {
             if episodes == 0 {
                 bail!("--episodes must be at least 1");
@@ -166,6 +240,170 @@ fn run(cli: Cli) -> Result<()> {
                 "{}",
                 vitac::simulate::bench_simulate(&preset, episodes, seed, &scratch)?
             );
+        }
+        Command::Bench {
+            what: None,
+            model,
+            preset,
+            runs,
+        } => {
+            let Some(model) = model else {
+                bail!("pass --model NAME (e.g. str-cmfnet), or `vitac bench simulate`")
+            };
+            if runs < 50 {
+                bail!("--runs must be at least 50 for a p99, found {runs}");
+            }
+            println!("{}", vitac::bench::bench_model(&model, &preset, runs, 5)?);
+        }
+        Command::Train(a) => train(a, cli.quiet)?,
+        Command::Eval { run, data, all } => {
+            let source = vitac::train::Source::Disk(vitac::data::Dataset::open(&data)?);
+            let part = if all {
+                vitac::eval::EvalPart::All
+            } else {
+                vitac::eval::EvalPart::Test
+            };
+            let m = vitac::eval::evaluate(&run, &source, part)?;
+            println!("{}", vitac::report::metrics_markdown(&m));
+        }
+        Command::Predict { run, episode } => {
+            let id = episode
+                .file_name()
+                .map(|s| s.to_string_lossy().into_owned())
+                .ok_or_else(|| anyhow::anyhow!("{}: not an episode folder", episode.display()))?;
+            let root = episode.parent().and_then(|p| p.parent()).ok_or_else(|| {
+                anyhow::anyhow!("{}: expected DATASET/episodes/ID", episode.display())
+            })?;
+            let ds = vitac::data::Dataset::open(root)?;
+            let ep = ds.load(&id)?;
+            let p = vitac::eval::predict_episode(&run, &ep, &ds.info.classes)?;
+            println!(
+                "episode {id}: {} (forward {:.2} ms at batch 1)",
+                p.classes[p.predicted],
+                1e3 * p.latency
+            );
+            for (c, pr) in p.classes.iter().zip(&p.probabilities) {
+                println!("  {c:<12} {:.3}", pr);
+            }
+        }
+    }
+    Ok(())
+}
+
+fn train(a: TrainArgs, quiet: bool) -> Result<()> {
+    use vitac::models::models::str_cmfnet::{FrmMode, Modality};
+    if a.device != "cpu" {
+        bail!("--device {}: this binary was built with the CPU backend only (build with the `vulkan` or `cuda` feature for a GPU)", a.device);
+    }
+    let data = match (&a.data, &a.sim) {
+        (Some(d), None) => vitac::runs::DataSpec::Folder(d.clone()),
+        (None, Some(p)) => vitac::runs::DataSpec::Sim {
+            preset: p.clone(),
+            episodes: a.episodes,
+            seed: a.sim_seed,
+        },
+        _ => bail!("pass --data DIR or --sim PRESET"),
+    };
+    let window = vitac::batch::WindowName::parse(&a.window).ok_or_else(|| {
+        anyhow::anyhow!(
+            "--window {}: expected exploration or through-lift",
+            a.window
+        )
+    })?;
+    let frm = a
+        .frm
+        .as_deref()
+        .map(|s| match s {
+            "full" => Ok(FrmMode::Full),
+            "time-only" => Ok(FrmMode::TimeOnly),
+            "space-only" => Ok(FrmMode::SpaceOnly),
+            "off" => Ok(FrmMode::Off),
+            o => Err(anyhow::anyhow!(
+                "--frm {o}: expected full, time-only, space-only or off"
+            )),
+        })
+        .transpose()?;
+    let cross = a
+        .cross_attn
+        .as_deref()
+        .map(|s| match s {
+            "on" => Ok(true),
+            "off" => Ok(false),
+            o => Err(anyhow::anyhow!("--cross-attn {o}: expected on or off")),
+        })
+        .transpose()?;
+    let modality = a
+        .modality
+        .as_deref()
+        .map(|s| match s {
+            "both" => Ok(Modality::Both),
+            "vision" => Ok(Modality::Vision),
+            "tactile" => Ok(Modality::Tactile),
+            o => Err(anyhow::anyhow!(
+                "--modality {o}: expected both, vision or tactile"
+            )),
+        })
+        .transpose()?;
+    let mut model = vitac::models::ModelConfig::preset(&a.model, &a.preset)?;
+    vitac::runs::Ablation {
+        frm,
+        cross_attention: cross,
+        fusion_layers: a.fusion_layers,
+        modality,
+        shared_qkv: None,
+    }
+    .apply(&mut model);
+    let task = vitac::runs::task_for(&model, window, if a.with_width { 2 } else { 1 });
+    let mut cfg = vitac::train::TrainConfig::new(model, task);
+    cfg.seed = a.seed;
+    if let Some(v) = a.epochs {
+        cfg.epochs = v;
+    }
+    if let Some(v) = a.lr {
+        cfg.lr = v;
+    }
+    if let Some(v) = a.batch {
+        cfg.batch_size = v;
+    }
+    if let Some(v) = a.patience {
+        cfg.patience = v;
+    }
+    if a.no_augment {
+        cfg.augment = None;
+    }
+    let source = vitac::runs::load_source(&data, quiet)?;
+    let opts = vitac::train::TrainOptions {
+        resume: a.resume,
+        init_from: a.init_from.clone(),
+        quiet,
+        stop_after: None,
+    };
+    let outcomes = vitac::runs::train_seeds(&cfg, &source, &a.out, a.seeds, &opts)?;
+    for o in &outcomes {
+        if let Some(r) = &o.init_report {
+            println!(
+                "initialised from {}: loaded {} tensors, re-initialised {}: {}",
+                r.from,
+                r.loaded.len(),
+                r.reinitialised.len(),
+                r.reinitialised.join(", ")
+            );
+        }
+        match &o.test {
+            Some(m) => println!(
+                "{}: {} epochs (best {}), test accuracy {:.1} %, macro F1 {:.1} %; report {}",
+                o.run_dir.display(),
+                o.history.len(),
+                o.best_epoch,
+                100.0 * m.accuracy,
+                100.0 * m.macro_f1,
+                o.run_dir.join("report.md").display()
+            ),
+            None => println!(
+                "{}: stopped after epoch {}; continue with --resume",
+                o.run_dir.display(),
+                o.history.len()
+            ),
         }
     }
     Ok(())

@@ -92,3 +92,46 @@ pub fn latency(
     let pct = |v: &[f64], q: f64| v[((v.len() - 1) as f64 * q).round() as usize];
     Ok((pct(&single, 0.5), pct(&single, 0.99), pct(&batched, 0.5)))
 }
+
+/// A single prediction: class probabilities and how long the forward took.
+#[derive(Debug, Clone)]
+pub struct Prediction {
+    pub classes: Vec<String>,
+    pub probabilities: Vec<f64>,
+    pub predicted: usize,
+    /// Forward pass at batch 1, seconds (model loaded, input prepared).
+    pub latency: f64,
+}
+
+/// Predicts one episode with run `run_dir`'s best checkpoint.
+pub fn predict_episode(
+    run_dir: &Path,
+    ep: &vitac_data::Episode,
+    object_classes: &[String],
+) -> Result<Prediction, TrainError> {
+    let cfg: TrainConfig = train::read_json(&run_dir.join("config.json"))?;
+    let device = Device::flex();
+    let (model, _, _) = checkpoint::load(&run_dir.join("checkpoints").join("best"), &cfg, &device)?;
+    let model = model.valid();
+    let sample = crate::batch::make_sample(ep, &cfg.task, None)?;
+    let x = train::to_inputs(&crate::batch::collate(vec![sample]), &cfg.task, &device);
+    model.check_inputs(&x)?;
+    // One warm-up pass, then the timed one.
+    train::host_logits(model.forward(&x).logits.remove(0))?;
+    let t = Instant::now();
+    let logits = train::host_logits(model.forward(&x).logits.remove(0))?;
+    let latency = t.elapsed().as_secs_f64();
+    let m = logits.iter().cloned().fold(f32::NEG_INFINITY, f32::max);
+    let e: Vec<f64> = logits.iter().map(|v| ((v - m) as f64).exp()).collect();
+    let s: f64 = e.iter().sum();
+    let probabilities: Vec<f64> = e.iter().map(|v| v / s).collect();
+    let predicted = (0..probabilities.len())
+        .max_by(|&a, &b| probabilities[a].total_cmp(&probabilities[b]))
+        .unwrap_or(0);
+    Ok(Prediction {
+        classes: cfg.task.label.class_names(object_classes),
+        probabilities,
+        predicted,
+        latency,
+    })
+}
