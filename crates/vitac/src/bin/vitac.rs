@@ -23,8 +23,8 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// The main job on the built-in simulator: simulate fruit grasping, validate,
-    /// draw contact sheets and measure the non-sensor baselines.
+    /// The main job on the built-in simulator: simulate fruit grasping, train the
+    /// small STR-CMFNet, and compare it with the non-sensor baselines on held-out episodes.
     Quickstart {
         #[arg(long, default_value = "out/quickstart")]
         out: PathBuf,
@@ -64,7 +64,7 @@ enum Command {
         out: PathBuf,
     },
     /// Train a model (STR-CMFNet) on a dataset folder or on the simulator in memory.
-    Train(TrainArgs),
+    Train(Box<TrainArgs>),
     /// Evaluate a run's best checkpoint: its test split of DATA, or every episode with --all.
     Eval {
         run: PathBuf,
@@ -255,7 +255,7 @@ fn run(cli: Cli) -> Result<()> {
             }
             println!("{}", vitac::bench::bench_model(&model, &preset, runs, 5)?);
         }
-        Command::Train(a) => train(a, cli.quiet)?,
+        Command::Train(a) => train(*a, cli.quiet)?,
         Command::Eval { run, data, all } => {
             let source = vitac::train::Source::Disk(vitac::data::Dataset::open(&data)?);
             let part = if all {
