@@ -15,9 +15,11 @@
 //! Which observation reveals which hidden variable (`Hidden`):
 //! - size (and so most of the mass): the camera (object silhouette), the
 //!   gripper width at contact, the contact curvature in the tactile image;
-//! - friction: the slide; markers shear with the object until the tangential
-//!   load reaches mu P, then the texture slips through the contact — the
-//!   marker shear at, and the time of, slip onset are proportional to mu;
+//! - friction: the slide; the fingers pull along the surface with a rising
+//!   tangential force, markers shear with the object until it reaches mu P,
+//!   then the texture slips through the contact — the slip onset time and
+//!   the marker shear at onset are proportional to mu, and the texture's
+//!   travel by the end of the slide falls with it;
 //! - stiffness: the pinch; at a constant closing speed the load, contact
 //!   radius and indentation grow more slowly on a softer object, and the
 //!   gripper width travels further;
@@ -106,8 +108,10 @@ pub struct GraspPlan {
     pub t_hold: f64,
     /// Closing speed after contact during the pinch, m/s per finger.
     pub close_speed: f64,
-    /// Finger speed along the surface during the slide, m/s.
+    /// Finger speed along the surface once the slide slips, m/s.
     pub slide_speed: f64,
+    /// Peak tangential over normal force of the exploratory slide.
+    pub slide_force_ratio: f64,
     /// Lift height, m.
     pub lift_height: f64,
 }
@@ -128,7 +132,8 @@ impl GraspPlan {
             t_lift: 0.8,
             t_hold: 1.2,
             close_speed: 1.0e-3,
-            slide_speed: 2.5e-3,
+            slide_speed: 4.0e-3,
+            slide_force_ratio: 0.6,
             lift_height: 0.05,
         }
     }
@@ -370,7 +375,8 @@ pub fn simulate(body: &Body, hidden: &Hidden, plan: &GraspPlan, pad: &Pad, dt: f
     let mut dropped = false;
     let mut surface_offset = (0.0f64, 0.0f64);
     let mut shear_y = 0.0f64;
-    let mut explore_slid = 0.0f64; // finger travel already taken up by slip in the slide
+    let mut explore_slid = 0.0f64; // distance slid along the object in the exploration
+    let mut slide_onset: Option<f64> = None;
     let mut peak_pressure = 0.0f64;
     let mut pinch_load = 0.0f64;
     let mut grasp_load = 0.0f64;
@@ -411,17 +417,25 @@ pub fn simulate(body: &Body, hidden: &Hidden, plan: &GraspPlan, pad: &Pad, dt: f
             }
             Phase::Slide => {
                 load = pinch_load;
-                let (t0, _) = span(Phase::Slide).unwrap_or((0.0, 0.0));
-                let travel = plan.slide_speed * (t - t0);
+                let (t0, t1) = span(Phase::Slide).unwrap_or((0.0, 1.0));
                 let c = contact_at(load);
                 let k_t = c.shear_stiffness(pad).max(1e-6);
-                // Stick until k_t u = mu_s P, then gross slip at mu_k P.
-                let stuck = travel - explore_slid;
-                if explore_slid == 0.0 && k_t * stuck < mu_s * load {
-                    shear_y = stuck;
-                } else {
-                    shear_y = mu_k * load / k_t;
-                    explore_slid = travel - shear_y;
+                // The fingers pull along the surface with a tangential force rising
+                // to `slide_force_ratio` P over the phase: stick (markers shear by
+                // Q / k_t, the stick region shrinking) until Q = mu_s P, then gross
+                // slip at mu_k P with the fingers sliding at `slide_speed`. The slip
+                // onset time and the texture's travel thus read out mu.
+                let q = plan.slide_force_ratio * load * ((t - t0) / (t1 - t0).max(1e-9));
+                match slide_onset {
+                    None if q < mu_s * load => shear_y = q / k_t,
+                    None => {
+                        slide_onset = Some(t);
+                        shear_y = mu_k * load / k_t;
+                    }
+                    Some(onset) => {
+                        shear_y = mu_k * load / k_t;
+                        explore_slid = plan.slide_speed * (t - onset);
+                    }
                 }
                 // Fingers move up along the object: the object surface moves down in the sensor.
                 surface_offset.1 = explore_slid;
