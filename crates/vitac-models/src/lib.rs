@@ -5,6 +5,7 @@
 //! Burn 0.22 picks the backend at run time from a `Device`, so every model
 //! is written once; the default build has the pure-Rust `flex` CPU backend.
 
+pub mod device;
 pub mod io;
 pub mod models;
 pub mod nn;

@@ -148,7 +148,7 @@ struct TrainArgs {
     no_augment: bool,
     #[arg(long)]
     patience: Option<usize>,
-    /// Compute device: cpu (this build has only the CPU backend).
+    /// Compute device: cpu, vulkan or cuda (GPU backends need the matching Cargo feature).
     #[arg(long, default_value = "cpu")]
     device: String,
 }
@@ -292,9 +292,7 @@ fn run(cli: Cli) -> Result<()> {
 
 fn train(a: TrainArgs, quiet: bool) -> Result<()> {
     use vitac::models::models::str_cmfnet::{FrmMode, Modality};
-    if a.device != "cpu" {
-        bail!("--device {}: this binary was built with the CPU backend only (build with the `vulkan` or `cuda` feature for a GPU)", a.device);
-    }
+    let device = vitac::models::device::by_name(&a.device)?;
     let data = match (&a.data, &a.sim) {
         (Some(d), None) => vitac::runs::DataSpec::Folder(d.clone()),
         (None, Some(p)) => vitac::runs::DataSpec::Sim {
@@ -377,6 +375,7 @@ fn train(a: TrainArgs, quiet: bool) -> Result<()> {
         init_from: a.init_from.clone(),
         quiet,
         stop_after: None,
+        device: Some(device),
     };
     let outcomes = vitac::runs::train_seeds(&cfg, &source, &a.out, a.seeds, &opts)?;
     for o in &outcomes {

@@ -150,6 +150,8 @@ pub struct TrainOptions {
     pub quiet: bool,
     /// Stop after this many epochs in this call (simulates an interruption in tests).
     pub stop_after: Option<usize>,
+    /// Compute device (None: the CPU backend).
+    pub device: Option<Device>,
 }
 
 /// What a finished call produced.
@@ -341,7 +343,7 @@ pub fn train(
 ) -> Result<TrainOutcome, TrainError> {
     let start = Instant::now();
     cfg.model.validate()?;
-    let ad = Device::flex().autodiff();
+    let ad = opts.device.clone().unwrap_or_else(Device::flex).autodiff();
     let ckpt = run_dir.join("checkpoints");
     let (cfg, split, mut model, mut optim, mut state, init_report) = if opts.resume {
         let saved: TrainConfig = read_json(&run_dir.join("config.json"))?;
