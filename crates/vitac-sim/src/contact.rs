@@ -41,6 +41,12 @@ pub struct Pad {
     pub thickness: f64,
     /// Sensing window, m: (width along the gel's x, height along y = vertical).
     pub window: (f64, f64),
+    /// Tangential compliance over the bonded thin-layer estimate (>= 1). The
+    /// bonded-layer G A / h is stiffer than real pads, whose coated membrane and
+    /// surrounding gel let the markers travel a few tenths of a millimetre
+    /// (several pixels at 640 x 480) before slip at a few newtons, as marker
+    /// tracking on GelSight shows; this factor calibrates to that magnitude.
+    pub shear_compliance: f64,
 }
 
 impl Pad {
@@ -50,6 +56,7 @@ impl Pad {
             modulus: 0.2e6,
             thickness: 3.0e-3,
             window: (24e-3, 18e-3),
+            shear_compliance: 5.0,
         }
     }
     /// DIGIT-style pad: stiffer, thinner elastomer, 19 x 16 mm window (landscape here).
@@ -58,6 +65,7 @@ impl Pad {
             modulus: 0.35e6,
             thickness: 2.5e-3,
             window: (19e-3, 16e-3),
+            shear_compliance: 5.0,
         }
     }
     /// Silicone skin over a 4 x 4 taxel grid (XELA uSkin-like), 4.7 mm pitch.
@@ -66,10 +74,15 @@ impl Pad {
             modulus: 0.8e6,
             thickness: 2.0e-3,
             window: (18.8e-3, 18.8e-3),
+            shear_compliance: 1.0,
         }
     }
     pub fn shear_modulus(&self) -> f64 {
         self.modulus / 3.0
+    }
+    /// Shear modulus seen by tangential and torsional loads (with the compliance factor).
+    pub fn tangential_shear_modulus(&self) -> f64 {
+        self.shear_modulus() / self.shear_compliance.max(1.0)
     }
 }
 
@@ -117,7 +130,7 @@ impl Contact {
     }
     /// Tangential stiffness of the pad over the contact, N/m.
     pub fn shear_stiffness(&self, pad: &Pad) -> f64 {
-        pad.shear_modulus() * self.area / pad.thickness
+        pad.tangential_shear_modulus() * self.area / pad.thickness
     }
     /// Torsional friction limit divided by the friction coefficient, N m.
     pub fn torsion_limit_per_mu(&self) -> f64 {
@@ -284,6 +297,7 @@ mod tests {
             modulus: 0.2e6,
             thickness: 3e-3,
             window: (1.0, 1.0),
+            shear_compliance: 1.0,
         };
         let rigid = Surface {
             radii: (0.01, 0.01),

@@ -555,7 +555,8 @@ pub fn simulate(body: &Body, hidden: &Hidden, plan: &GraspPlan, pad: &Pad, dt: f
         s.surface_offset = surface_offset;
         // Torsional stiffness of the thin layer: G (pi r^4 / 2) / h.
         let r = c.radius();
-        let k_theta = pad.shear_modulus() * std::f64::consts::PI * r.powi(4) / 2.0 / pad.thickness;
+        let k_theta =
+            pad.tangential_shear_modulus() * std::f64::consts::PI * r.powi(4) / 2.0 / pad.thickness;
         s.twist = if k_theta > 0.0 { moment / k_theta } else { 0.0 };
         s.tangential = q;
         s.finger_gap = width0 - 2.0 * c.approach() + 2.0 * approach_gap;
