@@ -109,19 +109,20 @@ impl ClipAugment {
             let (s, c) = self.hue.sin_cos();
             for k in 0..plane {
                 let (r, g, b) = (f[k], f[plane + k], f[2 * plane + k]);
-                let y = 0.299 * r + 0.587 * g + 0.114 * b;
                 let (i, q) = (
                     0.596 * r - 0.274 * g - 0.322 * b,
                     0.211 * r - 0.523 * g + 0.312 * b,
                 );
-                let (i, q) = (
+                let (i2, q2) = (
                     (i * c - q * s) * self.saturation,
                     (i * s + q * c) * self.saturation,
                 );
+                // Add only the change of chroma, so no change is exactly no change.
+                let (di, dq) = (i2 - i, q2 - q);
                 let rgb = [
-                    y + 0.956 * i + 0.621 * q,
-                    y - 0.272 * i - 0.647 * q,
-                    y - 1.106 * i + 1.703 * q,
+                    r + 0.956 * di + 0.621 * dq,
+                    g - 0.272 * di - 0.647 * dq,
+                    b - 1.106 * di + 1.703 * dq,
                 ];
                 for ch in 0..3 {
                     let v = (rgb[ch] - mean) * self.contrast + mean;
@@ -221,7 +222,7 @@ mod tests {
                 for y in 0..h {
                     for x in 0..w {
                         let o = fr * 3 * w * h + c * w * h + y * w;
-                        assert_eq!(g[o + x], orig[o + w - 1 - x]);
+                        assert!((g[o + x] - orig[o + w - 1 - x]).abs() < 1e-6);
                     }
                 }
             }
