@@ -105,6 +105,11 @@ pub struct StrCmfNetConfig {
     pub force_std: Vec<f32>,
     pub classes: usize,
     pub dropout: f64,
+    /// Hidden width of the classifier after `X_final || P_force` (0: one linear FC
+    /// as eq. 1 writes it; > 0: FC -> GELU -> FC, which lets the threshold the
+    /// force parameters are compared with depend on what the sensors saw).
+    #[serde(default)]
+    pub head_hidden: usize,
 }
 
 impl StrCmfNetConfig {
@@ -132,6 +137,7 @@ impl StrCmfNetConfig {
             force_std: vec![1.0],
             classes: 3,
             dropout: 0.1,
+            head_hidden: 0,
         }
     }
 
@@ -326,7 +332,18 @@ impl StrCmfNetConfig {
             frms,
             cross,
             pooled_norm: LayerNormConfig::new(pooled).init(device),
-            head: LinearConfig::new(pooled + self.force_params, self.classes).init(device),
+            head_hidden: (self.head_hidden > 0).then(|| {
+                LinearConfig::new(pooled + self.force_params, self.head_hidden).init(device)
+            }),
+            head: LinearConfig::new(
+                if self.head_hidden > 0 {
+                    self.head_hidden
+                } else {
+                    pooled + self.force_params
+                },
+                self.classes,
+            )
+            .init(device),
             dropout: DropoutConfig::new(self.dropout).init(),
             config: self.clone(),
         }
@@ -396,6 +413,8 @@ pub struct StrCmfNet {
     pub cross: Vec<Option<CrossModalFusion>>,
     /// Normalises the pooled stage features (their scale grows with depth) before the head.
     pub pooled_norm: LayerNorm,
+    /// Optional hidden layer of the classifier.
+    pub head_hidden: Option<Linear>,
     pub head: Linear,
     pub dropout: Dropout,
     #[module(skip)]
@@ -513,7 +532,10 @@ impl StrCmfNet {
             .dropout
             .forward(Tensor::cat(vec![visual, (force - mean) / std], 1));
         Outputs {
-            logits: vec![self.head.forward(features)],
+            logits: vec![self.head.forward(match &self.head_hidden {
+                Some(h) => burn::tensor::activation::gelu(h.forward(features)),
+                None => features,
+            })],
             attention,
         }
     }
