@@ -44,6 +44,27 @@ impl Source {
             Source::Disk(d) => d.info.classes.clone(),
         }
     }
+    /// Episode `i` without its samples where that is cheaper (labels, force
+    /// parameters, object, phases): a folder reads only `meta.json`.
+    pub fn meta(&self, i: usize) -> Result<Cow<'_, Episode>, TrainError> {
+        match self {
+            Source::Memory { .. } => self.get(i),
+            Source::Disk(d) => {
+                let id = d.info.episodes.get(i).ok_or(TrainError::Index(i))?;
+                let h = d.header(id)?;
+                Ok(Cow::Owned(Episode {
+                    id: h.id,
+                    object: h.object,
+                    force: h.force,
+                    labels: h.labels,
+                    phases: h.phases,
+                    streams: vec![],
+                    hidden: h.hidden,
+                }))
+            }
+        }
+    }
+
     pub fn get(&self, i: usize) -> Result<Cow<'_, Episode>, TrainError> {
         match self {
             Source::Memory { episodes, .. } => episodes

@@ -263,7 +263,7 @@ pub fn predict(
 pub fn make_split(cfg: &TrainConfig, source: &Source) -> Result<RunSplit, TrainError> {
     let mut y = Vec::with_capacity(source.len());
     for i in 0..source.len() {
-        let ep = source.get(i)?;
+        let ep = source.meta(i)?;
         y.push(label_of(&ep, cfg.task.label)?);
     }
     let s = split::stratified(&y, cfg.val_fraction, cfg.test_fraction, cfg.seed);
@@ -290,7 +290,7 @@ fn force_stats(
 ) -> Result<(Vec<f32>, Vec<f32>), TrainError> {
     let mut rows = Vec::new();
     for &i in idx {
-        let ep = source.get(i)?;
+        let ep = source.meta(i)?;
         let mut r = vec![ep.force.force_threshold_n];
         if params > 1 {
             r.push(ep.force.gripper_width_mm.unwrap_or(0.0));
