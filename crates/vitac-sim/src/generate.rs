@@ -171,52 +171,30 @@ fn render_parallel_jaw(
         let times = sample_times(rate, offset, rec, &traj.phases, end);
         let scene = CameraScene::new(cfg, spec, body.shape, occlusion, false, &mut srng);
         let noise = NoiseTable::new(&mut srng);
-        let n = cfg.width * cfg.height * 3;
-        let mut px = vec![0u8; n * times.len()];
-        for (k, &t) in times.iter().enumerate() {
-            scene.render(
-                traj.at(t),
-                &mut noise.frame(k as u64),
-                &mut px[k * n..(k + 1) * n],
-            );
-        }
-        streams.push(Stream {
-            info: StreamInfo {
-                name: "camera".into(),
-                kind: StreamKind::Rgb,
-                sensor: "rgb-camera".into(),
-                rate_hz: rate,
-                sample_shape: vec![cfg.height, cfg.width, 3],
-            },
-            t: times,
-            data: StreamData::Frames(px),
-        });
+        streams.push(image_stream(
+            "camera",
+            StreamKind::Rgb,
+            "rgb-camera",
+            rate,
+            (cfg.width, cfg.height),
+            times,
+            |k, t, out| scene.render(traj.at(t), &mut noise.frame(k as u64), out),
+        ));
     }
     if let (Some((cfg, rec)), Some(offset)) = (&preset.tactile, tactile_clock) {
         let mut srng = rng.fork(2);
         let times = sample_times(cfg.rate_hz, offset, rec, &traj.phases, end);
         let scene = TactileScene::new(cfg, &spec.texture, body.surface.radii, &mut srng);
         let noise = NoiseTable::new(&mut srng);
-        let n = cfg.width * cfg.height * 3;
-        let mut px = vec![0u8; n * times.len()];
-        for (k, &t) in times.iter().enumerate() {
-            scene.render(
-                traj.at(t),
-                &mut noise.frame(k as u64),
-                &mut px[k * n..(k + 1) * n],
-            );
-        }
-        streams.push(Stream {
-            info: StreamInfo {
-                name: "tactile".into(),
-                kind: StreamKind::TactileImage,
-                sensor: cfg.sensor.into(),
-                rate_hz: cfg.rate_hz,
-                sample_shape: vec![cfg.height, cfg.width, 3],
-            },
-            t: times,
-            data: StreamData::Frames(px),
-        });
+        streams.push(image_stream(
+            "tactile",
+            StreamKind::TactileImage,
+            cfg.sensor,
+            cfg.rate_hz,
+            (cfg.width, cfg.height),
+            times,
+            |k, t, out| scene.render(traj.at(t), &mut noise.frame(k as u64), out),
+        ));
     }
     if let Some((cfg, rec)) = &preset.taxel {
         for (side, name) in ["taxel_left", "taxel_right"].iter().enumerate() {
@@ -277,6 +255,34 @@ fn render_parallel_jaw(
         });
     }
     streams
+}
+
+/// An image stream with one frame rendered per time by `render(index, time, frame)`.
+fn image_stream(
+    name: &str,
+    kind: StreamKind,
+    sensor: &str,
+    rate_hz: f64,
+    (w, h): (usize, usize),
+    times: Vec<f64>,
+    mut render: impl FnMut(usize, f64, &mut [u8]),
+) -> Stream {
+    let n = w * h * 3;
+    let mut px = vec![0u8; n * times.len()];
+    for (k, (&t, out)) in times.iter().zip(px.chunks_exact_mut(n)).enumerate() {
+        render(k, t, out);
+    }
+    Stream {
+        info: StreamInfo {
+            name: name.into(),
+            kind,
+            sensor: sensor.into(),
+            rate_hz,
+            sample_shape: vec![h, w, 3],
+        },
+        t: times,
+        data: StreamData::Frames(px),
+    }
 }
 
 /// Object speed relative to the fingers around time `t`, m/s.
@@ -359,29 +365,16 @@ fn three_finger_episode(
             load: 1.0,
             ..State::default()
         };
-        let n = cfg.width * cfg.height * 3;
-        let mut px = vec![0u8; n * times.len()];
-        for k in 0..times.len() {
-            scene.render(
-                &held,
-                &mut noise.frame(k as u64),
-                &mut px[k * n..(k + 1) * n],
-            );
-        }
-        streams.insert(
-            0,
-            Stream {
-                info: StreamInfo {
-                    name: "camera".into(),
-                    kind: StreamKind::Rgb,
-                    sensor: "rgb-camera".into(),
-                    rate_hz: cfg.rate_hz,
-                    sample_shape: vec![cfg.height, cfg.width, 3],
-                },
-                t: times,
-                data: StreamData::Frames(px),
-            },
+        let camera = image_stream(
+            "camera",
+            StreamKind::Rgb,
+            "rgb-camera",
+            cfg.rate_hz,
+            (cfg.width, cfg.height),
+            times,
+            |k, _, out| scene.render(&held, &mut noise.frame(k as u64), out),
         );
+        streams.insert(0, camera);
     }
     Episode {
         id: episode_id(index),
