@@ -714,13 +714,7 @@ mod tests {
     fn threshold(body: &Body, hidden: &Hidden, plan: &GraspPlan, pad: &Pad) -> f64 {
         (1..400)
             .map(|i| i as f64 * 0.1)
-            .find(|&f| {
-                let p = GraspPlan {
-                    force_threshold: f,
-                    ..plan.clone()
-                };
-                simulate(body, hidden, &p, pad, 2e-3).grasp_state() == GraspState::Safe
-            })
+            .find(|&f| state_at(body, hidden, plan, pad, f) == GraspState::Safe)
             .unwrap_or(f64::INFINITY)
     }
 
@@ -758,6 +752,15 @@ mod tests {
         assert!(threshold(&body, &offset, &plan, &pad) > base);
     }
 
+    /// Grasp state of the plan run at force threshold `f`.
+    fn state_at(body: &Body, hidden: &Hidden, plan: &GraspPlan, pad: &Pad, f: f64) -> GraspState {
+        let p = GraspPlan {
+            force_threshold: f,
+            ..plan.clone()
+        };
+        simulate(body, hidden, &p, pad, 2e-3).grasp_state()
+    }
+
     #[test]
     fn over_force_appears_above_the_damage_limit() {
         let (body, hidden, plan, pad) = apple_setup(10.0);
@@ -766,19 +769,7 @@ mod tests {
             damage_pressure: p_at_8,
             ..hidden
         };
-        let state = |f: f64| {
-            simulate(
-                &body,
-                &h,
-                &GraspPlan {
-                    force_threshold: f,
-                    ..plan.clone()
-                },
-                &pad,
-                2e-3,
-            )
-            .grasp_state()
-        };
+        let state = |f: f64| state_at(&body, &h, &plan, &pad, f);
         assert_eq!(state(7.5), GraspState::Safe);
         assert_eq!(state(8.5), GraspState::OverForce);
         assert_eq!(state(14.0), GraspState::OverForce);
@@ -834,19 +825,7 @@ mod tests {
             damage_pressure: cal.damage_pressure,
             ..hidden
         };
-        let state = |f: f64| {
-            simulate(
-                &body,
-                &h,
-                &GraspPlan {
-                    force_threshold: f,
-                    ..plan.clone()
-                },
-                &pad,
-                2e-3,
-            )
-            .grasp_state()
-        };
+        let state = |f: f64| state_at(&body, &h, &plan, &pad, f);
         assert_eq!(state(cal.f_damage - 0.2), GraspState::Safe);
         assert_eq!(state(cal.f_damage + 0.2), GraspState::OverForce);
     }
