@@ -1,7 +1,8 @@
 //! Non-sensor baselines: the majority class and multinomial logistic
 //! regression on the force parameters (and object identity). A fusion model
 //! is only worth its sensors if it beats the strongest of these on the same
-//! held-out episodes.
+//! held-out episodes. Two references beside them bound what sensing can add:
+//! the hidden truth the exploration reveals, and hand-made tactile statistics.
 
 use vitac_data::Episode;
 
@@ -16,6 +17,48 @@ pub enum BaselineFeatures {
     /// exploration reveals (friction, size, stiffness) — an upper reference of
     /// what perfect sensing of the exploration would allow a linear model.
     ForceObjectAndRevealed,
+    /// Force parameters, object id, and hand-made statistics of the
+    /// exploration's tactile clip ([`tactile_statistics`]): a reference of
+    /// how much of the hidden physics two numbers per frame already carry.
+    ForceObjectAndTactile,
+}
+
+/// Frames of the tactile statistics: the model's clip (8 frames on the
+/// tactile clock over pinch and slide) at the small preset's 100 x 75.
+const STAT_FRAMES: usize = 8;
+
+/// Per frame after the first: the mean absolute change of the tactile image
+/// since the clip's first frame, and the fraction of pixel values that
+/// changed by more than 0.05 (the contact's extent). `2 (T - 1)` numbers;
+/// zeros where the episode has no exploration or no tactile images.
+pub fn tactile_statistics(ep: &Episode) -> Vec<f64> {
+    let (w, h) = (100, 75);
+    let task = crate::batch::ClipTask {
+        label: crate::batch::LabelKind::GraspState,
+        window: crate::batch::WindowName::Exploration,
+        frames: STAT_FRAMES,
+        vision: None,
+        tactile: Some((w, h)),
+        force_params: 1,
+    };
+    let mut out = vec![0.0; 2 * (STAT_FRAMES - 1)];
+    let Ok(sample) = crate::batch::make_sample(ep, &task, None) else {
+        return out;
+    };
+    let size = 3 * w * h;
+    let first = &sample.tactile[..size];
+    for t in 1..STAT_FRAMES {
+        let frame = &sample.tactile[t * size..(t + 1) * size];
+        let (mut change, mut changed) = (0.0f64, 0usize);
+        for (a, b) in frame.iter().zip(first) {
+            let d = (a - b).abs();
+            change += d as f64;
+            changed += (d > 0.05) as usize;
+        }
+        out[2 * (t - 1)] = change / size as f64;
+        out[2 * (t - 1) + 1] = changed as f64 / size as f64;
+    }
+    out
 }
 
 /// Multinomial logistic regression, trained by full-batch gradient descent
@@ -46,6 +89,9 @@ fn raw_features(ep: &Episode, f: BaselineFeatures, n_objects: usize) -> Vec<f64>
         let mut per_object: Vec<f64> = onehot.iter().map(|o| o * force).collect();
         x.append(&mut onehot);
         x.append(&mut per_object);
+    }
+    if f == BaselineFeatures::ForceObjectAndTactile {
+        x.extend(tactile_statistics(ep));
     }
     if f == BaselineFeatures::ForceObjectAndRevealed {
         let h = |k: &str| ep.hidden.get(k).copied().unwrap_or(1.0).max(1e-12).ln();

@@ -40,6 +40,8 @@ pub struct BaselineTable {
     pub force_only: f64,
     pub force_and_object: f64,
     pub revealed_upper: f64,
+    /// Reference: force parameters + object id + hand-made tactile statistics.
+    pub tactile_statistics: f64,
     /// Label counts slip / safe / over-force over all episodes.
     pub counts: [usize; 3],
 }
@@ -86,10 +88,15 @@ impl std::fmt::Display for BaselineTable {
             "  | logistic regression: force parameters + object id     | {:>7.1}% |",
             100.0 * self.force_and_object
         )?;
-        write!(
+        writeln!(
             f,
             "  | reference: + friction, size, stiffness (hidden truth) | {:>7.1}% |",
             100.0 * self.revealed_upper
+        )?;
+        write!(
+            f,
+            "  | reference: + tactile change, contact area per frame   | {:>7.1}% |",
+            100.0 * self.tactile_statistics
         )
     }
 }
@@ -126,6 +133,7 @@ pub fn grasp_state_baselines_on(
         force_only: acc(BaselineFeatures::Force),
         force_and_object: acc(BaselineFeatures::ForceAndObject),
         revealed_upper: acc(BaselineFeatures::ForceObjectAndRevealed),
+        tactile_statistics: acc(BaselineFeatures::ForceObjectAndTactile),
         counts,
     }
 }
@@ -178,6 +186,16 @@ impl std::fmt::Display for QuickstartReport {
                     .map(|c| format!("{} {:.1} %", c.name, 100.0 * c.f1))
                     .collect::<Vec<_>>()
                     .join(", ")
+            )?;
+            let b = &self.baselines;
+            let best = b.majority.max(b.force_only).max(b.force_and_object);
+            let n = b.test.max(1) as f64;
+            writeln!(
+                f,
+                "model minus the strongest baseline: {:+.1} points (one accuracy on {} episodes has a standard error of {:.1} points)",
+                100.0 * (m.accuracy - best),
+                b.test,
+                100.0 * (m.accuracy * (1.0 - m.accuracy) / n).sqrt()
             )?;
         }
         for (g, id, p) in &self.sheets {

@@ -6,7 +6,7 @@
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
-use vitac_models::models::str_cmfnet::{FrmMode, Modality};
+use vitac_models::models::str_cmfnet::{FrmMode, Modality, TimePooling};
 use vitac_models::ModelConfig;
 
 use crate::batch::{ClipTask, LabelKind, WindowName};
@@ -22,6 +22,8 @@ pub struct Ablation {
     pub fusion_layers: Option<usize>,
     pub modality: Option<Modality>,
     pub shared_qkv: Option<bool>,
+    pub frame_delta: Option<bool>,
+    pub time_pooling: Option<TimePooling>,
 }
 
 impl Ablation {
@@ -42,6 +44,12 @@ impl Ablation {
                 }
                 if let Some(v) = self.shared_qkv {
                     c.shared_qkv = v;
+                }
+                if let Some(v) = self.frame_delta {
+                    c.frame_delta = v;
+                }
+                if let Some(v) = self.time_pooling {
+                    c.time_pooling = v;
                 }
             }
         }

@@ -108,3 +108,44 @@ fn fruit_grasp_classes_balance_and_force_plus_object_stays_below_its_bound() {
         "revealed {revealed} vs {force_obj}"
     );
 }
+
+/// The rendered exploration, not only the hidden truth, carries the physics:
+/// two hand-made numbers per tactile frame (mean change since the first frame,
+/// changed area) lift the linear baseline well above force + object id. If the
+/// renderer stopped showing stiffness (pinch contact growth) or friction
+/// (slide slip onset), this gap would close.
+#[test]
+fn tactile_clips_of_the_exploration_reveal_stiffness_and_friction() {
+    let eps = vitac::sim::simulate(&Preset::by_name("fruit-grasp").unwrap(), 600, 3, &|| {});
+    let y: Vec<usize> = eps
+        .iter()
+        .map(|e| e.labels.grasp_state.unwrap().index())
+        .collect();
+    let s = split::stratified(&y, 0.0, 0.3, 2);
+    let pick = |ix: &[usize]| {
+        (
+            ix.iter().map(|&i| &eps[i]).collect::<Vec<_>>(),
+            ix.iter().map(|&i| y[i]).collect::<Vec<_>>(),
+        )
+    };
+    let (tx, ty) = pick(&s.train);
+    let (vx, vy) = pick(&s.test);
+    let acc = |f| LogisticRegression::fit(&tx, &ty, 3, 5, f).accuracy(&vx, &vy);
+    let force_obj = acc(BaselineFeatures::ForceAndObject);
+    let tactile = acc(BaselineFeatures::ForceObjectAndTactile);
+    eprintln!(
+        "fruit-grasp, 600 episodes: force+object {force_obj:.3}, + tactile statistics {tactile:.3}"
+    );
+    assert!(
+        tactile > force_obj + 0.06,
+        "tactile statistics {tactile} vs force + object {force_obj}"
+    );
+    // Finite, non-negative, and nonzero once the fingers have moved.
+    let stats = vitac::baselines::tactile_statistics(&eps[0]);
+    assert_eq!(stats.len(), 14);
+    assert!(stats.iter().all(|v| v.is_finite() && *v >= 0.0));
+    assert!(
+        stats[2 * 6] > 0.0,
+        "the slide's last frame differs from the first"
+    );
+}

@@ -6,10 +6,14 @@ use burn::nn::PaddingConfig2d;
 use burn::tensor::{Device, Tensor};
 
 /// Non-overlapping patches of each frame, linearly embedded, plus learned
-/// spatial and temporal position embeddings.
+/// spatial and temporal position embeddings; optionally also the frame's
+/// change since the clip's first frame (`delta_proj`).
 #[derive(Module, Debug)]
 pub struct PatchEmbed {
     pub proj: Conv2d,
+    /// Embeds `x_t - x_0`, added to `proj`'s output (a 6-channel patch
+    /// embedding of frame and change, written as two convolutions).
+    pub delta_proj: Option<Conv2d>,
     /// `[1, 1, C, Gh, Gw]`.
     pub pos_space: Param<Tensor<5>>,
     /// `[1, T, C, 1, 1]`.
@@ -18,11 +22,13 @@ pub struct PatchEmbed {
 
 impl PatchEmbed {
     /// Frames of `(w, h)` pixels cut into `(pw, ph)` patches -> a `(w/pw, h/ph)` grid of `dim` channels.
+    /// `frame_delta`: also embed each frame's change since the clip's first frame.
     pub fn new(
         frames: usize,
         size: (usize, usize),
         patch: (usize, usize),
         dim: usize,
+        frame_delta: bool,
         device: &Device,
     ) -> Self {
         let grid = (size.0 / patch.0, size.1 / patch.1);
@@ -33,10 +39,14 @@ impl PatchEmbed {
                 device,
             ))
         };
-        PatchEmbed {
-            proj: Conv2dConfig::new([3, dim], [patch.1, patch.0])
+        let conv = || {
+            Conv2dConfig::new([3, dim], [patch.1, patch.0])
                 .with_stride([patch.1, patch.0])
-                .init(device),
+                .init(device)
+        };
+        PatchEmbed {
+            proj: conv(),
+            delta_proj: frame_delta.then(conv),
             pos_space: init([1, 1, dim, grid.1, grid.0]),
             pos_time: init([1, frames, dim, 1, 1]),
         }
@@ -47,8 +57,18 @@ impl PatchEmbed {
         let [b, t, c, h, w] = x.dims();
         // Centre and scale pixels to about unit variance (sensor frames sit near
         // mid-grey with small contrasts; unscaled, the embedding learns slowly).
-        let x = (x - 0.5).mul_scalar(4.0);
-        let y = self.proj.forward(x.reshape([b * t, c, h, w]));
+        let scaled = (x.clone() - 0.5).mul_scalar(4.0);
+        let mut y = self.proj.forward(scaled.reshape([b * t, c, h, w]));
+        if let Some(delta_proj) = &self.delta_proj {
+            // The change since the first frame, at the same scale as the frame:
+            // what GelSight processing gets by subtracting a reference frame.
+            // It isolates the contact (growth in the pinch, shear and texture
+            // travel in the slide) from the static gel pattern, which the
+            // network would otherwise have to learn to cancel from few clips.
+            let first = x.clone().narrow(1, 0, 1);
+            let delta = (x - first).mul_scalar(4.0);
+            y = y + delta_proj.forward(delta.reshape([b * t, c, h, w]));
+        }
         let [_, d, gh, gw] = y.dims();
         y.reshape([b, t, d, gh, gw]) + self.pos_space.val() + self.pos_time.val()
     }
@@ -83,4 +103,66 @@ impl PatchMerge {
 /// Grid size after merging: ceil(n / 2).
 pub fn merged(n: usize) -> usize {
     n.div_ceil(2)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::tensor::Distribution;
+
+    fn values(x: Tensor<5>) -> Vec<f32> {
+        x.into_data().try_to_vec::<f32>().unwrap()
+    }
+
+    /// The change embedding sees only what moved: on a still clip it adds its
+    /// bias alone; where a frame changed, more than its bias.
+    #[test]
+    fn frame_delta_adds_only_the_change() {
+        let device = Device::flex();
+        let with = PatchEmbed::new(3, (8, 6), (4, 3), 5, true, &device);
+        let bias = values(
+            with.delta_proj
+                .as_ref()
+                .and_then(|c| c.bias.as_ref())
+                .map(|b| b.val().reshape([1, 1, 5, 1, 1]))
+                .unwrap(),
+        );
+        let without = PatchEmbed {
+            proj: with.proj.clone(),
+            delta_proj: None,
+            pos_space: with.pos_space.clone(),
+            pos_time: with.pos_time.clone(),
+        };
+        let frame = Tensor::<5>::random([2, 1, 3, 6, 8], Distribution::Uniform(0.0, 1.0), &device);
+        let still = frame.clone().repeat_dim(1, 3);
+        let diff = values(with.forward(still.clone()) - without.forward(still.clone()));
+        // [2, 3, 5, 2, 2]: channel index is (i / 4) % 5.
+        for (i, d) in diff.iter().enumerate() {
+            assert!((d - bias[(i / 4) % 5]).abs() < 1e-5, "{i}: {d}");
+        }
+        // Brighten the last frame: its tokens change beyond the bias, the first two do not.
+        let moved = Tensor::cat(
+            vec![still.clone().narrow(1, 0, 2), frame.add_scalar(0.2)],
+            1,
+        );
+        let diff = values(with.forward(moved.clone()) - without.forward(moved));
+        let per_frame = 5 * 4;
+        for (i, d) in diff.iter().enumerate() {
+            let t = (i / per_frame) % 3;
+            let off = (d - bias[(i / 4) % 5]).abs();
+            if t < 2 {
+                assert!(off < 1e-5, "frame {t} changed by {off}");
+            }
+        }
+        let last_off: f32 = diff
+            .iter()
+            .enumerate()
+            .filter(|(i, _)| (i / per_frame) % 3 == 2)
+            .map(|(i, d)| (d - bias[(i / 4) % 5]).abs())
+            .sum();
+        assert!(
+            last_off > 1e-2,
+            "the changed frame left no trace: {last_off}"
+        );
+    }
 }

@@ -28,12 +28,12 @@ enum Command {
     Quickstart {
         #[arg(long, default_value = "out/quickstart")]
         out: PathBuf,
-        #[arg(long, default_value_t = 600)]
+        #[arg(long, default_value_t = 1500)]
         episodes: usize,
         #[arg(long, default_value_t = 0)]
         seed: u64,
         /// Training epochs of the small STR-CMFNet (0: baselines only).
-        #[arg(long, default_value_t = 20)]
+        #[arg(long, default_value_t = 10)]
         epochs: usize,
     },
     /// Simulate a preset into a dataset folder.
@@ -135,6 +135,12 @@ struct TrainArgs {
     /// Cross-attention: on or off.
     #[arg(long)]
     cross_attn: Option<String>,
+    /// Embed each frame's change since the clip's first frame: on or off (preset default).
+    #[arg(long)]
+    frame_delta: Option<String>,
+    /// How the head sees time: mean or per-frame (preset default).
+    #[arg(long)]
+    time_pooling: Option<String>,
     /// FRM + cross-attention layers (2, 4 or 6).
     #[arg(long)]
     fusion_layers: Option<usize>,
@@ -146,8 +152,12 @@ struct TrainArgs {
     with_width: bool,
     #[arg(long)]
     no_augment: bool,
+    /// Stop after this many epochs without a better validation figure (0: never).
     #[arg(long)]
     patience: Option<usize>,
+    /// What picks the best checkpoint: val-loss (default) or val-accuracy.
+    #[arg(long, default_value = "val-loss")]
+    select: String,
     /// Compute device: cpu, vulkan or cuda (GPU backends need the matching Cargo feature).
     #[arg(long, default_value = "cpu")]
     device: String,
@@ -291,7 +301,7 @@ fn run(cli: Cli) -> Result<()> {
 }
 
 fn train(a: TrainArgs, quiet: bool) -> Result<()> {
-    use vitac::models::models::str_cmfnet::{FrmMode, Modality};
+    use vitac::models::models::str_cmfnet::{FrmMode, Modality, TimePooling};
     let device = vitac::models::device::by_name(&a.device)?;
     let data = match (&a.data, &a.sim) {
         (Some(d), None) => vitac::runs::DataSpec::Folder(d.clone()),
@@ -330,6 +340,26 @@ fn train(a: TrainArgs, quiet: bool) -> Result<()> {
             o => Err(anyhow::anyhow!("--cross-attn {o}: expected on or off")),
         })
         .transpose()?;
+    let frame_delta = a
+        .frame_delta
+        .as_deref()
+        .map(|s| match s {
+            "on" => Ok(true),
+            "off" => Ok(false),
+            o => Err(anyhow::anyhow!("--frame-delta {o}: expected on or off")),
+        })
+        .transpose()?;
+    let time_pooling = a
+        .time_pooling
+        .as_deref()
+        .map(|s| match s {
+            "mean" => Ok(TimePooling::Mean),
+            "per-frame" => Ok(TimePooling::PerFrame),
+            o => Err(anyhow::anyhow!(
+                "--time-pooling {o}: expected mean or per-frame"
+            )),
+        })
+        .transpose()?;
     let modality = a
         .modality
         .as_deref()
@@ -349,6 +379,8 @@ fn train(a: TrainArgs, quiet: bool) -> Result<()> {
         fusion_layers: a.fusion_layers,
         modality,
         shared_qkv: None,
+        frame_delta,
+        time_pooling,
     }
     .apply(&mut model);
     let task = vitac::runs::task_for(&model, window, if a.with_width { 2 } else { 1 });
@@ -366,6 +398,11 @@ fn train(a: TrainArgs, quiet: bool) -> Result<()> {
     if let Some(v) = a.patience {
         cfg.patience = v;
     }
+    cfg.selection = match a.select.as_str() {
+        "val-loss" => vitac::train::Selection::ValLoss,
+        "val-accuracy" => vitac::train::Selection::ValAccuracy,
+        o => bail!("--select {o}: expected val-loss or val-accuracy"),
+    };
     if a.no_augment {
         cfg.augment = None;
     }

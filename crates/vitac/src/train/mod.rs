@@ -60,6 +60,32 @@ impl TrainError {
     }
 }
 
+/// Which validation figure picks the best checkpoint and drives early stopping.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum Selection {
+    /// Lowest validation loss: smooth, where accuracy on a few hundred
+    /// clips moves in steps of several tenths of a percent with the noise.
+    #[default]
+    ValLoss,
+    /// Highest validation accuracy (ties: lower loss).
+    ValAccuracy,
+}
+
+impl Selection {
+    /// Whether epoch record `rec` beats the best so far.
+    pub fn improves(self, rec: &EpochRecord, best_accuracy: f64, best_loss: f64) -> bool {
+        match self {
+            Selection::ValLoss => rec.val_loss < best_loss,
+            Selection::ValAccuracy => {
+                rec.val_accuracy > best_accuracy + 1e-12
+                    || ((rec.val_accuracy - best_accuracy).abs() <= 1e-12
+                        && rec.val_loss < best_loss)
+            }
+        }
+    }
+}
+
 /// Everything that defines a training run (stored as `config.json` in the run folder).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TrainConfig {
@@ -83,6 +109,8 @@ pub struct TrainConfig {
     /// Validation and test fractions of the stratified split.
     pub val_fraction: f64,
     pub test_fraction: f64,
+    #[serde(default)]
+    pub selection: Selection,
 }
 
 impl TrainConfig {
@@ -103,6 +131,7 @@ impl TrainConfig {
             grad_clip: Some(1.0),
             val_fraction: 0.15,
             test_fraction: 0.2,
+            selection: Selection::ValLoss,
         }
     }
 
@@ -475,9 +504,9 @@ pub fn train(
             seconds: t0.elapsed().as_secs_f64(),
         };
         let improved = state.best_epoch == 0
-            || rec.val_accuracy > state.best_val_accuracy + 1e-12
-            || ((rec.val_accuracy - state.best_val_accuracy).abs() <= 1e-12
-                && rec.val_loss < state.best_val_loss);
+            || cfg
+                .selection
+                .improves(&rec, state.best_val_accuracy, state.best_val_loss);
         state.epochs_done = epoch + 1;
         if improved {
             state.best_epoch = epoch + 1;
@@ -524,4 +553,39 @@ pub fn train(
         parameters,
         seconds: start.elapsed().as_secs_f64(),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn rec(val_accuracy: f64, val_loss: f64) -> EpochRecord {
+        EpochRecord {
+            epoch: 1,
+            lr: 1e-3,
+            train_loss: 1.0,
+            train_accuracy: 0.5,
+            val_loss,
+            val_accuracy,
+            val_macro_f1: 0.5,
+            seconds: 1.0,
+        }
+    }
+
+    #[test]
+    fn selection_by_loss_and_by_accuracy_disagree_where_they_should() {
+        // Best so far: 70 % at loss 0.80. A later epoch at 68 % and loss 0.75
+        // is better by loss, worse by accuracy.
+        let later = rec(0.68, 0.75);
+        assert!(Selection::ValLoss.improves(&later, 0.70, 0.80));
+        assert!(!Selection::ValAccuracy.improves(&later, 0.70, 0.80));
+        // Equal accuracy: the lower loss wins under both.
+        let tie = rec(0.70, 0.79);
+        assert!(Selection::ValAccuracy.improves(&tie, 0.70, 0.80));
+        assert!(Selection::ValLoss.improves(&tie, 0.70, 0.80));
+        // Higher accuracy at a higher loss: only accuracy selection takes it.
+        let sharper = rec(0.72, 0.85);
+        assert!(Selection::ValAccuracy.improves(&sharper, 0.70, 0.80));
+        assert!(!Selection::ValLoss.improves(&sharper, 0.70, 0.80));
+    }
 }
