@@ -83,16 +83,7 @@ fn fruit_grasp_classes_balance_and_force_plus_object_stays_below_its_bound() {
         let share = y.iter().filter(|&&c| c == g.index()).count() as f64 / y.len() as f64;
         assert!((0.25..0.42).contains(&share), "{}: {share}", g.name());
     }
-    let s = split::stratified(&y, 0.0, 0.3, 1);
-    let pick = |ix: &[usize]| {
-        (
-            ix.iter().map(|&i| &eps[i]).collect::<Vec<_>>(),
-            ix.iter().map(|&i| y[i]).collect::<Vec<_>>(),
-        )
-    };
-    let (tx, ty) = pick(&s.train);
-    let (vx, vy) = pick(&s.test);
-    let acc = |f| LogisticRegression::fit(&tx, &ty, 3, 5, f).accuracy(&vx, &vy);
+    let acc = |f| held_out_accuracy(&eps, 1, f);
     let force_obj = acc(BaselineFeatures::ForceAndObject);
     let revealed = acc(BaselineFeatures::ForceObjectAndRevealed);
     eprintln!("fruit-grasp, 2000 episodes, 30 % held out: force+object {force_obj:.3}, revealed {revealed:.3}, force only {:.3}", acc(BaselineFeatures::Force));
@@ -117,20 +108,7 @@ fn fruit_grasp_classes_balance_and_force_plus_object_stays_below_its_bound() {
 #[test]
 fn tactile_clips_of_the_exploration_reveal_stiffness_and_friction() {
     let eps = vitac::sim::simulate(&Preset::by_name("fruit-grasp").unwrap(), 600, 3, &|| {});
-    let y: Vec<usize> = eps
-        .iter()
-        .map(|e| e.labels.grasp_state.unwrap().index())
-        .collect();
-    let s = split::stratified(&y, 0.0, 0.3, 2);
-    let pick = |ix: &[usize]| {
-        (
-            ix.iter().map(|&i| &eps[i]).collect::<Vec<_>>(),
-            ix.iter().map(|&i| y[i]).collect::<Vec<_>>(),
-        )
-    };
-    let (tx, ty) = pick(&s.train);
-    let (vx, vy) = pick(&s.test);
-    let acc = |f| LogisticRegression::fit(&tx, &ty, 3, 5, f).accuracy(&vx, &vy);
+    let acc = |f| held_out_accuracy(&eps, 2, f);
     let force_obj = acc(BaselineFeatures::ForceAndObject);
     let tactile = acc(BaselineFeatures::ForceObjectAndTactile);
     eprintln!(
@@ -148,4 +126,23 @@ fn tactile_clips_of_the_exploration_reveal_stiffness_and_friction() {
         stats[2 * 6] > 0.0,
         "the slide's last frame differs from the first"
     );
+}
+
+/// Logistic regression on `features`, fitted on a stratified 70 % of the
+/// fruit-grasp episodes (5 fruits) and scored on the other 30 %.
+fn held_out_accuracy(eps: &[Episode], split_seed: u64, features: BaselineFeatures) -> f64 {
+    let y: Vec<usize> = eps
+        .iter()
+        .map(|e| e.labels.grasp_state.unwrap().index())
+        .collect();
+    let s = split::stratified(&y, 0.0, 0.3, split_seed);
+    let pick = |ix: &[usize]| {
+        (
+            ix.iter().map(|&i| &eps[i]).collect::<Vec<_>>(),
+            ix.iter().map(|&i| y[i]).collect::<Vec<_>>(),
+        )
+    };
+    let (tx, ty) = pick(&s.train);
+    let (vx, vy) = pick(&s.test);
+    LogisticRegression::fit(&tx, &ty, 3, 5, features).accuracy(&vx, &vy)
 }

@@ -38,10 +38,11 @@
 //! - The head keeps each frame's pooled features in order
 //!   (`TimePooling::PerFrame`) rather than averaging over time: the cues sit
 //!   in particular phases (stiffness in how fast the pinch contact grows,
-//!   friction in when the slide slips). Measured on simulated fruit grasps
-//!   with hand-made tactile statistics (mean change and changed area per
-//!   frame) and logistic regression: 82 % per frame, 76 % averaged per
-//!   phase, 67 % averaged over the clip, 64 % without them.
+//!   friction in when the slide slips). Measured on 1500 simulated fruit
+//!   grasps with hand-made tactile statistics (mean change, changed area and
+//!   frame-to-frame change) beside force and object id in a logistic
+//!   regression: 82 % with them per frame, 76 % averaged per phase, 67 %
+//!   averaged over the clip, 64 % without them.
 //! - Single-modality variants (`modality = vision | tactile`) build only that
 //!   stream; FRM and cross-attention, which need two streams, are off, and
 //!   the head reads that stream's pooled features.

@@ -331,24 +331,17 @@ fn train(a: TrainArgs, quiet: bool) -> Result<()> {
             )),
         })
         .transpose()?;
-    let cross = a
-        .cross_attn
-        .as_deref()
-        .map(|s| match s {
-            "on" => Ok(true),
-            "off" => Ok(false),
-            o => Err(anyhow::anyhow!("--cross-attn {o}: expected on or off")),
-        })
-        .transpose()?;
-    let frame_delta = a
-        .frame_delta
-        .as_deref()
-        .map(|s| match s {
-            "on" => Ok(true),
-            "off" => Ok(false),
-            o => Err(anyhow::anyhow!("--frame-delta {o}: expected on or off")),
-        })
-        .transpose()?;
+    let on_off = |flag: &str, value: Option<&str>| -> Result<Option<bool>> {
+        value
+            .map(|s| match s {
+                "on" => Ok(true),
+                "off" => Ok(false),
+                o => Err(anyhow::anyhow!("--{flag} {o}: expected on or off")),
+            })
+            .transpose()
+    };
+    let cross = on_off("cross-attn", a.cross_attn.as_deref())?;
+    let frame_delta = on_off("frame-delta", a.frame_delta.as_deref())?;
     let time_pooling = a
         .time_pooling
         .as_deref()
