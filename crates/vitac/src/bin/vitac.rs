@@ -300,6 +300,22 @@ fn run(cli: Cli) -> Result<()> {
     Ok(())
 }
 
+/// The value of `--flag` among `options` (None when the flag is absent), or
+/// an error naming the choices.
+fn choice<T: Copy>(flag: &str, value: Option<&str>, options: &[(&str, T)]) -> Result<Option<T>> {
+    let Some(s) = value else { return Ok(None) };
+    if let Some((_, v)) = options.iter().find(|(name, _)| *name == s) {
+        return Ok(Some(*v));
+    }
+    let names: Vec<&str> = options.iter().map(|(name, _)| *name).collect();
+    let expected = match names.split_last() {
+        Some((last, [])) => last.to_string(),
+        Some((last, rest)) => format!("{} or {last}", rest.join(", ")),
+        None => String::new(),
+    };
+    bail!("--{flag} {s}: expected {expected}")
+}
+
 fn train(a: TrainArgs, quiet: bool) -> Result<()> {
     use vitac::models::models::str_cmfnet::{FrmMode, Modality, TimePooling};
     let device = vitac::models::device::by_name(&a.device)?;
@@ -318,53 +334,36 @@ fn train(a: TrainArgs, quiet: bool) -> Result<()> {
             a.window
         )
     })?;
-    let frm = a
-        .frm
-        .as_deref()
-        .map(|s| match s {
-            "full" => Ok(FrmMode::Full),
-            "time-only" => Ok(FrmMode::TimeOnly),
-            "space-only" => Ok(FrmMode::SpaceOnly),
-            "off" => Ok(FrmMode::Off),
-            o => Err(anyhow::anyhow!(
-                "--frm {o}: expected full, time-only, space-only or off"
-            )),
-        })
-        .transpose()?;
-    let on_off = |flag: &str, value: Option<&str>| -> Result<Option<bool>> {
-        value
-            .map(|s| match s {
-                "on" => Ok(true),
-                "off" => Ok(false),
-                o => Err(anyhow::anyhow!("--{flag} {o}: expected on or off")),
-            })
-            .transpose()
-    };
-    let cross = on_off("cross-attn", a.cross_attn.as_deref())?;
-    let frame_delta = on_off("frame-delta", a.frame_delta.as_deref())?;
-    let time_pooling = a
-        .time_pooling
-        .as_deref()
-        .map(|s| match s {
-            "mean" => Ok(TimePooling::Mean),
-            "per-frame" => Ok(TimePooling::PerFrame),
-            o => Err(anyhow::anyhow!(
-                "--time-pooling {o}: expected mean or per-frame"
-            )),
-        })
-        .transpose()?;
-    let modality = a
-        .modality
-        .as_deref()
-        .map(|s| match s {
-            "both" => Ok(Modality::Both),
-            "vision" => Ok(Modality::Vision),
-            "tactile" => Ok(Modality::Tactile),
-            o => Err(anyhow::anyhow!(
-                "--modality {o}: expected both, vision or tactile"
-            )),
-        })
-        .transpose()?;
+    let frm = choice(
+        "frm",
+        a.frm.as_deref(),
+        &[
+            ("full", FrmMode::Full),
+            ("time-only", FrmMode::TimeOnly),
+            ("space-only", FrmMode::SpaceOnly),
+            ("off", FrmMode::Off),
+        ],
+    )?;
+    let on_off = [("on", true), ("off", false)];
+    let cross = choice("cross-attn", a.cross_attn.as_deref(), &on_off)?;
+    let frame_delta = choice("frame-delta", a.frame_delta.as_deref(), &on_off)?;
+    let time_pooling = choice(
+        "time-pooling",
+        a.time_pooling.as_deref(),
+        &[
+            ("mean", TimePooling::Mean),
+            ("per-frame", TimePooling::PerFrame),
+        ],
+    )?;
+    let modality = choice(
+        "modality",
+        a.modality.as_deref(),
+        &[
+            ("both", Modality::Both),
+            ("vision", Modality::Vision),
+            ("tactile", Modality::Tactile),
+        ],
+    )?;
     let mut model = vitac::models::ModelConfig::preset(&a.model, &a.preset)?;
     vitac::runs::Ablation {
         frm,
@@ -391,11 +390,16 @@ fn train(a: TrainArgs, quiet: bool) -> Result<()> {
     if let Some(v) = a.patience {
         cfg.patience = v;
     }
-    cfg.selection = match a.select.as_str() {
-        "val-loss" => vitac::train::Selection::ValLoss,
-        "val-accuracy" => vitac::train::Selection::ValAccuracy,
-        o => bail!("--select {o}: expected val-loss or val-accuracy"),
-    };
+    if let Some(v) = choice(
+        "select",
+        Some(a.select.as_str()),
+        &[
+            ("val-loss", vitac::train::Selection::ValLoss),
+            ("val-accuracy", vitac::train::Selection::ValAccuracy),
+        ],
+    )? {
+        cfg.selection = v;
+    }
     if a.no_augment {
         cfg.augment = None;
     }
