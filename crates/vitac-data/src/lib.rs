@@ -1,5 +1,5 @@
 //! vitac-data: the one currency of vitac, the grasp [`Episode`], its on-disk
-//! format ([`format`]), validation, seeded random streams ([`rng`]) and dataset
+//! format ([`format`]), task specs ([`task`]), validation, seeded random streams ([`rng`]) and dataset
 //! splits ([`split`]). No deep-learning dependency lives here.
 
 pub mod episode;
@@ -8,6 +8,7 @@ pub mod format;
 pub mod prep;
 pub mod rng;
 pub mod split;
+pub mod task;
 
 pub use episode::*;
 pub use error::DataError;

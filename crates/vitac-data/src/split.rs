@@ -46,6 +46,12 @@ pub fn stratified<K: Ord + Clone>(labels: &[K], val: f64, test: f64, seed: u64) 
     s
 }
 
+/// Every object in every part: each object's episodes are split `val` /
+/// `test` / rest on their own (recognition, as VTN's 40 / 10 per object).
+pub fn within_object(objects: &[String], val: f64, test: f64, seed: u64) -> Split {
+    stratified(objects, val, test, seed)
+}
+
 /// Holds out whole objects: `n_test_objects` objects go to test and
 /// `n_val_objects` to validation; every episode of an object lands in one part.
 pub fn held_out_objects(
@@ -137,6 +143,22 @@ mod tests {
         assert!(names(&s.train).is_disjoint(&names(&s.test)));
         assert!(names(&s.train).is_disjoint(&names(&s.val)));
         assert_eq!(s.train.len() + s.val.len() + s.test.len(), 90);
+    }
+
+    #[test]
+    fn within_object_puts_every_object_in_every_part() {
+        // 5 objects x 10 episodes, 20 % test and 10 % val of each object.
+        let objects: Vec<String> = (0..50).map(|i| format!("obj{}", i % 5)).collect();
+        let s = within_object(&objects, 0.1, 0.2, 7);
+        for part in [&s.train, &s.val, &s.test] {
+            let names: std::collections::BTreeSet<&String> =
+                part.iter().map(|&i| &objects[i]).collect();
+            assert_eq!(names.len(), 5);
+        }
+        for o in 0..5 {
+            let of = |ix: &[usize]| ix.iter().filter(|&&i| i % 5 == o).count();
+            assert_eq!((of(&s.train), of(&s.val), of(&s.test)), (7, 1, 2));
+        }
     }
 
     #[test]

@@ -1,16 +1,191 @@
 //! The one model interface: what a model reads and what it returns.
+//!
+//! Inputs are named as the model's [`TaskSpec`] names them; the engine builds
+//! them from the spec. Inputs of variable length (clips and series capped
+//! at a length) come padded at the end to the longest sample of the batch,
+//! with a `[B, L]` mask: 1 at real positions, 0 at padding.
+
+use std::collections::BTreeMap;
 
 use burn::tensor::Tensor;
+use vitac_data::task::{InputKind, TaskSpec};
 
-/// Batched inputs; a model reads the ones its config names.
+/// A batched input tensor of any rank.
+#[derive(Debug, Clone)]
+pub enum Values {
+    /// Scalars `[B, P]`.
+    R2(Tensor<2>),
+    /// Series `[B, L, C]`.
+    R3(Tensor<3>),
+    /// Images `[B, C, H, W]`.
+    R4(Tensor<4>),
+    /// Clips and moments `[B, L, 3, H, W]`.
+    R5(Tensor<5>),
+}
+
+impl Values {
+    pub fn dims(&self) -> Vec<usize> {
+        match self {
+            Values::R2(t) => t.dims().to_vec(),
+            Values::R3(t) => t.dims().to_vec(),
+            Values::R4(t) => t.dims().to_vec(),
+            Values::R5(t) => t.dims().to_vec(),
+        }
+    }
+}
+
+/// One named input: values and, for variable-length inputs, the `[B, L]` mask.
+#[derive(Debug, Clone)]
+pub struct Input {
+    pub values: Values,
+    pub mask: Option<Tensor<2>>,
+}
+
+/// Batched inputs by name.
 #[derive(Debug, Clone, Default)]
 pub struct Inputs {
-    /// Camera clips `[B, T, 3, H, W]` in [0, 1].
-    pub vision: Option<Tensor<5>>,
-    /// Tactile image clips `[B, T, 3, H, W]` in [0, 1].
-    pub tactile: Option<Tensor<5>>,
-    /// Force parameters `[B, P]`, raw units (N, mm); models normalise them.
-    pub force: Option<Tensor<2>>,
+    map: BTreeMap<String, Input>,
+}
+
+macro_rules! getter {
+    ($fn:ident, $variant:ident, $rank:literal, $what:literal) => {
+        #[doc = concat!("Input `name` as a rank-", stringify!($rank), " tensor (", $what, ").")]
+        pub fn $fn(&self, name: &str) -> Result<Tensor<$rank>, InputError> {
+            match self.map.get(name).map(|i| &i.values) {
+                Some(Values::$variant(t)) => Ok(t.clone()),
+                Some(other) => Err(InputError::Shape {
+                    input: name.to_string(),
+                    expected: $what.to_string(),
+                    found: format!("{:?}", other.dims()),
+                }),
+                None => Err(InputError::Missing(name.to_string())),
+            }
+        }
+    };
+}
+
+impl Inputs {
+    pub fn new() -> Self {
+        Self::default()
+    }
+    pub fn insert(&mut self, name: &str, values: Values, mask: Option<Tensor<2>>) {
+        self.map.insert(name.to_string(), Input { values, mask });
+    }
+    /// Builder form of [`Inputs::insert`].
+    pub fn with(mut self, name: &str, values: Values, mask: Option<Tensor<2>>) -> Self {
+        self.insert(name, values, mask);
+        self
+    }
+    pub fn get(&self, name: &str) -> Option<&Input> {
+        self.map.get(name)
+    }
+    pub fn contains(&self, name: &str) -> bool {
+        self.map.contains_key(name)
+    }
+    pub fn names(&self) -> impl Iterator<Item = &str> {
+        self.map.keys().map(|s| s.as_str())
+    }
+    /// The `[B, L]` mask of a variable-length input (None: every position is real).
+    pub fn mask(&self, name: &str) -> Option<Tensor<2>> {
+        self.map.get(name).and_then(|i| i.mask.clone())
+    }
+    /// The batch size (0 with no inputs).
+    pub fn batch(&self) -> usize {
+        self.map
+            .values()
+            .next()
+            .map(|i| i.values.dims()[0])
+            .unwrap_or(0)
+    }
+    getter!(scalars, R2, 2, "[B, P]");
+    getter!(series, R3, 3, "[B, L, C]");
+    getter!(image, R4, 4, "[B, C, H, W]");
+    getter!(clip, R5, 5, "[B, L, 3, H, W]");
+}
+
+/// One expected dimension of an input (after the batch dimension).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Dim {
+    Is(usize),
+    AtMost(usize),
+    /// Set by the data (e.g. the number of taxel channels).
+    Any,
+}
+
+impl std::fmt::Display for Dim {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Dim::Is(n) => write!(f, "{n}"),
+            Dim::AtMost(n) => write!(f, "<={n}"),
+            Dim::Any => write!(f, "*"),
+        }
+    }
+}
+
+/// The per-sample shape an input of `kind` has, as the spec declares it.
+pub fn expected_shape(kind: &InputKind) -> Vec<Dim> {
+    use vitac_data::task::Length;
+    let len = |l: &Length| match *l {
+        Length::Fixed(n) => Dim::Is(n),
+        Length::UpTo(n) => Dim::AtMost(n),
+    };
+    let stacked = |n: Option<usize>, size: (usize, usize)| match n {
+        Some(n) => Dim::Is(n * size.1),
+        None => Dim::Any,
+    };
+    match kind {
+        InputKind::Clip {
+            streams,
+            length,
+            size,
+            ..
+        } => vec![
+            len(length),
+            Dim::Is(3),
+            stacked(streams.count(), *size),
+            Dim::Is(size.0),
+        ],
+        InputKind::Moments {
+            streams,
+            moments,
+            size,
+        } => vec![
+            Dim::Is(moments.len()),
+            Dim::Is(3),
+            stacked(streams.count(), *size),
+            Dim::Is(size.0),
+        ],
+        InputKind::Series { length, .. } => vec![len(length), Dim::Any],
+        InputKind::SeriesImage { rows, .. } => vec![Dim::Is(1), Dim::Is(*rows), Dim::Any],
+        InputKind::Scalars { fields, .. } => vec![Dim::Is(fields.len())],
+    }
+}
+
+/// Checks that `x` holds every input of `spec` with the declared shape.
+pub fn check_against(spec: &TaskSpec, x: &Inputs) -> Result<(), InputError> {
+    for input in &spec.inputs {
+        let got = x
+            .get(&input.name)
+            .ok_or_else(|| InputError::Missing(input.name.clone()))?
+            .values
+            .dims();
+        let want = expected_shape(&input.kind);
+        let fits = got.len() == want.len() + 1
+            && want.iter().zip(&got[1..]).all(|(w, &g)| match *w {
+                Dim::Is(n) => g == n,
+                Dim::AtMost(n) => g <= n && g > 0,
+                Dim::Any => g > 0,
+            });
+        if !fits {
+            let w: Vec<String> = want.iter().map(|d| d.to_string()).collect();
+            return Err(InputError::Shape {
+                input: input.name.clone(),
+                expected: format!("[B, {}]", w.join(", ")),
+                found: format!("{got:?}"),
+            });
+        }
+    }
+    Ok(())
 }
 
 /// One attention map a model exposes for explanations.
@@ -21,21 +196,35 @@ pub struct AttentionMap {
     pub weights: Tensor<4>,
 }
 
-/// Model outputs: logits per head (`[B, classes_h]`) and optional attention maps.
+/// Model outputs: logits per head (`[B, classes_h]`, in the order of the
+/// task's heads), optional auxiliary losses to add to the training loss, and
+/// optional attention maps.
 #[derive(Debug, Clone)]
 pub struct Outputs {
     pub logits: Vec<Tensor<2>>,
+    /// Scalar losses `[1]` the model adds (e.g. a quality judger's), weighted as returned.
+    pub aux_losses: Vec<Tensor<1>>,
     pub attention: Vec<AttentionMap>,
+}
+
+impl Outputs {
+    pub fn logits(logits: Vec<Tensor<2>>) -> Self {
+        Outputs {
+            logits,
+            aux_losses: vec![],
+            attention: vec![],
+        }
+    }
 }
 
 /// Inputs that do not fit a model.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum InputError {
-    #[error("the model needs a {0} input")]
-    Missing(&'static str),
+    #[error("the model needs an input named {0:?}")]
+    Missing(String),
     #[error("{input} input: expected {expected}, found {found}")]
     Shape {
-        input: &'static str,
+        input: String,
         expected: String,
         found: String,
     },

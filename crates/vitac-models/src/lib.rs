@@ -12,5 +12,6 @@ pub mod nn;
 pub mod zoo;
 
 pub use burn;
-pub use io::{AttentionMap, InputError, Inputs, Outputs};
-pub use zoo::{Model, ModelConfig, ZooError};
+pub use io::{AttentionMap, InputError, Inputs, Outputs, Values};
+pub use vitac_data::task;
+pub use zoo::{DataFacts, Model, ModelConfig, ModelSpec, Network, ZooError, MODELS};

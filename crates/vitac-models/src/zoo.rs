@@ -1,103 +1,199 @@
 //! The one registry: a model name to its configuration presets and
-//! constructor. A new model is a new file in `models/` plus one entry here.
+//! constructor. A new model is a new file in `models/` that implements
+//! [`ModelSpec`] for its config and [`Network`] for its module, plus one
+//! line in the `registry!` list at the bottom of this file.
+
+use std::collections::BTreeMap;
 
 use burn::module::Module;
 use burn::tensor::Device;
-use serde::{Deserialize, Serialize};
+use serde::{de::DeserializeOwned, Deserialize, Serialize};
+use vitac_data::task::TaskSpec;
 
-use crate::io::{InputError, Inputs, Outputs};
-use crate::models::str_cmfnet::{StrCmfNet, StrCmfNetConfig};
-
-/// Names accepted by `--model`.
-pub const MODELS: [&str; 1] = ["str-cmfnet"];
-/// Presets accepted by `--preset`.
-pub const PRESETS: [&str; 3] = ["paper", "small", "micro"];
+use crate::io::{check_against, InputError, Inputs, Outputs};
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum ZooError {
     #[error("unknown model {0:?}; known models: {known}", known = MODELS.join(", "))]
     UnknownModel(String),
-    #[error("unknown preset {0:?} for {1}; known presets: {known}", known = PRESETS.join(", "))]
-    UnknownPreset(String, String),
+    #[error("unknown preset {preset:?} for {model}; its presets: {known}")]
+    UnknownPreset {
+        preset: String,
+        model: String,
+        known: String,
+    },
     #[error("invalid {model} configuration: {message}")]
     Invalid { model: String, message: String },
 }
 
-/// A model's configuration, tagged by model name (this is what run folders store).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(tag = "model", rename_all = "kebab-case")]
-pub enum ModelConfig {
-    StrCmfnet(StrCmfNetConfig),
+/// What the engine learned about the data before building a model: the
+/// per-sample shape of each input (without the batch dimension, the longest
+/// length for variable ones) and the number of classes of each head.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct DataFacts {
+    pub shapes: BTreeMap<String, Vec<usize>>,
+    pub head_classes: Vec<usize>,
+}
+
+/// A model's configuration: its presets, its task, its constructor.
+pub trait ModelSpec: Clone + PartialEq + std::fmt::Debug + Serialize + DeserializeOwned {
+    type Network: Network;
+    /// Named presets, the default first; each constructor's doc names its source.
+    fn presets() -> Vec<(&'static str, Self)>;
+    /// Checks the configuration; the message says what to change.
+    fn validate(&self) -> Result<(), String>;
+    /// The inputs it reads and the heads it predicts.
+    fn task(&self) -> TaskSpec;
+    fn init(&self, device: &Device) -> Self::Network;
+    /// FLOPs of one forward pass at batch 1.
+    fn flops(&self) -> f64;
+    /// Takes the sizes the data decides (channels of a series, classes of an
+    /// object head) before the model is built. The default takes none.
+    fn fit_to_data(&mut self, _facts: &DataFacts) {}
+}
+
+/// A built model.
+pub trait Network {
+    /// The task of the configuration it was built from.
+    fn task(&self) -> TaskSpec;
+    fn forward(&self, x: &Inputs) -> Outputs;
+    /// Checks beyond the declared shapes (the default: none).
+    fn check(&self, _x: &Inputs) -> Result<(), InputError> {
+        Ok(())
+    }
+}
+
+macro_rules! registry {
+    ($($name:literal => $variant:ident($config:ty, $network:ty)),+ $(,)?) => {
+        /// Names accepted by `--model`.
+        pub const MODELS: &[&str] = &[$($name),+];
+
+        /// A model's configuration, tagged by model name (this is what run folders store).
+        #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+        #[serde(tag = "model")]
+        pub enum ModelConfig {
+            $(#[serde(rename = $name)] $variant($config)),+
+        }
+
+        /// Any registered model, behind the one interface. Variants differ in
+        /// size; a run holds one model, so boxing would buy nothing.
+        #[derive(Module, Debug)]
+        #[allow(clippy::large_enum_variant)]
+        pub enum Model {
+            $($variant($network)),+
+        }
+
+        impl ModelConfig {
+            /// Every preset of `model`, the default first.
+            pub fn presets_of(model: &str) -> Result<Vec<(&'static str, ModelConfig)>, ZooError> {
+                match model {
+                    $($name => Ok(<$config as ModelSpec>::presets()
+                        .into_iter()
+                        .map(|(n, c)| (n, ModelConfig::$variant(c)))
+                        .collect()),)+
+                    other => Err(ZooError::UnknownModel(other.into())),
+                }
+            }
+            pub fn name(&self) -> &'static str {
+                match self { $(ModelConfig::$variant(_) => $name),+ }
+            }
+            fn validate_model(&self) -> Result<(), String> {
+                match self { $(ModelConfig::$variant(c) => c.validate()),+ }
+            }
+            pub fn task(&self) -> TaskSpec {
+                match self { $(ModelConfig::$variant(c) => c.task()),+ }
+            }
+            pub fn flops(&self) -> f64 {
+                match self { $(ModelConfig::$variant(c) => c.flops()),+ }
+            }
+            pub fn fit_to_data(&mut self, facts: &DataFacts) {
+                match self { $(ModelConfig::$variant(c) => c.fit_to_data(facts)),+ }
+            }
+            /// Builds the model with fresh parameters.
+            pub fn init(&self, device: &Device) -> Result<Model, ZooError> {
+                self.validate()?;
+                Ok(match self { $(ModelConfig::$variant(c) => Model::$variant(c.init(device))),+ })
+            }
+        }
+
+        impl Model {
+            pub fn task(&self) -> TaskSpec {
+                match self { $(Model::$variant(m) => m.task()),+ }
+            }
+            pub fn forward(&self, x: &Inputs) -> Outputs {
+                match self { $(Model::$variant(m) => m.forward(x)),+ }
+            }
+            /// Rejects inputs whose shapes the model was not made for.
+            pub fn check_inputs(&self, x: &Inputs) -> Result<(), InputError> {
+                check_against(&self.task(), x)?;
+                match self { $(Model::$variant(m) => m.check(x)),+ }
+            }
+        }
+    };
 }
 
 impl ModelConfig {
     /// The named preset of a model.
     pub fn preset(model: &str, preset: &str) -> Result<Self, ZooError> {
-        match model {
-            "str-cmfnet" => Ok(ModelConfig::StrCmfnet(match preset {
-                "paper" => StrCmfNetConfig::paper(),
-                "small" => StrCmfNetConfig::small(),
-                "micro" => StrCmfNetConfig::micro(),
-                other => return Err(ZooError::UnknownPreset(other.into(), model.into())),
-            })),
-            other => Err(ZooError::UnknownModel(other.into())),
-        }
+        let presets = Self::presets_of(model)?;
+        let known = presets
+            .iter()
+            .map(|(n, _)| *n)
+            .collect::<Vec<_>>()
+            .join(", ");
+        presets
+            .into_iter()
+            .find(|(n, _)| *n == preset)
+            .map(|(_, c)| c)
+            .ok_or(ZooError::UnknownPreset {
+                preset: preset.into(),
+                model: model.into(),
+                known,
+            })
     }
 
-    pub fn name(&self) -> &'static str {
-        match self {
-            ModelConfig::StrCmfnet(_) => "str-cmfnet",
-        }
-    }
-
+    /// Checks the model's fields and the task they imply.
     pub fn validate(&self) -> Result<(), ZooError> {
-        let r = match self {
-            ModelConfig::StrCmfnet(c) => c.validate(),
-        };
-        r.map_err(|message| ZooError::Invalid {
-            model: self.name().into(),
-            message,
-        })
-    }
-
-    /// Builds the model with fresh parameters.
-    pub fn init(&self, device: &Device) -> Result<Model, ZooError> {
-        self.validate()?;
-        Ok(match self {
-            ModelConfig::StrCmfnet(c) => Model::StrCmfnet(c.init(device)),
-        })
-    }
-
-    /// FLOPs of one forward pass at batch 1.
-    pub fn flops(&self) -> f64 {
-        match self {
-            ModelConfig::StrCmfnet(c) => c.flops(),
-        }
-    }
-
-    /// Classes of each output head.
-    pub fn classes(&self) -> Vec<usize> {
-        match self {
-            ModelConfig::StrCmfnet(c) => vec![c.classes],
-        }
+        self.validate_model()
+            .and_then(|()| self.task().validate())
+            .map_err(|message| ZooError::Invalid {
+                model: self.name().into(),
+                message,
+            })
     }
 }
 
-/// Any registered model, behind the one interface.
-#[derive(Module, Debug)]
-pub enum Model {
-    StrCmfnet(StrCmfNet),
+use crate::models::probe::{Probe, ProbeConfig};
+use crate::models::str_cmfnet::{StrCmfNet, StrCmfNetConfig};
+
+registry! {
+    "str-cmfnet" => StrCmfnet(StrCmfNetConfig, StrCmfNet),
+    "probe" => Probe(ProbeConfig, Probe),
 }
 
-impl Model {
-    pub fn check_inputs(&self, x: &Inputs) -> Result<(), InputError> {
-        match self {
-            Model::StrCmfnet(m) => m.check_inputs(x),
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_preset_of_every_model_is_valid_and_round_trips() {
+        for &m in MODELS {
+            let presets = ModelConfig::presets_of(m).unwrap();
+            assert!(!presets.is_empty(), "{m} has no presets");
+            for (name, c) in presets {
+                c.validate().unwrap_or_else(|e| panic!("{m} {name}: {e}"));
+                assert_eq!(c.name(), m);
+                let json = serde_json::to_string(&c).unwrap();
+                assert_eq!(serde_json::from_str::<ModelConfig>(&json).unwrap(), c);
+            }
         }
-    }
-    pub fn forward(&self, x: &Inputs) -> Outputs {
-        match self {
-            Model::StrCmfnet(m) => m.forward(x),
-        }
+        let e = ModelConfig::preset("str-cmfnet", "huge")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("small, paper, micro"), "{e}");
+        assert!(matches!(
+            ModelConfig::preset("resnet", "small"),
+            Err(ZooError::UnknownModel(_))
+        ));
     }
 }

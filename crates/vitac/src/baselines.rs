@@ -32,23 +32,35 @@ const STAT_FRAMES: usize = 8;
 /// changed by more than 0.05 (the contact's extent). `2 (T - 1)` numbers;
 /// zeros where the episode has no exploration or no tactile images.
 pub fn tactile_statistics(ep: &Episode) -> Vec<f64> {
+    use vitac_data::task::{InputKind, InputSpec, Length, Sampling, StreamSel, TaskSpec};
     let (w, h) = (100, 75);
-    let task = crate::batch::ClipTask {
-        label: crate::batch::LabelKind::GraspState,
-        window: crate::batch::WindowName::Exploration,
-        frames: STAT_FRAMES,
-        vision: None,
-        tactile: Some((w, h)),
-        force_params: 1,
+    let task = TaskSpec {
+        sampling: Sampling::PerEpisode {
+            window: vitac_data::prep::Window::Exploration,
+        },
+        inputs: vec![InputSpec::new(
+            "tactile",
+            InputKind::Clip {
+                streams: StreamSel::kind(vitac_data::StreamKind::TactileImage),
+                length: Length::Fixed(STAT_FRAMES),
+                size: (w, h),
+                clock: Default::default(),
+            },
+        )],
+        heads: vec![],
     };
     let mut out = vec![0.0; 2 * (STAT_FRAMES - 1)];
-    let Ok(sample) = crate::batch::make_sample(ep, &task, None) else {
+    let Some(span) = task.sampling.spans(ep).first().copied() else {
         return out;
     };
+    let Ok(sample) = crate::batch::make_sample(ep, &task, span, &Default::default(), None) else {
+        return out;
+    };
+    let tactile = &sample.inputs[0].values;
     let size = 3 * w * h;
-    let first = &sample.tactile[..size];
+    let first = &tactile[..size];
     for t in 1..STAT_FRAMES {
-        let frame = &sample.tactile[t * size..(t + 1) * size];
+        let frame = &tactile[t * size..(t + 1) * size];
         let (mut change, mut changed) = (0.0f64, 0usize);
         for (a, b) in frame.iter().zip(first) {
             let d = (a - b).abs();

@@ -1,298 +1,690 @@
-//! Batching episodes into model inputs for a task, on the host: pick the
-//! label, put the streams on one time grid, resize, normalise and (in
-//! training only) augment. Models see [`HostBatch`]es; turning them into
-//! tensors is the engine's last step, so this module is backend-free.
+//! Samples from a task spec, on the host: pick each head's label, read each
+//! input from its streams inside the sample's span (or at its moments),
+//! resize, standardise with the run's statistics and (in training only)
+//! augment; then stack samples into batches, padding variable-length inputs
+//! to the longest of the batch with a `[B, L]` mask. Models see
+//! [`HostBatch`]es turned into tensors at the very end, so this module is
+//! backend-free and knows no model.
+//!
+//! Span rules: fixed-length inputs take n samples spread evenly over the
+//! half-open span `[start, end)` (a phase window); capped inputs and series
+//! images take the samples with `start <= t <= end`, the most recent ones
+//! if there are more (a window ending now includes now).
 
-use vitac_data::prep::{self, ClipAugment, Window};
-use vitac_data::{Episode, StreamKind};
+use std::collections::BTreeMap;
 
-/// Which label a task predicts.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum LabelKind {
-    /// Slip / safe / over-force (3 classes).
-    GraspState,
-    /// Failure / success (2 classes).
-    Outcome,
-    /// Object class (as many classes as the dataset has).
-    ObjectClass,
-    /// Soft / medium / hard (3 classes).
-    Hardness,
-}
+use serde::{Deserialize, Serialize};
+use vitac_data::prep::{self, ClipAugment, SeriesAugment};
+use vitac_data::task::{Clock, InputKind, InputSpec, Length, StreamSel, TaskSpec};
+use vitac_data::{Episode, Stream, StreamKind};
 
-impl LabelKind {
-    pub fn name(self) -> &'static str {
-        match self {
-            LabelKind::GraspState => "grasp_state",
-            LabelKind::Outcome => "outcome",
-            LabelKind::ObjectClass => "object_class",
-            LabelKind::Hardness => "hardness",
-        }
-    }
-    /// Class names, given the dataset's object classes.
-    pub fn class_names(self, object_classes: &[String]) -> Vec<String> {
-        match self {
-            LabelKind::GraspState => vec!["slip".into(), "safe".into(), "over_force".into()],
-            LabelKind::Outcome => vec!["failure".into(), "success".into()],
-            LabelKind::ObjectClass => object_classes.to_vec(),
-            LabelKind::Hardness => vec!["soft".into(), "medium".into(), "hard".into()],
-        }
-    }
-    fn of(self, ep: &Episode) -> Option<usize> {
-        match self {
-            LabelKind::GraspState => ep.labels.grasp_state.map(|g| g.index()),
-            LabelKind::Outcome => ep.labels.outcome.map(|o| o.index()),
-            LabelKind::ObjectClass => Some(ep.object.class_id as usize),
-            LabelKind::Hardness => Some(ep.object.hardness.index()),
-        }
-    }
-}
-
-/// The inputs a clip model reads (the model's config decides these).
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct ClipTask {
-    pub label: LabelKind,
-    /// `exploration` (STR-CMFNet's default) or `through-lift`.
-    pub window: WindowName,
-    /// Frames per clip, T.
-    pub frames: usize,
-    /// Camera frame size (width, height), or None if the model has no vision stream.
-    pub vision: Option<(usize, usize)>,
-    /// Tactile frame size (width, height), or None.
-    pub tactile: Option<(usize, usize)>,
-    /// Force parameters fed to the head: 1 (threshold) or 2 (threshold, gripper width).
-    pub force_params: usize,
-}
-
-/// Serialisable window names.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum WindowName {
-    Exploration,
-    ThroughLift,
-}
-
-impl WindowName {
-    pub fn window(self) -> Window {
-        match self {
-            WindowName::Exploration => Window::Exploration,
-            WindowName::ThroughLift => Window::ThroughLift,
-        }
-    }
-    pub fn parse(s: &str) -> Option<Self> {
-        match s {
-            "exploration" => Some(WindowName::Exploration),
-            "through-lift" => Some(WindowName::ThroughLift),
-            _ => None,
-        }
-    }
+/// One sample of a task: an episode and the time span it reads.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct SampleRef {
+    /// Index of the episode in its source.
+    pub episode: usize,
+    /// Position of this window among the episode's samples (0 for per-episode tasks).
+    pub window: usize,
+    pub span: (f64, f64),
 }
 
 #[derive(Debug, thiserror::Error)]
 pub enum BatchError {
-    #[error("episode {id}: no {label} label (this dataset's preset does not record it)")]
-    MissingLabel { id: String, label: &'static str },
-    #[error("episode {id}: no {kind} stream")]
-    MissingStream { id: String, kind: &'static str },
-    #[error("episode {id}: no {window} phases to read a clip from")]
-    MissingWindow { id: String, window: &'static str },
-    #[error("episode {id}: the {window} window holds {found} {stream} frames, the model reads T = {want}")]
-    TooFewFrames {
+    #[error("episode {id}: no {label} label (this dataset does not record it)")]
+    MissingLabel { id: String, label: String },
+    #[error("episode {id}: input {input:?} needs a {what}, the episode has none")]
+    MissingStream {
         id: String,
-        window: &'static str,
-        stream: &'static str,
-        found: usize,
-        want: usize,
+        input: String,
+        what: String,
     },
+    #[error("episode {id}: input {input:?} reads at the {moment}, the episode has no such phase")]
+    MissingMoment {
+        id: String,
+        input: String,
+        moment: String,
+    },
+    #[error("episode {id}: no {window} phases to read a sample from")]
+    MissingWindow { id: String, window: &'static str },
+    #[error("episode {id}: input {input:?} finds {found} samples in [{start:.3}, {end:.3}] s, it reads {want}")]
+    TooFew {
+        id: String,
+        input: String,
+        found: usize,
+        want: String,
+        start: f64,
+        end: f64,
+    },
+    #[error("input {input:?}: {message}")]
+    Shape { input: String, message: String },
 }
 
-/// One prepared example.
+/// Per-channel standardisation of one input, from the training part.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ChannelStats {
+    pub mean: Vec<f32>,
+    pub std: Vec<f32>,
+}
+
+/// Statistics of every standardised input, by input name (stored in the run).
+pub type Normalisation = BTreeMap<String, ChannelStats>;
+
+/// The augmentation drawn for one training sample.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SampleAugment {
+    pub clip: ClipAugment,
+    pub series: SeriesAugment,
+}
+
+/// One input of one sample: per-sample shape and row-major values.
+#[derive(Debug, Clone, PartialEq)]
+pub struct HostInput {
+    pub shape: Vec<usize>,
+    pub values: Vec<f32>,
+}
+
+/// One prepared example: inputs in the order of the task's inputs, one label per head.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Sample {
-    /// `[T, 3, H, W]` in [0, 1] (empty if no vision).
-    pub vision: Vec<f32>,
-    /// `[T, 3, H, W]` in [0, 1] (empty if no tactile).
-    pub tactile: Vec<f32>,
-    /// Raw force parameters: N, mm.
-    pub force: Vec<f32>,
-    pub label: usize,
+    pub inputs: Vec<HostInput>,
+    pub labels: Vec<usize>,
 }
 
-/// The label of `ep` for `label`, or an error naming the episode.
-pub fn label_of(ep: &Episode, label: LabelKind) -> Result<usize, BatchError> {
-    label.of(ep).ok_or_else(|| BatchError::MissingLabel {
-        id: ep.id.clone(),
-        label: label.name(),
-    })
+/// The samples of episode `ep` (index `episode` of its source) under `task`.
+pub fn samples_of(ep: &Episode, episode: usize, task: &TaskSpec) -> Vec<SampleRef> {
+    task.sampling
+        .spans(ep)
+        .into_iter()
+        .enumerate()
+        .map(|(window, span)| SampleRef {
+            episode,
+            window,
+            span,
+        })
+        .collect()
 }
 
-/// Prepares one example; `aug` is Some only in training.
+/// Prepares one sample; `aug` is Some only in training.
 pub fn make_sample(
     ep: &Episode,
-    task: &ClipTask,
-    aug: Option<&ClipAugment>,
+    task: &TaskSpec,
+    span: (f64, f64),
+    norm: &Normalisation,
+    aug: Option<&SampleAugment>,
 ) -> Result<Sample, BatchError> {
-    let label = label_of(ep, task.label)?;
-    let window = task.window.window();
-    let span = prep::window_of(ep, window).ok_or_else(|| BatchError::MissingWindow {
-        id: ep.id.clone(),
-        window: window.name(),
-    })?;
-    let stream = |kind: StreamKind, name: &'static str| {
-        ep.stream_of(kind).ok_or_else(|| BatchError::MissingStream {
-            id: ep.id.clone(),
-            kind: name,
+    let labels = task
+        .heads
+        .iter()
+        .map(|h| {
+            h.label
+                .label(ep, span)
+                .ok_or_else(|| BatchError::MissingLabel {
+                    id: ep.id.clone(),
+                    label: h.label.name(),
+                })
         })
-    };
-    // The time grid: T samples on the tactile clock (the slower, and the one the
-    // rectification pairs with), the camera frame nearest each.
-    let (clock, clock_name) = if task.tactile.is_some() {
-        (
-            stream(StreamKind::TactileImage, "tactile image")?,
-            "tactile",
-        )
-    } else {
-        (stream(StreamKind::Rgb, "camera")?, "camera")
-    };
-    let idx =
-        prep::clip_indices(clock, span, task.frames).ok_or_else(|| BatchError::TooFewFrames {
-            id: ep.id.clone(),
-            window: window.name(),
-            stream: clock_name,
-            found: clock
-                .t
-                .iter()
-                .filter(|&&t| t >= span.0 && t < span.1)
-                .count(),
-            want: task.frames,
-        })?;
-    let times: Vec<f64> = idx.iter().map(|&i| clock.t[i]).collect();
-    let frames = |kind: StreamKind,
-                  name: &'static str,
-                  size: (usize, usize)|
-     -> Result<Vec<f32>, BatchError> {
-        let s = stream(kind, name)?;
-        let ix = if kind == clock.info.kind {
-            idx.clone()
-        } else {
-            prep::nearest_indices(s, &times).ok_or_else(|| BatchError::MissingStream {
-                id: ep.id.clone(),
-                kind: name,
-            })?
-        };
-        let (h, w) = (s.info.sample_shape[0], s.info.sample_shape[1]);
-        let mut out = Vec::with_capacity(ix.len() * 3 * size.0 * size.1);
-        for i in ix {
-            let f = s.frame(i).ok_or_else(|| BatchError::MissingStream {
-                id: ep.id.clone(),
-                kind: name,
-            })?;
-            let r = prep::resize_rgb(f, w, h, size.0, size.1);
-            prep::to_chw(&r, size.0, size.1, &mut out);
+        .collect::<Result<Vec<_>, _>>()?;
+    // Clips on their own clock first: the others may follow their times.
+    let mut times: BTreeMap<&str, Vec<f64>> = BTreeMap::new();
+    let mut built: Vec<Option<HostInput>> = vec![None; task.inputs.len()];
+    for pass in 0..2 {
+        for (k, input) in task.inputs.iter().enumerate() {
+            let follows = matches!(
+                input.kind,
+                InputKind::Clip {
+                    clock: Clock::Follow(_),
+                    ..
+                }
+            );
+            if (pass == 0) == follows {
+                continue;
+            }
+            let reader = Reader {
+                ep,
+                input,
+                span,
+                aug,
+            };
+            let (host, t) = reader.read(&times)?;
+            let mut host = host;
+            if let Some(stats) = norm.get(&input.name) {
+                standardise(&mut host, stats, &input.name)?;
+            }
+            if let (Some(a), true) = (aug, input.normalised()) {
+                a.series.apply(&mut host.values);
+            }
+            if let Some(t) = t {
+                times.insert(&input.name, t);
+            }
+            built[k] = Some(host);
         }
-        Ok(out)
-    };
-    let mut vision = match task.vision {
-        Some(size) => frames(StreamKind::Rgb, "camera", size)?,
-        None => vec![],
-    };
-    let mut tactile = match task.tactile {
-        Some(size) => frames(StreamKind::TactileImage, "tactile image", size)?,
-        None => vec![],
-    };
-    if let Some(a) = aug {
-        if let Some((w, h)) = task.vision {
-            a.camera(&mut vision, w, h);
-        }
-        if let Some((w, h)) = task.tactile {
-            a.tactile(&mut tactile, w, h);
-        }
-    }
-    let mut force = vec![ep.force.force_threshold_n as f32];
-    if task.force_params > 1 {
-        force.push(ep.force.gripper_width_mm.unwrap_or(0.0) as f32);
     }
     Ok(Sample {
-        vision,
-        tactile,
-        force,
-        label,
+        inputs: built.into_iter().flatten().collect(),
+        labels,
     })
+}
+
+/// Standardises the last dimension (channels) of `x` in place.
+fn standardise(x: &mut HostInput, s: &ChannelStats, name: &str) -> Result<(), BatchError> {
+    let c = x.shape.last().copied().unwrap_or(0);
+    if c != s.mean.len() || c != s.std.len() {
+        return Err(BatchError::Shape {
+            input: name.to_string(),
+            message: format!(
+                "{c} channels, the run's statistics have {} (a dataset with other sensors?)",
+                s.mean.len()
+            ),
+        });
+    }
+    for row in x.values.chunks_mut(c) {
+        for (j, v) in row.iter_mut().enumerate() {
+            *v = (*v - s.mean[j]) / s.std[j];
+        }
+    }
+    Ok(())
+}
+
+/// Reads one input of one sample.
+struct Reader<'a> {
+    ep: &'a Episode,
+    input: &'a InputSpec,
+    span: (f64, f64),
+    aug: Option<&'a SampleAugment>,
+}
+
+impl Reader<'_> {
+    /// The input's values, and the times it was read at (for clips others follow).
+    fn read(
+        &self,
+        times: &BTreeMap<&str, Vec<f64>>,
+    ) -> Result<(HostInput, Option<Vec<f64>>), BatchError> {
+        match &self.input.kind {
+            InputKind::Clip {
+                streams,
+                length,
+                size,
+                clock,
+            } => {
+                let found = self.streams(streams)?;
+                let t = match clock {
+                    Clock::Follow(other) => {
+                        times
+                            .get(other.as_str())
+                            .cloned()
+                            .ok_or_else(|| BatchError::Shape {
+                                input: self.input.name.clone(),
+                                message: format!("follows {other:?}, which was not read"),
+                            })?
+                    }
+                    Clock::Own => {
+                        let idx = self.indices(found[0], *length, 0)?;
+                        idx.iter().map(|&i| found[0].t[i]).collect()
+                    }
+                };
+                let host = self.images(&found, streams.kind, &t, *size)?;
+                Ok((host, Some(t)))
+            }
+            InputKind::Moments {
+                streams,
+                moments,
+                size,
+            } => {
+                let found = self.streams(streams)?;
+                let t = moments
+                    .iter()
+                    .map(|m| {
+                        m.time(self.ep).ok_or_else(|| BatchError::MissingMoment {
+                            id: self.ep.id.clone(),
+                            input: self.input.name.clone(),
+                            moment: m.describe(),
+                        })
+                    })
+                    .collect::<Result<Vec<_>, _>>()?;
+                Ok((self.images(&found, streams.kind, &t, *size)?, None))
+            }
+            InputKind::Series {
+                streams, length, ..
+            } => {
+                let found = self.streams(streams)?;
+                let shift = self.aug.map(|a| a.series.shift).unwrap_or(0);
+                let idx = self.indices(found[0], *length, shift)?;
+                let (c, values) = series_rows(&found, &idx);
+                Ok((
+                    HostInput {
+                        shape: vec![idx.len(), c],
+                        values,
+                    },
+                    None,
+                ))
+            }
+            InputKind::SeriesImage { streams, rows, .. } => {
+                let found = self.streams(streams)?;
+                let shift = self.aug.map(|a| a.series.shift).unwrap_or(0);
+                let idx = self.indices(found[0], Length::UpTo(*rows), shift)?;
+                if idx.len() < *rows {
+                    return Err(self.too_few(idx.len(), format!("{rows} rows")));
+                }
+                let (c, values) = series_rows(&found, &idx);
+                Ok((
+                    HostInput {
+                        shape: vec![1, *rows, c],
+                        values,
+                    },
+                    None,
+                ))
+            }
+            InputKind::Scalars { fields, .. } => Ok((
+                HostInput {
+                    shape: vec![fields.len()],
+                    values: fields.iter().map(|f| f.of(self.ep) as f32).collect(),
+                },
+                None,
+            )),
+        }
+    }
+
+    fn streams(&self, sel: &StreamSel) -> Result<Vec<&Stream>, BatchError> {
+        let found = sel.find(self.ep);
+        let expected = sel.names.len().max(1);
+        if found.is_empty() || (!sel.names.is_empty() && found.len() < expected) {
+            return Err(BatchError::MissingStream {
+                id: self.ep.id.clone(),
+                input: self.input.name.clone(),
+                what: sel.describe(),
+            });
+        }
+        Ok(found)
+    }
+
+    fn too_few(&self, found: usize, want: String) -> BatchError {
+        BatchError::TooFew {
+            id: self.ep.id.clone(),
+            input: self.input.name.clone(),
+            found,
+            want,
+            start: self.span.0,
+            end: self.span.1,
+        }
+    }
+
+    /// Sample indices of `s` for `length` (see the module doc), the window
+    /// moved by `shift` samples (training augmentation of series).
+    fn indices(&self, s: &Stream, length: Length, shift: i64) -> Result<Vec<usize>, BatchError> {
+        let (start, end) = self.span;
+        match length {
+            Length::Fixed(n) => prep::clip_indices(s, (start, end), n).ok_or_else(|| {
+                let found = s.t.iter().filter(|&&t| t >= start && t < end).count();
+                self.too_few(found, format!("T = {n}"))
+            }),
+            Length::UpTo(n) => {
+                let first = s.t.partition_point(|&t| t < start) as i64;
+                let past = s.t.partition_point(|&t| t <= end) as i64;
+                // Shift the whole window, keeping it inside the recording.
+                let shift = shift.clamp(-first, s.len() as i64 - past);
+                let (first, past) = ((first + shift) as usize, (past + shift) as usize);
+                if past <= first {
+                    return Err(self.too_few(0, format!("up to {n}")));
+                }
+                Ok((past.saturating_sub(n).max(first)..past).collect())
+            }
+        }
+    }
+
+    /// Frames of `streams` nearest each time, each resized to `size` and
+    /// stacked along the height: `[L, 3, n * H, W]`, augmented in training.
+    fn images(
+        &self,
+        streams: &[&Stream],
+        kind: StreamKind,
+        times: &[f64],
+        (w, h): (usize, usize),
+    ) -> Result<HostInput, BatchError> {
+        let n = streams.len();
+        let mut out = Vec::with_capacity(times.len() * 3 * n * h * w);
+        let mut stacked = Vec::with_capacity(n * h * w * 3);
+        for &t in times {
+            stacked.clear();
+            for s in streams {
+                let frame = s.nearest(t).and_then(|i| s.frame(i)).ok_or_else(|| {
+                    BatchError::MissingStream {
+                        id: self.ep.id.clone(),
+                        input: self.input.name.clone(),
+                        what: format!("frame of an image stream ({})", s.info.name),
+                    }
+                })?;
+                let (sh, sw) = (s.info.sample_shape[0], s.info.sample_shape[1]);
+                // Row-major [H, W, 3] images stack along the height by concatenation.
+                stacked.extend(prep::resize_rgb(frame, sw, sh, w, h));
+            }
+            prep::to_chw(&stacked, w, n * h, &mut out);
+        }
+        if let Some(a) = self.aug {
+            match kind {
+                StreamKind::TactileImage => a.clip.tactile(&mut out, w, n * h),
+                _ => a.clip.camera(&mut out, w, n * h),
+            }
+        }
+        Ok(HostInput {
+            shape: vec![times.len(), 3, n * h, w],
+            values: out,
+        })
+    }
+}
+
+/// Rows of the first stream's samples `idx`, each followed by the other
+/// streams' nearest samples: (channels, `[L, C]` values).
+fn series_rows(streams: &[&Stream], idx: &[usize]) -> (usize, Vec<f32>) {
+    let c: usize = streams.iter().map(|s| s.sample_len()).sum();
+    let mut values = Vec::with_capacity(idx.len() * c);
+    for &i in idx {
+        let t = streams[0].t[i];
+        for (k, s) in streams.iter().enumerate() {
+            let j = if k == 0 { Some(i) } else { s.nearest(t) };
+            match j.and_then(|j| s.sample(j)) {
+                Some(row) => values.extend_from_slice(row),
+                None => values.extend(std::iter::repeat_n(0.0, s.sample_len())),
+            }
+        }
+    }
+    (c, values)
+}
+
+/// One input of a batch: full shape with the batch first, values, and the
+/// `[B, L]` mask of variable-length inputs.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BatchInput {
+    pub name: String,
+    pub shape: Vec<usize>,
+    pub values: Vec<f32>,
+    pub mask: Option<Vec<f32>>,
 }
 
 /// Samples stacked along a leading batch dimension.
 #[derive(Debug, Clone, PartialEq)]
 pub struct HostBatch {
     pub size: usize,
-    /// `[B, T, 3, H, W]`.
-    pub vision: Vec<f32>,
-    pub tactile: Vec<f32>,
-    /// `[B, P]`.
-    pub force: Vec<f32>,
-    pub labels: Vec<usize>,
+    pub inputs: Vec<BatchInput>,
+    /// `labels[head][sample]`.
+    pub labels: Vec<Vec<usize>>,
 }
 
-/// Stacks samples.
-pub fn collate(samples: Vec<Sample>) -> HostBatch {
+/// Stacks samples, padding variable-length inputs at the end (zeros) to the
+/// longest of the batch.
+pub fn collate(task: &TaskSpec, samples: Vec<Sample>) -> Result<HostBatch, BatchError> {
     let size = samples.len();
-    let mut b = HostBatch {
-        size,
-        vision: vec![],
-        tactile: vec![],
-        force: vec![],
-        labels: vec![],
-    };
-    for s in samples {
-        b.vision.extend_from_slice(&s.vision);
-        b.tactile.extend_from_slice(&s.tactile);
-        b.force.extend_from_slice(&s.force);
-        b.labels.push(s.label);
+    let mut inputs = Vec::with_capacity(task.inputs.len());
+    for (k, spec) in task.inputs.iter().enumerate() {
+        let shapes: Vec<&Vec<usize>> = samples.iter().map(|s| &s.inputs[k].shape).collect();
+        let Some(first) = shapes.first() else {
+            continue;
+        };
+        let rest = &first[1..];
+        if shapes
+            .iter()
+            .any(|s| s.len() != first.len() || &s[1..] != rest)
+        {
+            return Err(BatchError::Shape {
+                input: spec.name.clone(),
+                message: format!(
+                    "samples of one batch differ beyond their length: {:?} and others",
+                    first
+                ),
+            });
+        }
+        let variable = spec.variable_length();
+        let longest = shapes.iter().map(|s| s[0]).max().unwrap_or(0);
+        if !variable && shapes.iter().any(|s| s[0] != longest) {
+            return Err(BatchError::Shape {
+                input: spec.name.clone(),
+                message: "fixed-length samples differ in length".into(),
+            });
+        }
+        let step: usize = rest.iter().product();
+        let mut values = Vec::with_capacity(size * longest * step);
+        let mut mask = Vec::with_capacity(size * longest);
+        for s in &samples {
+            let x = &s.inputs[k];
+            values.extend_from_slice(&x.values);
+            values.extend(std::iter::repeat_n(0.0, (longest - x.shape[0]) * step));
+            mask.extend((0..longest).map(|i| (i < x.shape[0]) as u8 as f32));
+        }
+        let mut shape = vec![size, longest];
+        shape.extend_from_slice(rest);
+        inputs.push(BatchInput {
+            name: spec.name.clone(),
+            shape,
+            values,
+            mask: variable.then_some(mask),
+        });
     }
-    b
+    let labels = (0..task.heads.len())
+        .map(|h| samples.iter().map(|s| s.labels[h]).collect())
+        .collect();
+    Ok(HostBatch {
+        size,
+        inputs,
+        labels,
+    })
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use vitac_sim::Preset;
+    use vitac_data::prep::Window;
+    use vitac_data::task::{HeadSpec, LabelSource, Moment, Sampling, Scalar};
+    use vitac_data::*;
 
-    fn task() -> ClipTask {
-        ClipTask {
-            label: LabelKind::GraspState,
-            window: WindowName::Exploration,
-            frames: 8,
-            vision: Some((80, 60)),
-            tactile: Some((100, 75)),
-            force_params: 1,
+    /// A hand-made episode: an 8 x 6 camera at 10 Hz whose pixel values are
+    /// the frame index, and a 3-sensor force array at 20 Hz whose sensor j
+    /// reads 10 * j + sample index.
+    fn toy() -> Episode {
+        let cam_t: Vec<f64> = (0..20).map(|i| i as f64 * 0.1).collect();
+        let mut px = Vec::new();
+        for i in 0..20u8 {
+            px.extend(std::iter::repeat_n(i, 6 * 8 * 3));
+        }
+        let fa_t: Vec<f64> = (0..40).map(|i| 0.025 + i as f64 * 0.05).collect();
+        let fa: Vec<f32> = (0..40)
+            .flat_map(|i| (0..3).map(move |j| (10 * j + i) as f32))
+            .collect();
+        let stream = |name: &str, kind, shape: Vec<usize>, t, data| Stream {
+            info: StreamInfo {
+                name: name.into(),
+                kind,
+                sensor: "test".into(),
+                rate_hz: 10.0,
+                sample_shape: shape,
+            },
+            t,
+            data,
+        };
+        let phase = |phase, start, end| PhaseMarker { phase, start, end };
+        Episode {
+            id: "toy".into(),
+            object: ObjectInfo {
+                name: "cube".into(),
+                class_id: 1,
+                material: "foam".into(),
+                hardness: Hardness::Soft,
+                shape: "box".into(),
+            },
+            force: ForceParams {
+                force_threshold_n: 6.0,
+                gripper_width_mm: Some(40.0),
+            },
+            labels: Labels {
+                outcome: Some(Outcome::Success),
+                ..Default::default()
+            },
+            phases: vec![
+                phase(Phase::BeforeGrasp, 0.0, 0.5),
+                phase(Phase::Grasp, 0.5, 1.2),
+                phase(Phase::Lift, 1.2, 2.0),
+            ],
+            streams: vec![
+                stream(
+                    "camera",
+                    StreamKind::Rgb,
+                    vec![6, 8, 3],
+                    cam_t,
+                    StreamData::Frames(px),
+                ),
+                stream(
+                    "fsr",
+                    StreamKind::ForceArray,
+                    vec![3],
+                    fa_t,
+                    StreamData::Array(fa),
+                ),
+            ],
+            hidden: Default::default(),
         }
     }
 
     #[test]
-    fn fruit_grasp_clips_come_from_the_exploration_on_the_tactile_clock() {
-        let ep = vitac_sim::episode(&Preset::by_name("fruit-grasp").unwrap(), 1, 0);
-        let s = make_sample(&ep, &task(), None).unwrap();
-        assert_eq!(s.vision.len(), 8 * 3 * 60 * 80);
-        assert_eq!(s.tactile.len(), 8 * 3 * 75 * 100);
-        assert_eq!(s.label, ep.labels.grasp_state.unwrap().index());
-        assert!(s
-            .vision
+    fn before_during_pairs_and_series_images_have_the_documented_shapes_and_values() {
+        let ep = toy();
+        let task = TaskSpec {
+            sampling: Sampling::PerEpisode {
+                window: Window::All,
+            },
+            inputs: vec![
+                InputSpec::new(
+                    "pair",
+                    InputKind::Moments {
+                        streams: StreamSel::kind(StreamKind::Rgb),
+                        moments: vec![Moment::BEFORE, Moment::DURING],
+                        size: (4, 3),
+                    },
+                ),
+                InputSpec::new(
+                    "tactile_image",
+                    InputKind::SeriesImage {
+                        streams: StreamSel::kind(StreamKind::ForceArray),
+                        rows: 5,
+                        normalise: false,
+                    },
+                ),
+                InputSpec::new(
+                    "force",
+                    InputKind::Scalars {
+                        fields: vec![Scalar::ForceThreshold, Scalar::GripperWidth],
+                        normalise: false,
+                    },
+                ),
+            ],
+            heads: vec![
+                HeadSpec::new("outcome", LabelSource::Outcome),
+                HeadSpec::new("hardness", LabelSource::Hardness),
+            ],
+        };
+        let span = task.sampling.spans(&ep)[0];
+        let s = make_sample(&ep, &task, span, &Normalisation::new(), None).unwrap();
+        assert_eq!(s.labels, vec![1, 0]);
+        // Before = end of before_grasp (0.5 s: camera frame 5), during = end of
+        // grasp (1.2 s: frame 12); area resizing keeps a constant frame's value.
+        let pair = &s.inputs[0];
+        assert_eq!(pair.shape, vec![2, 3, 3, 4]);
+        assert!(pair.values[..36]
             .iter()
-            .chain(&s.tactile)
+            .all(|&v| (v - 5.0 / 255.0).abs() < 1e-6));
+        assert!(pair.values[36..]
+            .iter()
+            .all(|&v| (v - 12.0 / 255.0).abs() < 1e-6));
+        // Rows = the last 5 force-array samples (indices 35..40), columns = sensors.
+        let img = &s.inputs[1];
+        assert_eq!(img.shape, vec![1, 5, 3]);
+        assert_eq!(&img.values[..3], &[35.0, 45.0, 55.0]);
+        assert_eq!(&img.values[12..], &[39.0, 49.0, 59.0]);
+        assert_eq!(s.inputs[2].values, vec![6.0, 40.0]);
+        // Standardising uses the run's statistics per channel.
+        let mut norm = Normalisation::new();
+        norm.insert(
+            "force".into(),
+            ChannelStats {
+                mean: vec![5.0, 30.0],
+                std: vec![2.0, 5.0],
+            },
+        );
+        let mut task_n = task.clone();
+        task_n.inputs[2].kind = InputKind::Scalars {
+            fields: vec![Scalar::ForceThreshold, Scalar::GripperWidth],
+            normalise: true,
+        };
+        let s = make_sample(&ep, &task_n, span, &norm, None).unwrap();
+        assert_eq!(s.inputs[2].values, vec![0.5, 2.0]);
+        // A missing phase is named.
+        let mut no_grasp = ep.clone();
+        no_grasp.phases.retain(|p| p.phase != Phase::Grasp);
+        let e = make_sample(&no_grasp, &task, span, &Normalisation::new(), None)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("end of grasp"), "{e}");
+    }
+
+    #[test]
+    fn capped_series_are_padded_and_masked_in_batches() {
+        let ep = toy();
+        let task = TaskSpec {
+            sampling: Sampling::Windows {
+                within: Window::All,
+                length_s: 0.2,
+                stride_s: 0.5,
+            },
+            inputs: vec![InputSpec::new(
+                "fsr",
+                InputKind::Series {
+                    streams: StreamSel::kind(StreamKind::ForceArray),
+                    length: Length::UpTo(8),
+                    normalise: false,
+                },
+            )],
+            heads: vec![HeadSpec::new("outcome", LabelSource::Outcome)],
+        };
+        let refs = samples_of(&ep, 0, &task);
+        // Windows end at 0.2, 0.7, 1.2, 1.7 s (the episode ends at 2.0 s).
+        assert_eq!(refs.len(), 4);
+        let short = make_sample(&ep, &task, (0.0, 0.06), &Normalisation::new(), None).unwrap();
+        let long = make_sample(&ep, &task, refs[1].span, &Normalisation::new(), None).unwrap();
+        // (0.0, 0.06]: one sample at 0.025; [0.5, 0.7]: samples at 0.525 .. 0.675 (4).
+        assert_eq!(short.inputs[0].shape, vec![1, 3]);
+        assert_eq!(long.inputs[0].shape, vec![4, 3]);
+        let b = collate(&task, vec![short, long]).unwrap();
+        assert_eq!(b.inputs[0].shape, vec![2, 4, 3]);
+        assert_eq!(
+            b.inputs[0].mask.as_deref(),
+            Some(&[1.0, 0.0, 0.0, 0.0, 1.0, 1.0, 1.0, 1.0][..])
+        );
+        assert_eq!(&b.inputs[0].values[3..12], &[0.0; 9]);
+        assert_eq!(b.labels, vec![vec![1, 1]]);
+    }
+
+    #[test]
+    fn fruit_grasp_clips_come_from_the_exploration_on_the_tactile_clock() {
+        use vitac_models::ModelSpec;
+        let ep = vitac_sim::episode(&vitac_sim::Preset::by_name("fruit-grasp").unwrap(), 1, 0);
+        let cfg = vitac_models::models::str_cmfnet::StrCmfNetConfig::small();
+        let task = cfg.task();
+        let span = task.sampling.spans(&ep)[0];
+        let s = make_sample(&ep, &task, span, &Normalisation::new(), None).unwrap();
+        assert_eq!(s.inputs[0].shape, vec![8, 3, 75, 100]);
+        assert_eq!(s.inputs[1].shape, vec![8, 3, 60, 80]);
+        assert_eq!(s.labels, vec![ep.labels.grasp_state.unwrap().index()]);
+        assert!(s.inputs[..2]
+            .iter()
+            .flat_map(|i| &i.values)
             .all(|v| (0.0..=1.0).contains(v)));
         // Asking for more frames than the exploration recorded is a clear error.
-        let e = make_sample(
-            &ep,
-            &ClipTask {
-                frames: 20,
-                ..task()
-            },
-            None,
-        )
-        .unwrap_err()
-        .to_string();
-        assert!(e.contains("T = 20") && e.contains("exploration"), "{e}");
-        let mat = vitac_sim::episode(&Preset::by_name("material").unwrap(), 1, 0);
-        let e = make_sample(&mat, &task(), None).unwrap_err().to_string();
+        let long = vitac_models::models::str_cmfnet::StrCmfNetConfig { frames: 20, ..cfg };
+        let e = make_sample(&ep, &long.task(), span, &Normalisation::new(), None)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("T = 20") && e.contains("tactile"), "{e}");
+        let mat = vitac_sim::episode(&vitac_sim::Preset::by_name("material").unwrap(), 1, 0);
+        let e = make_sample(&mat, &task, (0.0, 1.0), &Normalisation::new(), None)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("grasp_state"), "{e}");
     }
 }

@@ -5,15 +5,17 @@
 
 use std::time::Instant;
 
+use vitac_data::rng::Rng;
+use vitac_data::task::TaskSpec;
 use vitac_models::burn::module::Module;
 use vitac_models::burn::nn::loss::CrossEntropyLossConfig;
 use vitac_models::burn::optim::{AdamWConfig, GradientsParams};
-use vitac_models::burn::tensor::{Device, Distribution, Int, Tensor, TensorData};
-use vitac_models::{Inputs, ModelConfig};
+use vitac_models::burn::tensor::{Device, Int, Tensor, TensorData};
+use vitac_models::io::{expected_shape, Dim};
+use vitac_models::{DataFacts, Inputs, ModelConfig};
 
-use crate::batch::WindowName;
-use crate::runs::task_for;
-use crate::train::{init_model, TrainError};
+use crate::batch::{BatchInput, HostBatch};
+use crate::train::{host_logits, init_model, to_inputs, TrainError};
 
 #[derive(Debug, Clone)]
 pub struct ModelBench {
@@ -27,14 +29,15 @@ pub struct ModelBench {
     pub train_step: f64,
     pub train_samples_per_s: f64,
     pub threads: usize,
+    pub backend: String,
 }
 
 impl std::fmt::Display for ModelBench {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         writeln!(
             f,
-            "model             {} ({} preset), CPU flex backend, {} threads",
-            self.model, self.preset, self.threads
+            "model             {} ({} preset), {} backend, {} CPU threads",
+            self.model, self.preset, self.backend, self.threads
         )?;
         writeln!(f, "parameters        {}", self.parameters)?;
         writeln!(f, "GFLOPs / forward  {:.3} (batch 1)", self.gflops)?;
@@ -54,25 +57,59 @@ impl std::fmt::Display for ModelBench {
     }
 }
 
-fn random_inputs(cfg: &ModelConfig, b: usize, device: &Device) -> Inputs {
-    let task = task_for(cfg, WindowName::Exploration, 1);
-    let clip = |size: Option<(usize, usize)>| {
-        size.map(|(w, h)| {
-            Tensor::<5>::random(
-                [b, task.frames, 3, h, w],
-                Distribution::Uniform(0.0, 1.0),
-                device,
-            )
+/// Sizes the data would decide, for random inputs: 8 channels where the
+/// spec leaves them to the data, 10 classes for an object head.
+fn synthetic_facts(task: &TaskSpec) -> DataFacts {
+    let mut facts = DataFacts::default();
+    for input in &task.inputs {
+        let shape = expected_shape(&input.kind)
+            .iter()
+            .map(|d| match *d {
+                Dim::Is(n) | Dim::AtMost(n) => n,
+                Dim::Any => 8,
+            })
+            .collect();
+        facts.shapes.insert(input.name.clone(), shape);
+    }
+    facts.head_classes = task
+        .heads
+        .iter()
+        .map(|h| match h.label.class_names(&[]).len() {
+            0 => 10,
+            n => n,
         })
-    };
-    Inputs {
-        vision: clip(task.vision),
-        tactile: clip(task.tactile),
-        force: Some(Tensor::random(
-            [b, 1],
-            Distribution::Uniform(4.0, 16.0),
-            device,
-        )),
+        .collect();
+    facts
+}
+
+/// A batch of `b` random samples of the task's shapes (uniform in [0, 1]),
+/// labels cycling through each head's classes.
+fn random_batch(task: &TaskSpec, facts: &DataFacts, b: usize) -> HostBatch {
+    let mut rng = Rng::stream(0, &[0xBE4C]);
+    let inputs = task
+        .inputs
+        .iter()
+        .map(|input| {
+            let mut shape = vec![b];
+            shape.extend(facts.shapes.get(&input.name).cloned().unwrap_or_default());
+            let n: usize = shape.iter().product();
+            BatchInput {
+                name: input.name.clone(),
+                mask: input.variable_length().then(|| vec![1.0; b * shape[1]]),
+                shape,
+                values: (0..n).map(|_| rng.uniform() as f32).collect(),
+            }
+        })
+        .collect();
+    let labels = facts
+        .head_classes
+        .iter()
+        .map(|&k| (0..b).map(|i| i % k.max(1)).collect())
+        .collect();
+    HostBatch {
+        size: b,
+        inputs,
+        labels,
     }
 }
 
@@ -82,34 +119,59 @@ pub fn bench_model(
     preset: &str,
     runs: usize,
     train_steps: usize,
+    device: &Device,
 ) -> Result<ModelBench, TrainError> {
-    let cfg = ModelConfig::preset(model, preset)?;
-    let device = Device::flex();
-    let m = init_model(&cfg, &device, 0)?.valid();
-    let x = random_inputs(&cfg, 1, &device);
+    let mut cfg = ModelConfig::preset(model, preset)?;
+    let task = cfg.task();
+    let facts = synthetic_facts(&task);
+    cfg.fit_to_data(&facts);
+    let m = init_model(&cfg, device, 0)?.valid();
+    let x = to_inputs(&random_batch(&task, &facts, 1), device)?;
     m.check_inputs(&x)?;
+    let forward = |x: &Inputs| -> Result<(), TrainError> {
+        for l in m.forward(x).logits {
+            host_logits(l)?;
+        }
+        Ok(())
+    };
     // Warm-up.
     for _ in 0..3 {
-        crate::train::host_logits(m.forward(&x).logits.remove(0))?;
+        forward(&x)?;
     }
     let mut t = Vec::with_capacity(runs);
     for _ in 0..runs.max(1) {
         let s = Instant::now();
-        crate::train::host_logits(m.forward(&x).logits.remove(0))?;
+        forward(&x)?;
         t.push(s.elapsed().as_secs_f64());
     }
     t.sort_by(f64::total_cmp);
     let pct = |q: f64| t[((t.len() - 1) as f64 * q).round() as usize];
-    let ad = device.autodiff();
+    let ad = device.clone().autodiff();
     let mut tm = init_model(&cfg, &ad, 0)?;
     let mut optim = AdamWConfig::new().with_weight_decay(0.01).init();
     let ce = CrossEntropyLossConfig::new().init(&ad);
-    let xb = random_inputs(&cfg, 8, &ad);
-    let y = Tensor::<1, Int>::from_data(TensorData::new(vec![0i64, 1, 2, 0, 1, 2, 0, 1], [8]), &ad);
+    let batch = random_batch(&task, &facts, 8);
+    let xb = to_inputs(&batch, &ad)?;
+    let ys: Vec<Tensor<1, Int>> = batch
+        .labels
+        .iter()
+        .map(|y| {
+            Tensor::from_data(
+                TensorData::new(y.iter().map(|&v| v as i64).collect::<Vec<_>>(), [8]),
+                &ad,
+            )
+        })
+        .collect();
     let mut steps = Vec::new();
     for i in 0..train_steps.max(1) + 1 {
         let s = Instant::now();
-        let loss = ce.forward(tm.forward(&xb).logits.remove(0), y.clone());
+        let logits = tm.forward(&xb).logits;
+        let loss = logits
+            .into_iter()
+            .zip(ys.iter().cloned())
+            .map(|(l, y)| ce.forward(l, y))
+            .reduce(|a, b| a + b)
+            .ok_or_else(|| TrainError::Invalid("the model returned no logits".into()))?;
         let grads = GradientsParams::from_grads(loss.backward(), &tm);
         tm = optim.step(1e-4, tm, grads);
         // The CPU backend runs eagerly; reading a value makes sure nothing is pending.
@@ -131,5 +193,6 @@ pub fn bench_model(
         train_step: step,
         train_samples_per_s: 8.0 / step,
         threads: rayon::current_num_threads(),
+        backend: format!("{device:?}"),
     })
 }

@@ -251,8 +251,7 @@ pub fn run(
     }
     let model_cfg = vitac_models::ModelConfig::preset("str-cmfnet", "small")
         .map_err(crate::train::TrainError::from)?;
-    let task = crate::runs::task_for(&model_cfg, crate::batch::WindowName::Exploration, 1);
-    let mut cfg = crate::train::TrainConfig::new(model_cfg, task);
+    let mut cfg = crate::train::TrainConfig::new(model_cfg);
     cfg.seed = seed;
     cfg.epochs = epochs.max(1);
     cfg.lr = 2e-3;
@@ -278,7 +277,7 @@ pub fn run(
             },
         )?;
         (
-            outs.into_iter().next().and_then(|o| o.test),
+            outs.first().and_then(|o| o.primary_test()).cloned(),
             t.elapsed().as_secs_f64(),
         )
     } else {

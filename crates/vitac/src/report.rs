@@ -2,11 +2,10 @@
 //! the confusion matrix as PNG.
 
 use std::fmt::Write as _;
-use std::path::Path;
 
 use crate::eval::metrics::Metrics;
 use crate::raster::{text_width, Rect, Rgb, RgbImage};
-use crate::train::EpochRecord;
+use crate::train::{EpochRecord, HeadMetrics, RunDir};
 
 const INK: Rgb = [30, 30, 30];
 const GRID: Rgb = [225, 225, 225];
@@ -170,6 +169,14 @@ pub fn metrics_markdown(m: &Metrics) -> String {
     let _ = writeln!(s, "| macro recall | {:.1} % |", 100.0 * m.macro_recall);
     let _ = writeln!(s, "| macro F1 | {:.1} % |", 100.0 * m.macro_f1);
     let _ = writeln!(s, "| samples | {} |\n", m.samples);
+    if !m.absent_classes.is_empty() {
+        let _ = writeln!(
+            s,
+            "The data holds fewer classes than the head: no sample of {}. Macro averages run over the {} classes present.\n",
+            m.absent_classes.join(", "),
+            m.per_class.len() - m.absent_classes.len()
+        );
+    }
     let _ = writeln!(
         s,
         "| class | precision | recall | F1 | support |\n|---|---|---|---|---|"
@@ -197,17 +204,30 @@ pub fn metrics_markdown(m: &Metrics) -> String {
     s
 }
 
-/// Writes the PNGs of a run.
+/// Markdown of every head's metrics, a section a head when there are several.
+pub fn heads_markdown(heads: &[HeadMetrics]) -> String {
+    if let [one] = heads {
+        return metrics_markdown(&one.metrics);
+    }
+    heads
+        .iter()
+        .map(|h| format!("### head {}\n\n{}", h.head, metrics_markdown(&h.metrics)))
+        .collect::<Vec<_>>()
+        .join("\n")
+}
+
+/// Writes the PNGs of a run: learning curves, one confusion matrix a head.
 pub fn write_figures(
-    dir: &Path,
+    dir: &RunDir,
     history: &[EpochRecord],
-    test: Option<&Metrics>,
+    test: Option<&[HeadMetrics]>,
 ) -> std::io::Result<()> {
     if !history.is_empty() {
-        learning_curves(history).save_png(&dir.join("learning_curves.png"))?;
+        learning_curves(history).save_png(&dir.learning_curves())?;
     }
-    if let Some(m) = test {
-        confusion_image(m).save_png(&dir.join("confusion.png"))?;
+    for h in test.unwrap_or_default() {
+        confusion_image(&h.metrics)
+            .save_png(&dir.confusion(&h.head, test.map_or(0, |t| t.len())))?;
     }
     Ok(())
 }

@@ -1,73 +1,83 @@
 //! Training runs as the CLI and the quick start ask for them: pick the data
-//! (a dataset folder or the simulator in memory), apply the ablation flags
+//! (a dataset folder or the simulator in memory), apply `--set` settings
 //! to a model preset, train one run per seed, write each run's report and
 //! figures, and aggregate `--seeds K` as mean and standard deviation.
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
-use vitac_models::models::str_cmfnet::{FrmMode, Modality, TimePooling};
 use vitac_models::ModelConfig;
 
-use crate::batch::{ClipTask, LabelKind, WindowName};
 use crate::eval::metrics::{mean_std, Metrics};
 use crate::report;
-use crate::train::{self, Source, TrainConfig, TrainError, TrainOptions, TrainOutcome};
+use crate::train::checkpoint::write_atomic;
+use crate::train::{self, RunDir, Source, TrainConfig, TrainError, TrainOptions, TrainOutcome};
 
-/// Model-level overrides of a preset (the paper's ablations).
-#[derive(Debug, Clone, Default)]
-pub struct Ablation {
-    pub frm: Option<FrmMode>,
-    pub cross_attention: Option<bool>,
-    pub fusion_layers: Option<usize>,
-    pub modality: Option<Modality>,
-    pub shared_qkv: Option<bool>,
-    pub frame_delta: Option<bool>,
-    pub time_pooling: Option<TimePooling>,
+/// Applies `--set key=value` settings to a model config, in order. A key
+/// names a field of the model's config (dotted for nested fields, a number
+/// for a list element: `task.heads.0.loss_weight`); a value is read as JSON
+/// (numbers, `true`, lists, objects) or else taken as a string. Each setting
+/// is checked as it is applied, so an error names the key that broke it.
+pub fn apply_settings(model: &mut ModelConfig, settings: &[String]) -> Result<(), TrainError> {
+    for setting in settings {
+        let (key, raw) = setting
+            .split_once('=')
+            .ok_or_else(|| TrainError::Invalid(format!("--set {setting}: expected key=value")))?;
+        let mut tree =
+            serde_json::to_value(&*model).map_err(|e| TrainError::Invalid(e.to_string()))?;
+        let slot = field_mut(&mut tree, key, model.name())?;
+        *slot = serde_json::from_str(raw).unwrap_or_else(|_| serde_json::Value::String(raw.into()));
+        *model = serde_json::from_value(tree)
+            .map_err(|e| TrainError::Invalid(format!("--set {key}={raw}: {e}")))?;
+    }
+    model.validate()?;
+    Ok(())
 }
 
-impl Ablation {
-    pub fn apply(&self, model: &mut ModelConfig) {
-        match model {
-            ModelConfig::StrCmfnet(c) => {
-                if let Some(v) = self.frm {
-                    c.frm = v;
+/// The value at dotted `key` inside `tree`, or an error listing the fields there.
+fn field_mut<'a>(
+    tree: &'a mut serde_json::Value,
+    key: &str,
+    model: &str,
+) -> Result<&'a mut serde_json::Value, TrainError> {
+    let mut at = tree;
+    let mut path = Vec::new();
+    for part in key.split('.') {
+        path.push(part);
+        let here = path.join(".");
+        at = match at {
+            serde_json::Value::Object(map) => {
+                let known: Vec<String> = map.keys().filter(|k| *k != "model").cloned().collect();
+                if part == "model" || !map.contains_key(part) {
+                    return Err(TrainError::Invalid(format!(
+                        "--set {here}: {model} has no field {part:?}; the fields there: {}",
+                        known.join(", ")
+                    )));
                 }
-                if let Some(v) = self.cross_attention {
-                    c.cross_attention = v;
-                }
-                if let Some(v) = self.fusion_layers {
-                    c.fusion_layers = v;
-                }
-                if let Some(v) = self.modality {
-                    c.modality = v;
-                }
-                if let Some(v) = self.shared_qkv {
-                    c.shared_qkv = v;
-                }
-                if let Some(v) = self.frame_delta {
-                    c.frame_delta = v;
-                }
-                if let Some(v) = self.time_pooling {
-                    c.time_pooling = v;
-                }
+                map.get_mut(part).expect("checked above")
             }
-        }
+            serde_json::Value::Array(items) => {
+                let n = items.len();
+                let i: usize = part.parse().map_err(|_| {
+                    TrainError::Invalid(format!(
+                        "--set {here}: a list: expected an index below {n}"
+                    ))
+                })?;
+                items.get_mut(i).ok_or_else(|| {
+                    TrainError::Invalid(format!(
+                        "--set {here}: a list of {n}: expected an index below {n}"
+                    ))
+                })?
+            }
+            other => {
+                return Err(TrainError::Invalid(format!(
+                    "--set {here}: {} is a value ({other}), not a group of fields",
+                    path[..path.len() - 1].join(".")
+                )))
+            }
+        };
     }
-}
-
-/// The task a model config implies.
-pub fn task_for(model: &ModelConfig, window: WindowName, force_params: usize) -> ClipTask {
-    match model {
-        ModelConfig::StrCmfnet(c) => ClipTask {
-            label: LabelKind::GraspState,
-            window,
-            frames: c.frames,
-            vision: c.modality.vision().then_some(c.vision_size),
-            tactile: c.modality.tactile().then_some(c.tactile_size),
-            force_params,
-        },
-    }
+    Ok(at)
 }
 
 /// Where the episodes come from.
@@ -110,12 +120,19 @@ pub fn write_run_report(
     cfg: &TrainConfig,
     data: &str,
 ) -> Result<(), TrainError> {
-    let dir = &out.run_dir;
-    report::write_figures(dir, &out.history, out.test.as_ref())
-        .map_err(|e| TrainError::file(dir, e))?;
+    let dir = RunDir::new(&out.run_dir);
+    report::write_figures(&dir, &out.history, out.test.as_deref())
+        .map_err(|e| TrainError::file(dir.root(), e))?;
+    let task = cfg.model.task();
+    let heads: Vec<String> = task
+        .heads
+        .iter()
+        .map(|h| format!("{} ({})", h.name, h.label.name()))
+        .collect();
+    let inputs: Vec<&str> = task.inputs.iter().map(|i| i.name.as_str()).collect();
     let mut md = String::new();
     let _ = writeln!(md, "# {} run\n", cfg.model.name());
-    let _ = writeln!(md, "- data: {data}\n- task: {} from the {:?} window, T = {}\n- parameters: {}\n- GFLOPs per forward (batch 1): {:.3}\n- epochs run: {} (best: {})\n- wall time: {:.1} s\n", cfg.task.label.name(), cfg.task.window, cfg.task.frames, out.parameters, cfg.model.flops() / 1e9, out.history.len(), out.best_epoch, out.seconds);
+    let _ = writeln!(md, "- data: {data}\n- heads: {}\n- inputs: {}\n- sampling: {:?}\n- split: {:?}\n- parameters: {}\n- GFLOPs per forward (batch 1): {:.3}\n- epochs run: {} (best: {})\n- wall time: {:.1} s\n", heads.join(", "), inputs.join(", "), task.sampling, cfg.split, out.parameters, cfg.model.flops() / 1e9, out.history.len(), out.best_epoch, out.seconds);
     if let Some(r) = &out.init_report {
         let _ = writeln!(
             md,
@@ -130,10 +147,19 @@ pub fn write_run_report(
         let _ = writeln!(
             md,
             "## Test metrics (best checkpoint)\n\n{}",
-            report::metrics_markdown(m)
+            report::heads_markdown(m)
         );
     }
-    let _ = writeln!(md, "![learning curves](learning_curves.png)\n\n![confusion](confusion.png)\n\n## Epochs\n\n| epoch | lr | train loss | train acc | val loss | val acc | val macro F1 | s |\n|---|---|---|---|---|---|---|---|");
+    let _ = writeln!(md, "![learning curves]({})\n", RunDir::LEARNING_CURVES);
+    for h in &task.heads {
+        let _ = writeln!(
+            md,
+            "![confusion {0}]({1})\n",
+            h.name,
+            RunDir::confusion_name(&h.name, task.heads.len())
+        );
+    }
+    let _ = writeln!(md, "## Epochs\n\n| epoch | lr | train loss | train acc | val loss | val acc | val macro F1 | s |\n|---|---|---|---|---|---|---|---|");
     for h in &out.history {
         let _ = writeln!(
             md,
@@ -148,7 +174,7 @@ pub fn write_run_report(
             h.seconds
         );
     }
-    crate::train::checkpoint::write_atomic(&dir.join("report.md"), md.as_bytes())
+    write_atomic(&dir.report(), md.as_bytes())
 }
 
 /// Trains `seeds` runs (seed, seed + 1, ...) under `out` (a single run: `out` itself).
@@ -170,25 +196,87 @@ pub fn train_seeds(
         };
         std::fs::create_dir_all(&dir).map_err(|e| TrainError::file(&dir, e))?;
         let o = train::train(&c, source, &dir, opts)?;
-        let saved: TrainConfig = train::read_json(&dir.join("config.json"))?;
+        let saved = RunDir::new(&dir).read_config()?;
         write_run_report(&o, &saved, &source.name())?;
         outcomes.push(o);
     }
     if seeds > 1 {
-        let tests: Vec<&Metrics> = outcomes.iter().filter_map(|o| o.test.as_ref()).collect();
-        let (acc, acc_sd) = mean_std(&tests.iter().map(|m| m.accuracy).collect::<Vec<_>>());
-        let (f1, f1_sd) = mean_std(&tests.iter().map(|m| m.macro_f1).collect::<Vec<_>>());
-        let mut md = format!("# {} over {} seeds\n\naccuracy {:.1} % ({:.1} %), macro F1 {:.1} % ({:.1} %)\n\n| seed | accuracy | macro F1 |\n|---|---|---|\n", cfg.model.name(), tests.len(), 100.0 * acc, 100.0 * acc_sd, 100.0 * f1, 100.0 * f1_sd);
-        for (o, m) in outcomes.iter().zip(&tests) {
-            let _ = writeln!(
-                md,
-                "| {} | {:.1} % | {:.1} % |",
-                o.run_dir.display(),
-                100.0 * m.accuracy,
-                100.0 * m.macro_f1
-            );
+        let mut md = format!("# {} over {} seeds\n\n", cfg.model.name(), outcomes.len());
+        for (h, head) in cfg.model.task().heads.iter().enumerate() {
+            let tests: Vec<&Metrics> = outcomes
+                .iter()
+                .filter_map(|o| o.test.as_ref().and_then(|t| t.get(h)).map(|m| &m.metrics))
+                .collect();
+            let (acc, acc_sd) = mean_std(&tests.iter().map(|m| m.accuracy).collect::<Vec<_>>());
+            let (f1, f1_sd) = mean_std(&tests.iter().map(|m| m.macro_f1).collect::<Vec<_>>());
+            let _ = writeln!(md, "## head {}\n\naccuracy {:.1} % ({:.1} %), macro F1 {:.1} % ({:.1} %)\n\n| run | accuracy | macro F1 |\n|---|---|---|", head.name, 100.0 * acc, 100.0 * acc_sd, 100.0 * f1, 100.0 * f1_sd);
+            for (o, m) in outcomes.iter().zip(&tests) {
+                let _ = writeln!(
+                    md,
+                    "| {} | {:.1} % | {:.1} % |",
+                    o.run_dir.display(),
+                    100.0 * m.accuracy,
+                    100.0 * m.macro_f1
+                );
+            }
+            md.push('\n');
         }
-        crate::train::checkpoint::write_atomic(&out.join("report.md"), md.as_bytes())?;
+        write_atomic(&out.join("report.md"), md.as_bytes())?;
     }
     Ok(outcomes)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn settings_reach_nested_fields_and_name_what_is_wrong() {
+        let mut m = ModelConfig::preset("probe", "slip-window").unwrap();
+        apply_settings(
+            &mut m,
+            &[
+                "task.sampling.windows.stride_s=0.05".into(),
+                "task.heads.0.loss_weight=2".into(),
+                "attention=false".into(),
+            ],
+        )
+        .unwrap();
+        let json = serde_json::to_value(&m).unwrap();
+        assert_eq!(json["task"]["sampling"]["windows"]["stride_s"], 0.05);
+        assert_eq!(json["task"]["heads"][0]["loss_weight"], 2.0);
+        assert_eq!(json["attention"], false);
+        let err = |s: &str| {
+            let mut m = ModelConfig::preset("str-cmfnet", "micro").unwrap();
+            apply_settings(&mut m, &[s.to_string()])
+                .unwrap_err()
+                .to_string()
+        };
+        let e = err("frame=4");
+        assert!(
+            e.contains("no field \"frame\"") && e.contains("frames"),
+            "{e}"
+        );
+        let e = err("frames=-1");
+        assert!(
+            e.contains("frames=-1") && e.contains("invalid value"),
+            "{e}"
+        );
+        let e = err("modality=touch");
+        assert!(e.contains("both") && e.contains("tactile"), "{e}");
+        let e = err("frames");
+        assert!(e.contains("key=value"), "{e}");
+        let e = err("dims.7=3");
+        assert!(e.contains("below 4"), "{e}");
+        // Strings need no quotes; JSON values parse as JSON.
+        let mut m = ModelConfig::preset("str-cmfnet", "micro").unwrap();
+        apply_settings(
+            &mut m,
+            &["window=through-lift".into(), "dims=[16,16,24,32]".into()],
+        )
+        .unwrap();
+        let json = serde_json::to_value(&m).unwrap();
+        assert_eq!(json["window"], "through-lift");
+        assert_eq!(json["dims"][3], 32);
+    }
 }

@@ -2,8 +2,8 @@
 //! STR-CMFNet overfits 32 episodes), exact resume, and `eval` reproducing
 //! the metrics a run reported.
 
-use vitac::batch::{ClipTask, LabelKind, WindowName};
 use vitac::eval::{self, EvalPart};
+use vitac::models::burn::tensor::Device;
 use vitac::models::models::str_cmfnet::StrCmfNetConfig;
 use vitac::models::ModelConfig;
 use vitac::sim::Preset;
@@ -19,24 +19,18 @@ fn source(n: usize, seed: u64) -> Source {
 }
 
 fn micro_config(epochs: usize) -> TrainConfig {
-    let m = StrCmfNetConfig::micro();
-    let task = ClipTask {
-        label: LabelKind::GraspState,
-        window: WindowName::Exploration,
-        frames: m.frames,
-        vision: Some(m.vision_size),
-        tactile: Some(m.tactile_size),
-        force_params: 1,
-    };
-    let mut c = TrainConfig::new(ModelConfig::StrCmfnet(m), task);
+    let mut c = TrainConfig::new(ModelConfig::StrCmfnet(StrCmfNetConfig::micro()));
     c.epochs = epochs;
     c.lr = 3e-3;
     c.batch_size = 8;
     c.augment = None;
     c.patience = 0;
     c.warmup_epochs = 1;
-    c.val_fraction = 0.1;
-    c.test_fraction = 0.1;
+    c.split = train::SplitKind::Stratified {
+        head: None,
+        val: 0.1,
+        test: 0.1,
+    };
     c
 }
 
@@ -59,16 +53,21 @@ fn micro_model_overfits_32_episodes() {
         },
     )
     .unwrap();
-    let split: train::RunSplit = train::read_json(&dir.path().join("split.json")).unwrap();
-    let saved: TrainConfig = train::read_json(&dir.path().join("config.json")).unwrap();
-    let (model, _, _) = train::checkpoint::load(
-        &dir.path().join("checkpoints/last"),
-        &saved,
-        &vitac::models::burn::tensor::Device::flex(),
-    )
-    .unwrap();
-    let (y, p, _) = train::predict(&model, &src, &saved.task, &split.train, 8).unwrap();
-    let acc = y.iter().zip(&p).filter(|(a, b)| a == b).count() as f64 / y.len() as f64;
+    let run = train::RunDir::new(dir.path());
+    let split = run.read_split().unwrap();
+    let saved = run.read_config().unwrap();
+    let device = Device::flex();
+    let (model, _, _) = train::checkpoint::load(&run.last(), &saved, &device).unwrap();
+    let samples = train::samples(&src, &saved.model.task(), &split.train).unwrap();
+    let p = train::predict(&model, &src, &samples, &saved.norm, 8, &device).unwrap();
+    let h = &p.heads[0];
+    let acc = h
+        .labels
+        .iter()
+        .zip(&h.predicted)
+        .filter(|(a, b)| a == b)
+        .count() as f64
+        / h.labels.len() as f64;
     let first = out.history.first().unwrap().train_loss;
     let last = out.history.last().unwrap().train_loss;
     assert!(
@@ -141,7 +140,7 @@ fn resume_ends_where_the_uninterrupted_run_ends_and_eval_reproduces_it() {
     }
     assert_eq!(resumed.test, full.test);
     // `eval` on the run reproduces its reported test metrics.
-    let again = eval::evaluate(a.path(), &src, EvalPart::Test).unwrap();
+    let again = eval::evaluate(a.path(), &src, EvalPart::Test, &Device::flex()).unwrap();
     assert_eq!(Some(again), full.test);
     // A second run into the same folder is refused rather than mixed in.
     let e = train::train(&cfg, &src, a.path(), &quiet)

@@ -3,7 +3,8 @@
 use crate::episode::{Episode, Phase, Stream};
 
 /// Which part of an episode a task reads.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
 pub enum Window {
     /// The exploratory pinch and slide, before the grasp (STR-CMFNet's input).
     Exploration,

@@ -23,6 +23,33 @@ pub struct Augment {
     pub tactile_jitter: f32,
     /// Max std dev of added tactile noise, in [0, 1] units.
     pub tactile_noise: f32,
+    /// Series (taxels, force arrays, tactile images built from them): max
+    /// relative gain change of a sample, applied to every channel alike.
+    #[serde(default = "default_series_gain")]
+    pub series_gain: f32,
+    /// Max offset added to every channel, in units of the channel's
+    /// training-set standard deviation (series are augmented after standardising).
+    #[serde(default = "default_series_offset")]
+    pub series_offset: f32,
+    /// Std dev of added noise, in the same units.
+    #[serde(default = "default_series_noise")]
+    pub series_noise: f32,
+    /// Max time shift of a series window, in samples (either way).
+    #[serde(default = "default_series_shift")]
+    pub series_shift: usize,
+}
+
+fn default_series_gain() -> f32 {
+    0.05
+}
+fn default_series_offset() -> f32 {
+    0.05
+}
+fn default_series_noise() -> f32 {
+    0.02
+}
+fn default_series_shift() -> usize {
+    2
 }
 
 impl Default for Augment {
@@ -35,6 +62,56 @@ impl Default for Augment {
             blur_sigma: 1.0,
             tactile_jitter: 0.1,
             tactile_noise: 0.01,
+            series_gain: default_series_gain(),
+            series_offset: default_series_offset(),
+            series_noise: default_series_noise(),
+            series_shift: default_series_shift(),
+        }
+    }
+}
+
+/// The augmentation drawn for one sample's series inputs.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SeriesAugment {
+    pub gain: f32,
+    pub offset: f32,
+    pub noise: f32,
+    /// Samples to move the window by: negative reads earlier samples.
+    pub shift: i64,
+    noise_seed: u64,
+}
+
+impl SeriesAugment {
+    pub fn identity() -> Self {
+        SeriesAugment {
+            gain: 1.0,
+            offset: 0.0,
+            noise: 0.0,
+            shift: 0,
+            noise_seed: 0,
+        }
+    }
+
+    /// Draws one sample's series augmentation (derive `rng` from (seed, epoch, index)).
+    pub fn draw(a: &Augment, rng: &mut Rng) -> Self {
+        let sym = |rng: &mut Rng| 2.0 * rng.uniform() as f32 - 1.0;
+        SeriesAugment {
+            gain: 1.0 + a.series_gain * sym(rng),
+            offset: a.series_offset * sym(rng),
+            noise: a.series_noise,
+            shift: rng.int(-(a.series_shift as i64), a.series_shift as i64),
+            noise_seed: rng.next_u64(),
+        }
+    }
+
+    /// Applies gain, offset and noise in place to standardised values.
+    pub fn apply(&self, values: &mut [f32]) {
+        if *self == Self::identity() {
+            return;
+        }
+        let mut rng = Rng::stream(self.noise_seed, &[]);
+        for v in values {
+            *v = *v * self.gain + self.offset + self.noise * rng.normal() as f32;
         }
     }
 }

@@ -1,3 +1,4 @@
 //! One file per model.
 
+pub mod probe;
 pub mod str_cmfnet;

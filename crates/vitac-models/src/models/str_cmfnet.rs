@@ -25,7 +25,8 @@
 //! - Each stage's output tokens are layer-normalised (one norm per stage and
 //!   stream, as the CMX / SegFormer stages end) and average-pooled over
 //!   space and time; the stages are concatenated with the normalised force
-//!   parameters (statistics stored in the config, so with the model) -> FC.
+//!   parameters (standardised by the engine with training-set statistics
+//!   stored in the run) -> FC.
 //!   Normalising tokens before pooling, rather than the pooled vector, keeps
 //!   how many tokens changed (contact area, texture travel) in the pooled
 //!   features, where a norm over the pooled vector would divide a clip's
@@ -46,19 +47,29 @@
 //! - Single-modality variants (`modality = vision | tactile`) build only that
 //!   stream; FRM and cross-attention, which need two streams, are off, and
 //!   the head reads that stream's pooled features.
-//! - T fixes parameter shapes (the temporal MLP maps 4T to 2T): clips of
-//!   another length are rejected by [`StrCmfNet::check_inputs`].
+//! - T fixes parameter shapes (the temporal MLP maps 4T to 2T): the task
+//!   declares fixed-length clips, and clips of another length are rejected.
+//! - Task: one sample per episode, T frames of the exploration window on the
+//!   tactile clock (the slower stream, the one rectification pairs with),
+//!   the camera frame nearest each; one head, grasp state.
 
 use burn::module::Module;
 use burn::nn::{Dropout, DropoutConfig, LayerNorm, LayerNormConfig, Linear, LinearConfig};
 use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
+use vitac_data::prep::Window;
+use vitac_data::task::{
+    Clock, HeadSpec, InputKind, InputSpec, LabelSource, Length, Sampling, Scalar, StreamSel,
+    TaskSpec,
+};
+use vitac_data::StreamKind;
 
-use crate::io::{AttentionMap, InputError, Inputs, Outputs};
+use crate::io::{AttentionMap, Inputs, Outputs};
 use crate::nn::cross_modal::CrossModalFusion;
 use crate::nn::frm::FeatureRectification;
 use crate::nn::patch::{merged, PatchEmbed, PatchMerge};
 use crate::nn::space_time::SpaceTimeBlock;
+use crate::zoo::{ModelSpec, Network};
 
 /// The FRM ablation of the paper's Table 2.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -129,9 +140,10 @@ pub struct StrCmfNetConfig {
     pub modality: Modality,
     /// Force parameters: 1 (threshold) or 2 (threshold, gripper width).
     pub force_params: usize,
-    /// Normalisation statistics of the force parameters (from the training set).
-    pub force_mean: Vec<f32>,
-    pub force_std: Vec<f32>,
+    /// The phase window clips are read from: the exploration before the
+    /// grasp (the paper), or through lift and hold (shows the outcome; for contrast only).
+    #[serde(default = "exploration")]
+    pub window: Window,
     pub classes: usize,
     pub dropout: f64,
     /// Hidden width of the classifier after `X_final || P_force` (0: one linear FC
@@ -168,8 +180,7 @@ impl StrCmfNetConfig {
             fusion_layers: 4,
             modality: Modality::Both,
             force_params: 1,
-            force_mean: vec![0.0],
-            force_std: vec![1.0],
+            window: Window::Exploration,
             classes: 3,
             dropout: 0.1,
             head_hidden: 0,
@@ -287,15 +298,96 @@ impl StrCmfNetConfig {
                 return Err(format!("stage {} has no blocks", s + 1));
             }
         }
-        if self.force_mean.len() != self.force_params || self.force_std.len() != self.force_params {
+        if !(1..=2).contains(&self.force_params) {
             return Err(format!(
-                "force statistics must have {} entries",
+                "force_params must be 1 (threshold) or 2 (threshold, gripper width), found {}",
                 self.force_params
+            ));
+        }
+        if self.classes != 3 {
+            return Err(format!(
+                "classes must be 3 (slip / safe / over-force), found {}",
+                self.classes
             ));
         }
         Ok(())
     }
+}
 
+fn exploration() -> Window {
+    Window::Exploration
+}
+
+impl ModelSpec for StrCmfNetConfig {
+    type Network = StrCmfNet;
+
+    fn presets() -> Vec<(&'static str, Self)> {
+        vec![
+            ("small", Self::small()),
+            ("paper", Self::paper()),
+            ("micro", Self::micro()),
+        ]
+    }
+
+    fn validate(&self) -> Result<(), String> {
+        StrCmfNetConfig::validate(self)
+    }
+
+    fn task(&self) -> TaskSpec {
+        let clip = |kind, size, clock| InputKind::Clip {
+            streams: StreamSel::kind(kind),
+            length: Length::Fixed(self.frames),
+            size,
+            clock,
+        };
+        let mut inputs = Vec::new();
+        if self.modality.tactile() {
+            inputs.push(InputSpec::new(
+                "tactile",
+                clip(StreamKind::TactileImage, self.tactile_size, Clock::Own),
+            ));
+        }
+        if self.modality.vision() {
+            let clock = if self.modality.tactile() {
+                Clock::Follow("tactile".into())
+            } else {
+                Clock::Own
+            };
+            inputs.push(InputSpec::new(
+                "vision",
+                clip(StreamKind::Rgb, self.vision_size, clock),
+            ));
+        }
+        let mut fields = vec![Scalar::ForceThreshold];
+        if self.force_params > 1 {
+            fields.push(Scalar::GripperWidth);
+        }
+        inputs.push(InputSpec::new(
+            "force",
+            InputKind::Scalars {
+                fields,
+                normalise: true,
+            },
+        ));
+        TaskSpec {
+            sampling: Sampling::PerEpisode {
+                window: self.window,
+            },
+            inputs,
+            heads: vec![HeadSpec::new("grasp_state", LabelSource::GraspState)],
+        }
+    }
+
+    fn init(&self, device: &Device) -> StrCmfNet {
+        StrCmfNetConfig::init(self, device)
+    }
+
+    fn flops(&self) -> f64 {
+        StrCmfNetConfig::flops(self)
+    }
+}
+
+impl StrCmfNetConfig {
     pub fn init(&self, device: &Device) -> StrCmfNet {
         let grid = self.grid();
         let mut grids = vec![grid];
@@ -471,58 +563,20 @@ pub struct StrCmfNet {
     pub config: StrCmfNetConfig,
 }
 
-impl StrCmfNet {
-    /// Rejects inputs whose shapes the parameters were not made for.
-    pub fn check_inputs(&self, x: &Inputs) -> Result<(), InputError> {
-        let c = &self.config;
-        let want = |name: &'static str,
-                    size: (usize, usize),
-                    t: Option<&Tensor<5>>|
-         -> Result<(), InputError> {
-            let t = t.ok_or(InputError::Missing(name))?;
-            let [_, frames, ch, h, w] = t.dims();
-            if frames != c.frames {
-                return Err(InputError::Shape {
-                    input: name,
-                    expected: format!("T = {} frames (fixed by the model's parameters)", c.frames),
-                    found: format!("{frames}"),
-                });
-            }
-            if (ch, w, h) != (3, size.0, size.1) {
-                return Err(InputError::Shape {
-                    input: name,
-                    expected: format!("3 x {} x {}", size.1, size.0),
-                    found: format!("{ch} x {h} x {w}"),
-                });
-            }
-            Ok(())
-        };
-        if c.modality.vision() {
-            want("vision", c.vision_size, x.vision.as_ref())?;
-        }
-        if c.modality.tactile() {
-            want("tactile", c.tactile_size, x.tactile.as_ref())?;
-        }
-        let f = x.force.as_ref().ok_or(InputError::Missing("force"))?;
-        if f.dims()[1] != c.force_params {
-            return Err(InputError::Shape {
-                input: "force",
-                expected: format!("{} force parameters", c.force_params),
-                found: format!("{}", f.dims()[1]),
-            });
-        }
-        Ok(())
+impl Network for StrCmfNet {
+    fn task(&self) -> TaskSpec {
+        self.config.task()
     }
 
-    /// vision, tactile: `[B, T, 3, H, W]`; force: `[B, P]` raw (N, mm) -> logits `[B, classes]`.
-    pub fn forward(&self, x: &Inputs) -> Outputs {
+    /// vision, tactile: `[B, T, 3, H, W]`; force: `[B, P]` standardised -> logits `[B, 3]`.
+    fn forward(&self, x: &Inputs) -> Outputs {
         let c = &self.config;
-        let mut v = match (&self.vision_embed, &x.vision) {
-            (Some(e), Some(img)) => Some(e.forward(img.clone())),
+        let mut v = match (&self.vision_embed, x.clip("vision")) {
+            (Some(e), Ok(img)) => Some(e.forward(img)),
             _ => None,
         };
-        let mut t = match (&self.tactile_embed, &x.tactile) {
-            (Some(e), Some(img)) => Some(e.forward(img.clone())),
+        let mut t = match (&self.tactile_embed, x.clip("tactile")) {
+            (Some(e), Ok(img)) => Some(e.forward(img)),
             _ => None,
         };
         let mut pooled: Vec<Tensor<2>> = Vec::new();
@@ -570,24 +624,19 @@ impl StrCmfNet {
                 t = t.map(|tt| self.tactile_merges[s].forward(tt));
             }
         }
-        let device = pooled[0].device();
-        let force = x
-            .force
-            .clone()
-            .unwrap_or_else(|| Tensor::zeros([pooled[0].dims()[0], c.force_params], &device));
-        let mean =
-            Tensor::<1>::from_floats(c.force_mean.as_slice(), &device).reshape([1, c.force_params]);
-        let std =
-            Tensor::<1>::from_floats(c.force_std.as_slice(), &device).reshape([1, c.force_params]);
+        let force = x.scalars("force").unwrap_or_else(|_| {
+            Tensor::zeros([pooled[0].dims()[0], c.force_params], &pooled[0].device())
+        });
         // Dropout on the sensor features only: dropping the force threshold
         // would erase the one input every label is relative to.
         let visual = self.dropout.forward(Tensor::cat(pooled, 1));
-        let features = Tensor::cat(vec![visual, (force - mean) / std], 1);
+        let features = Tensor::cat(vec![visual, force], 1);
         Outputs {
             logits: vec![self.head.forward(match &self.head_hidden {
                 Some(h) => burn::tensor::activation::gelu(h.forward(features)),
                 None => features,
             })],
+            aux_losses: vec![],
             attention,
         }
     }
@@ -596,25 +645,30 @@ impl StrCmfNet {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::io::Values;
+    use crate::zoo::{Model, ModelConfig};
     use burn::tensor::Distribution;
 
     fn inputs(c: &StrCmfNetConfig, b: usize, device: &Device) -> Inputs {
         let clip = |size: (usize, usize)| {
-            Tensor::<5>::random(
+            Values::R5(Tensor::<5>::random(
                 [b, c.frames, 3, size.1, size.0],
                 Distribution::Uniform(0.0, 1.0),
                 device,
-            )
+            ))
         };
-        Inputs {
-            vision: Some(clip(c.vision_size)),
-            tactile: Some(clip(c.tactile_size)),
-            force: Some(Tensor::random(
-                [b, c.force_params],
-                Distribution::Uniform(4.0, 16.0),
-                device,
-            )),
-        }
+        Inputs::new()
+            .with("vision", clip(c.vision_size), None)
+            .with("tactile", clip(c.tactile_size), None)
+            .with(
+                "force",
+                Values::R2(Tensor::random(
+                    [b, c.force_params],
+                    Distribution::Normal(0.0, 1.0),
+                    device,
+                )),
+                None,
+            )
     }
 
     #[test]
@@ -639,7 +693,7 @@ mod tests {
                         };
                         let m = c.init(&device);
                         let x = inputs(&c, 2, &device);
-                        m.check_inputs(&x).unwrap();
+                        crate::io::check_against(&ModelSpec::task(&c), &x).unwrap();
                         let out = m.forward(&x);
                         assert_eq!(
                             out.logits[0].dims(),
@@ -704,7 +758,8 @@ mod tests {
     fn clips_of_another_length_are_rejected() {
         let device = Device::flex();
         let c = StrCmfNetConfig::micro();
-        let m = c.init(&device);
+        let m = ModelConfig::StrCmfnet(c.clone()).init(&device).unwrap();
+        assert!(matches!(m, Model::StrCmfnet(_)));
         let other = StrCmfNetConfig {
             frames: c.frames + 2,
             ..c.clone()
@@ -713,6 +768,6 @@ mod tests {
             .check_inputs(&inputs(&other, 1, &device))
             .unwrap_err()
             .to_string();
-        assert!(e.contains("T = 4"), "{e}");
+        assert!(e.contains("input: expected [B, 4, 3, 30, 40]"), "{e}");
     }
 }

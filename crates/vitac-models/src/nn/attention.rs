@@ -1,6 +1,6 @@
 //! Multi-head scaled dot-product attention that returns its weights, for
 //! self-attention and for cross-attention (queries from one sequence, keys
-//! and values from another).
+//! and values from another), with optional padding and causal masks.
 
 use burn::module::Module;
 use burn::nn::{Linear, LinearConfig};
@@ -44,6 +44,21 @@ impl MultiHeadAttention {
     /// q: `[N, Lq, C]`, kv: `[N, Lk, C]` -> context `[N, Lq, C]`, weights `[N, h, Lq, Lk]`.
     /// softmax(Q K^T / sqrt(d_head)) V, then the output projection.
     pub fn forward(&self, q: Tensor<3>, kv: Tensor<3>) -> Attended {
+        self.forward_masked(q, kv, None, false)
+    }
+
+    /// As [`forward`](Self::forward), with `key_mask` `[N, Lk]` (1: a real
+    /// position, 0: padding) and, if `causal`, query i attending only keys
+    /// j <= i + (Lk - Lq) (the sequences' ends aligned). Masked keys get a
+    /// score of -1e9, whose softmax weight is exactly 0 in f32. Every query
+    /// must keep at least one key.
+    pub fn forward_masked(
+        &self,
+        q: Tensor<3>,
+        kv: Tensor<3>,
+        key_mask: Option<Tensor<2>>,
+        causal: bool,
+    ) -> Attended {
         let [n, lq, c] = q.dims();
         let lk = kv.dims()[1];
         let h = self.heads;
@@ -52,7 +67,24 @@ impl MultiHeadAttention {
         let q = split(self.query.forward(q), lq);
         let k = split(self.key.forward(kv.clone()), lk);
         let v = split(self.value.forward(kv), lk);
-        let scores = q.matmul(k.swap_dims(2, 3)).div_scalar((d as f32).sqrt());
+        let mut scores = q.matmul(k.swap_dims(2, 3)).div_scalar((d as f32).sqrt());
+        let device = scores.device();
+        if let Some(mask) = key_mask {
+            // [N, Lk] -> [N, 1, 1, Lk]: 0 where real, -1e9 where padded.
+            let penalty = mask.sub_scalar(1.0).mul_scalar(1e9).reshape([n, 1, 1, lk]);
+            scores = scores + penalty;
+        }
+        if causal {
+            let offset = lk as i64 - lq as i64;
+            let allowed: Vec<f32> = (0..lq)
+                .flat_map(|i| (0..lk).map(move |j| (j as i64 <= i as i64 + offset) as u8 as f32))
+                .collect();
+            let penalty = Tensor::<1>::from_floats(allowed.as_slice(), &device)
+                .sub_scalar(1.0)
+                .mul_scalar(1e9)
+                .reshape([1, 1, lq, lk]);
+            scores = scores + penalty;
+        }
         let weights = softmax(scores, 3);
         let context = weights
             .clone()
@@ -63,5 +95,63 @@ impl MultiHeadAttention {
             context: self.output.forward(context),
             weights,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::tensor::{Distribution, TensorData};
+
+    #[test]
+    fn padding_changes_nothing_and_gets_zero_weight() {
+        let device = Device::flex();
+        let attn = MultiHeadAttention::new(8, 2, &device);
+        let real = Tensor::<3>::random([1, 5, 8], Distribution::Normal(0.0, 1.0), &device);
+        // The same sequence padded with 3 positions of large garbage.
+        let garbage = Tensor::<3>::random([1, 3, 8], Distribution::Uniform(50.0, 90.0), &device);
+        let padded = Tensor::cat(vec![real.clone(), garbage], 1);
+        let mask = Tensor::<2>::from_data(
+            TensorData::new(vec![1.0f32, 1.0, 1.0, 1.0, 1.0, 0.0, 0.0, 0.0], [1, 8]),
+            &device,
+        );
+        let plain = attn.forward(real.clone(), real);
+        let masked = attn.forward_masked(padded.clone(), padded, Some(mask), false);
+        let a: Vec<f32> = plain.context.into_data().try_to_vec::<f32>().unwrap();
+        let b: Vec<f32> = masked
+            .context
+            .slice([0..1, 0..5, 0..8])
+            .into_data()
+            .try_to_vec::<f32>()
+            .unwrap();
+        for (x, y) in a.iter().zip(&b) {
+            assert!((x - y).abs() < 1e-5, "{x} vs {y}");
+        }
+        let w: Vec<f32> = masked.weights.into_data().try_to_vec::<f32>().unwrap();
+        // [1, 2, 8, 8]: every row puts exactly zero weight on keys 5..8.
+        for row in w.chunks(8) {
+            assert!(row[5..].iter().all(|&v| v == 0.0), "{row:?}");
+            assert!((row.iter().sum::<f32>() - 1.0).abs() < 1e-5);
+        }
+    }
+
+    #[test]
+    fn causal_queries_see_no_later_keys() {
+        let device = Device::flex();
+        let attn = MultiHeadAttention::new(4, 1, &device);
+        let x = Tensor::<3>::random([2, 4, 4], Distribution::Normal(0.0, 1.0), &device);
+        let w: Vec<f32> = attn
+            .forward_masked(x.clone(), x, None, true)
+            .weights
+            .into_data()
+            .try_to_vec::<f32>()
+            .unwrap();
+        for (r, row) in w.chunks(4).enumerate() {
+            let i = r % 4;
+            assert!(row[i + 1..].iter().all(|&v| v == 0.0), "query {i}: {row:?}");
+            assert!(row[..=i].iter().all(|&v| v > 0.0));
+        }
+        // The first query attends only to itself.
+        assert!((w[0] - 1.0).abs() < 1e-6);
     }
 }

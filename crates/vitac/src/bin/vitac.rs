@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::{bail, Context, Result};
-use clap::{Parser, Subcommand};
+use clap::{Parser, Subcommand, ValueEnum};
 
 #[derive(Parser)]
 #[command(
@@ -72,30 +72,98 @@ enum Command {
         data: PathBuf,
         #[arg(long)]
         all: bool,
+        #[arg(long, value_enum, default_value_t = DeviceName::Cpu)]
+        device: DeviceName,
     },
-    /// Predict one episode folder (DATASET/episodes/ID) with a run: class, probabilities, latency.
-    Predict { run: PathBuf, episode: PathBuf },
+    /// Predict one episode folder (DATASET/episodes/ID) with a run: each head's
+    /// class and probabilities (per window for windowed tasks), latency.
+    Predict {
+        run: PathBuf,
+        episode: PathBuf,
+        #[arg(long, value_enum, default_value_t = DeviceName::Cpu)]
+        device: DeviceName,
+    },
+    /// The models of the registry, their presets and tasks.
+    Models,
     /// Benchmarks: `vitac bench --model NAME --preset P`, or `vitac bench simulate`.
     Bench {
         #[command(subcommand)]
         what: Option<BenchCommand>,
         #[arg(long)]
         model: Option<String>,
-        #[arg(long, default_value = "small")]
-        preset: String,
+        /// One of the model's presets (default: its first).
+        #[arg(long)]
+        preset: Option<String>,
         /// Inference runs at batch 1 (at least 50).
         #[arg(long, default_value_t = 60)]
         runs: usize,
+        #[arg(long, value_enum, default_value_t = DeviceName::Cpu)]
+        device: DeviceName,
     },
+}
+
+/// Compute devices (GPU backends need the matching Cargo feature).
+#[derive(Clone, Copy, Debug, ValueEnum)]
+enum DeviceName {
+    Cpu,
+    Vulkan,
+    Cuda,
+}
+
+impl DeviceName {
+    fn device(self) -> Result<vitac::models::burn::tensor::Device> {
+        let name = match self {
+            DeviceName::Cpu => "cpu",
+            DeviceName::Vulkan => "vulkan",
+            DeviceName::Cuda => "cuda",
+        };
+        Ok(vitac::models::device::by_name(name)?)
+    }
+}
+
+#[derive(Clone, Copy, Debug, ValueEnum)]
+enum OnOff {
+    On,
+    Off,
+}
+
+impl OnOff {
+    fn json(self) -> &'static str {
+        match self {
+            OnOff::On => "true",
+            OnOff::Off => "false",
+        }
+    }
+}
+
+#[derive(Clone, Copy, Debug, ValueEnum)]
+enum SelectBy {
+    ValLoss,
+    ValAccuracy,
+}
+
+#[derive(Clone, Copy, Debug, ValueEnum)]
+enum SplitBy {
+    /// Stratified by the first head's label (or --split-head).
+    Stratified,
+    /// Whole objects held out (--val-objects, --test-objects).
+    HeldOutObjects,
+    /// Every object in every part.
+    WithinObject,
 }
 
 #[derive(clap::Args)]
 struct TrainArgs {
+    /// A model of the registry (see `vitac models`).
     #[arg(long, default_value = "str-cmfnet")]
     model: String,
-    /// Model preset: paper, small or micro.
-    #[arg(long, default_value = "small")]
-    preset: String,
+    /// One of the model's presets (default: its first; see `vitac models`).
+    #[arg(long)]
+    preset: Option<String>,
+    /// Set a model config field: `--set key=value`, repeatable, applied in
+    /// order (dotted keys reach nested fields; values are JSON or a string).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    settings: Vec<String>,
     /// A dataset folder (vitac format).
     #[arg(long, conflicts_with = "sim")]
     data: Option<PathBuf>,
@@ -126,28 +194,28 @@ struct TrainArgs {
     /// Start from another run's weights (what matches is loaded, the rest re-initialised).
     #[arg(long)]
     init_from: Option<PathBuf>,
-    /// Input window: exploration (the paper) or through-lift (shows the outcome; for contrast only).
-    #[arg(long, default_value = "exploration")]
-    window: String,
-    /// FRM ablation: full, time-only, space-only, off.
+    /// Alias for `--set window=...`: exploration (the paper) or through-lift.
+    #[arg(long)]
+    window: Option<String>,
+    /// Alias for `--set frm=...`: full, time-only, space-only, off.
     #[arg(long)]
     frm: Option<String>,
-    /// Cross-attention: on or off.
+    /// Alias for `--set cross_attention=true|false`.
     #[arg(long)]
-    cross_attn: Option<String>,
-    /// Embed each frame's change since the clip's first frame: on or off (preset default).
+    cross_attn: Option<OnOff>,
+    /// Alias for `--set frame_delta=true|false`.
     #[arg(long)]
-    frame_delta: Option<String>,
-    /// How the head sees time: mean or per-frame (preset default).
+    frame_delta: Option<OnOff>,
+    /// Alias for `--set time_pooling=...`: mean or per-frame.
     #[arg(long)]
     time_pooling: Option<String>,
-    /// FRM + cross-attention layers (2, 4 or 6).
+    /// Alias for `--set fusion_layers=N`.
     #[arg(long)]
     fusion_layers: Option<usize>,
-    /// both, vision or tactile.
+    /// Alias for `--set modality=...`: both, vision or tactile.
     #[arg(long)]
     modality: Option<String>,
-    /// Feed the gripper width as a second force parameter (fruit-grasp-extended).
+    /// Alias for `--set force_params=2`: feed the gripper width too (fruit-grasp-extended).
     #[arg(long)]
     with_width: bool,
     #[arg(long)]
@@ -155,12 +223,51 @@ struct TrainArgs {
     /// Stop after this many epochs without a better validation figure (0: never).
     #[arg(long)]
     patience: Option<usize>,
-    /// What picks the best checkpoint: val-loss (default) or val-accuracy.
-    #[arg(long, default_value = "val-loss")]
-    select: String,
-    /// Compute device: cpu, vulkan or cuda (GPU backends need the matching Cargo feature).
-    #[arg(long, default_value = "cpu")]
-    device: String,
+    /// What picks the best checkpoint.
+    #[arg(long, value_enum, default_value_t = SelectBy::ValLoss)]
+    select: SelectBy,
+    /// The head whose figures select the checkpoint (default: the total loss, or the first head's accuracy).
+    #[arg(long)]
+    select_head: Option<String>,
+    /// How episodes are split into train / val / test.
+    #[arg(long, value_enum, default_value_t = SplitBy::Stratified)]
+    split: SplitBy,
+    /// The head whose episode labels stratify the split (default: the first).
+    #[arg(long)]
+    split_head: Option<String>,
+    #[arg(long, default_value_t = 0.15)]
+    val_fraction: f64,
+    #[arg(long, default_value_t = 0.2)]
+    test_fraction: f64,
+    #[arg(long, default_value_t = 1)]
+    val_objects: usize,
+    #[arg(long, default_value_t = 2)]
+    test_objects: usize,
+    /// Compute device.
+    #[arg(long, value_enum, default_value_t = DeviceName::Cpu)]
+    device: DeviceName,
+}
+
+impl TrainArgs {
+    /// The alias flags as `--set` settings, before the explicit ones.
+    fn settings(&self) -> Vec<String> {
+        let mut v = Vec::new();
+        let mut push = |key: &str, value: Option<String>| {
+            if let Some(value) = value {
+                v.push(format!("{key}={value}"));
+            }
+        };
+        push("window", self.window.clone());
+        push("frm", self.frm.clone());
+        push("cross_attention", self.cross_attn.map(|o| o.json().into()));
+        push("frame_delta", self.frame_delta.map(|o| o.json().into()));
+        push("time_pooling", self.time_pooling.clone());
+        push("fusion_layers", self.fusion_layers.map(|n| n.to_string()));
+        push("modality", self.modality.clone());
+        push("force_params", self.with_width.then(|| "2".to_string()));
+        v.extend(self.settings.iter().cloned());
+        v
+    }
 }
 
 #[derive(Subcommand)]
@@ -256,27 +363,64 @@ fn run(cli: Cli) -> Result<()> {
             model,
             preset,
             runs,
+            device,
         } => {
+            let device = device.device()?;
             let Some(model) = model else {
                 bail!("pass --model NAME (e.g. str-cmfnet), or `vitac bench simulate`")
             };
             if runs < 50 {
                 bail!("--runs must be at least 50 for a p99, found {runs}");
             }
-            println!("{}", vitac::bench::bench_model(&model, &preset, runs, 5)?);
+            let preset = default_preset(&model, preset)?;
+            println!(
+                "{}",
+                vitac::bench::bench_model(&model, &preset, runs, 5, &device)?
+            );
+        }
+        Command::Models => {
+            for &name in vitac::models::MODELS {
+                let presets = vitac::models::ModelConfig::presets_of(name)?;
+                println!("{name}");
+                for (preset, cfg) in presets {
+                    let task = cfg.task();
+                    let heads: Vec<String> = task
+                        .heads
+                        .iter()
+                        .map(|h| format!("{} ({})", h.name, h.label.name()))
+                        .collect();
+                    let inputs: Vec<&str> = task.inputs.iter().map(|i| i.name.as_str()).collect();
+                    println!(
+                        "  --preset {preset:<12} inputs: {}; heads: {}",
+                        inputs.join(", "),
+                        heads.join(", ")
+                    );
+                }
+            }
         }
         Command::Train(a) => train(*a, cli.quiet)?,
-        Command::Eval { run, data, all } => {
+        Command::Eval {
+            run,
+            data,
+            all,
+            device,
+        } => {
+            let device = device.device()?;
             let source = vitac::train::Source::Disk(vitac::data::Dataset::open(&data)?);
             let part = if all {
                 vitac::eval::EvalPart::All
             } else {
                 vitac::eval::EvalPart::Test
             };
-            let m = vitac::eval::evaluate(&run, &source, part)?;
-            println!("{}", vitac::report::metrics_markdown(&m));
+            let m = vitac::eval::evaluate(&run, &source, part, &device)?;
+            println!("{}", vitac::report::heads_markdown(&m));
         }
-        Command::Predict { run, episode } => {
+        Command::Predict {
+            run,
+            episode,
+            device,
+        } => {
+            let device = device.device()?;
             let id = episode
                 .file_name()
                 .map(|s| s.to_string_lossy().into_owned())
@@ -286,39 +430,45 @@ fn run(cli: Cli) -> Result<()> {
             })?;
             let ds = vitac::data::Dataset::open(root)?;
             let ep = ds.load(&id)?;
-            let p = vitac::eval::predict_episode(&run, &ep, &ds.info.classes)?;
-            println!(
-                "episode {id}: {} (forward {:.2} ms at batch 1)",
-                p.classes[p.predicted],
-                1e3 * p.latency
-            );
-            for (c, pr) in p.classes.iter().zip(&p.probabilities) {
-                println!("  {c:<12} {:.3}", pr);
+            let preds = vitac::eval::predict_episode(&run, &ep, &ds.info.classes, &device)?;
+            for p in &preds {
+                let names: Vec<String> = p
+                    .heads
+                    .iter()
+                    .map(|h| format!("{} {}", h.head, h.classes[h.predicted]))
+                    .collect();
+                println!(
+                    "episode {id} [{:.3}, {:.3}] s: {} (forward {:.2} ms at batch 1)",
+                    p.span.0,
+                    p.span.1,
+                    names.join(", "),
+                    1e3 * p.latency
+                );
+                for h in &p.heads {
+                    for (c, pr) in h.classes.iter().zip(&h.probabilities) {
+                        println!("  {:<12} {c:<12} {:.3}", h.head, pr);
+                    }
+                }
             }
         }
     }
     Ok(())
 }
 
-/// The value of `--flag` among `options` (None when the flag is absent), or
-/// an error naming the choices.
-fn choice<T: Copy>(flag: &str, value: Option<&str>, options: &[(&str, T)]) -> Result<Option<T>> {
-    let Some(s) = value else { return Ok(None) };
-    if let Some((_, v)) = options.iter().find(|(name, _)| *name == s) {
-        return Ok(Some(*v));
+/// `preset`, or the model's first preset.
+fn default_preset(model: &str, preset: Option<String>) -> Result<String> {
+    match preset {
+        Some(p) => Ok(p),
+        None => Ok(vitac::models::ModelConfig::presets_of(model)?
+            .first()
+            .map(|(n, _)| n.to_string())
+            .unwrap_or_default()),
     }
-    let names: Vec<&str> = options.iter().map(|(name, _)| *name).collect();
-    let expected = match names.split_last() {
-        Some((last, [])) => last.to_string(),
-        Some((last, rest)) => format!("{} or {last}", rest.join(", ")),
-        None => String::new(),
-    };
-    bail!("--{flag} {s}: expected {expected}")
 }
 
 fn train(a: TrainArgs, quiet: bool) -> Result<()> {
-    use vitac::models::models::str_cmfnet::{FrmMode, Modality, TimePooling};
-    let device = vitac::models::device::by_name(&a.device)?;
+    use vitac::train::{Selection, SplitKind};
+    let device = a.device.device()?;
     let data = match (&a.data, &a.sim) {
         (Some(d), None) => vitac::runs::DataSpec::Folder(d.clone()),
         (None, Some(p)) => vitac::runs::DataSpec::Sim {
@@ -328,55 +478,10 @@ fn train(a: TrainArgs, quiet: bool) -> Result<()> {
         },
         _ => bail!("pass --data DIR or --sim PRESET"),
     };
-    let window = vitac::batch::WindowName::parse(&a.window).ok_or_else(|| {
-        anyhow::anyhow!(
-            "--window {}: expected exploration or through-lift",
-            a.window
-        )
-    })?;
-    let frm = choice(
-        "frm",
-        a.frm.as_deref(),
-        &[
-            ("full", FrmMode::Full),
-            ("time-only", FrmMode::TimeOnly),
-            ("space-only", FrmMode::SpaceOnly),
-            ("off", FrmMode::Off),
-        ],
-    )?;
-    let on_off = [("on", true), ("off", false)];
-    let cross = choice("cross-attn", a.cross_attn.as_deref(), &on_off)?;
-    let frame_delta = choice("frame-delta", a.frame_delta.as_deref(), &on_off)?;
-    let time_pooling = choice(
-        "time-pooling",
-        a.time_pooling.as_deref(),
-        &[
-            ("mean", TimePooling::Mean),
-            ("per-frame", TimePooling::PerFrame),
-        ],
-    )?;
-    let modality = choice(
-        "modality",
-        a.modality.as_deref(),
-        &[
-            ("both", Modality::Both),
-            ("vision", Modality::Vision),
-            ("tactile", Modality::Tactile),
-        ],
-    )?;
-    let mut model = vitac::models::ModelConfig::preset(&a.model, &a.preset)?;
-    vitac::runs::Ablation {
-        frm,
-        cross_attention: cross,
-        fusion_layers: a.fusion_layers,
-        modality,
-        shared_qkv: None,
-        frame_delta,
-        time_pooling,
-    }
-    .apply(&mut model);
-    let task = vitac::runs::task_for(&model, window, if a.with_width { 2 } else { 1 });
-    let mut cfg = vitac::train::TrainConfig::new(model, task);
+    let preset = default_preset(&a.model, a.preset.clone())?;
+    let mut model = vitac::models::ModelConfig::preset(&a.model, &preset)?;
+    vitac::runs::apply_settings(&mut model, &a.settings())?;
+    let mut cfg = vitac::train::TrainConfig::new(model);
     cfg.seed = a.seed;
     if let Some(v) = a.epochs {
         cfg.epochs = v;
@@ -390,19 +495,30 @@ fn train(a: TrainArgs, quiet: bool) -> Result<()> {
     if let Some(v) = a.patience {
         cfg.patience = v;
     }
-    if let Some(v) = choice(
-        "select",
-        Some(a.select.as_str()),
-        &[
-            ("val-loss", vitac::train::Selection::ValLoss),
-            ("val-accuracy", vitac::train::Selection::ValAccuracy),
-        ],
-    )? {
-        cfg.selection = v;
-    }
+    cfg.selection = match a.select {
+        SelectBy::ValLoss => Selection::ValLoss,
+        SelectBy::ValAccuracy => Selection::ValAccuracy,
+    };
+    cfg.select_head = a.select_head.clone();
+    cfg.split = match a.split {
+        SplitBy::Stratified => SplitKind::Stratified {
+            head: a.split_head.clone(),
+            val: a.val_fraction,
+            test: a.test_fraction,
+        },
+        SplitBy::HeldOutObjects => SplitKind::HeldOutObjects {
+            val_objects: a.val_objects,
+            test_objects: a.test_objects,
+        },
+        SplitBy::WithinObject => SplitKind::WithinObject {
+            val: a.val_fraction,
+            test: a.test_fraction,
+        },
+    };
     if a.no_augment {
         cfg.augment = None;
     }
+    cfg.validate().map_err(anyhow::Error::msg)?;
     let source = vitac::runs::load_source(&data, quiet)?;
     let opts = vitac::train::TrainOptions {
         resume: a.resume,
@@ -423,15 +539,28 @@ fn train(a: TrainArgs, quiet: bool) -> Result<()> {
             );
         }
         match &o.test {
-            Some(m) => println!(
-                "{}: {} epochs (best {}), test accuracy {:.1} %, macro F1 {:.1} %; report {}",
-                o.run_dir.display(),
-                o.history.len(),
-                o.best_epoch,
-                100.0 * m.accuracy,
-                100.0 * m.macro_f1,
-                o.run_dir.join("report.md").display()
-            ),
+            Some(heads) => {
+                let figures: Vec<String> = heads
+                    .iter()
+                    .map(|h| {
+                        format!(
+                            "{}{}test accuracy {:.1} %, macro F1 {:.1} %",
+                            if heads.len() > 1 { h.head.as_str() } else { "" },
+                            if heads.len() > 1 { ": " } else { "" },
+                            100.0 * h.metrics.accuracy,
+                            100.0 * h.metrics.macro_f1
+                        )
+                    })
+                    .collect();
+                println!(
+                    "{}: {} epochs (best {}), {}; report {}",
+                    o.run_dir.display(),
+                    o.history.len(),
+                    o.best_epoch,
+                    figures.join("; "),
+                    o.run_dir.join("report.md").display()
+                )
+            }
             None => println!(
                 "{}: stopped after epoch {}; continue with --resume",
                 o.run_dir.display(),

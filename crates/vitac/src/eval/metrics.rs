@@ -1,5 +1,12 @@
 //! Classification metrics the papers report: accuracy, macro and per-class
 //! precision / recall / F1, and the confusion matrix.
+//!
+//! Macro averages run over the classes present in the true labels (as
+//! scikit-learn's `labels=` of the classes seen): a head with more classes
+//! than the data holds (a slip / safe dataset under the three-class grasp
+//! state head) is not charged an F1 of 0 for a class it never had to find.
+//! Predictions of an absent class still count as errors in accuracy and in
+//! the recall of the true class.
 
 use serde::{Deserialize, Serialize};
 
@@ -24,6 +31,9 @@ pub struct Metrics {
     /// `confusion[true][predicted]`.
     pub confusion: Vec<Vec<usize>>,
     pub samples: usize,
+    /// Classes of the head with no sample in the labels (left out of the macro averages).
+    #[serde(default)]
+    pub absent_classes: Vec<String>,
 }
 
 impl Metrics {
@@ -67,8 +77,15 @@ impl Metrics {
                 }
             })
             .collect();
-        let mean =
-            |f: fn(&ClassMetrics) -> f64| per_class.iter().map(f).sum::<f64>() / k.max(1) as f64;
+        let present: Vec<&ClassMetrics> = per_class.iter().filter(|c| c.support > 0).collect();
+        let absent_classes = per_class
+            .iter()
+            .filter(|c| c.support == 0)
+            .map(|c| c.name.clone())
+            .collect();
+        let mean = |f: fn(&ClassMetrics) -> f64| {
+            present.iter().map(|c| f(c)).sum::<f64>() / present.len().max(1) as f64
+        };
         Metrics {
             accuracy: correct as f64 / n.max(1) as f64,
             macro_precision: mean(|c| c.precision),
@@ -77,6 +94,7 @@ impl Metrics {
             per_class,
             confusion,
             samples: n,
+            absent_classes,
         }
     }
 }
@@ -117,7 +135,24 @@ mod tests {
         assert!((m.per_class[2].f1 - 2.0 / 3.0).abs() < 1e-12);
         assert!((m.macro_f1 - (0.8 + 0.5 + 2.0 / 3.0) / 3.0).abs() < 1e-12);
         assert!((m.macro_precision - (1.0 + 0.5 + 0.5) / 3.0).abs() < 1e-12);
+        assert!(m.absent_classes.is_empty());
         let (mu, sd) = mean_std(&[0.83, 0.80, 0.86]);
         assert!((mu - 0.83).abs() < 1e-12 && (sd - 0.03).abs() < 1e-9);
+    }
+
+    #[test]
+    fn macro_averages_skip_classes_the_data_does_not_hold() {
+        // A slip / safe dataset under the three-class head. Hand-computed:
+        // y = [0,0,1,1], p = [0,1,1,2]; slip P 1 R 1/2 F1 2/3; safe P 1/2 R 1/2 F1 1/2;
+        // over_force absent (one false prediction of it).
+        let names: Vec<String> = ["slip", "safe", "over_force"]
+            .iter()
+            .map(|s| s.to_string())
+            .collect();
+        let m = Metrics::from_predictions(&[0, 0, 1, 1], &[0, 1, 1, 2], &names);
+        assert_eq!(m.absent_classes, vec!["over_force".to_string()]);
+        assert!((m.macro_f1 - (2.0 / 3.0 + 0.5) / 2.0).abs() < 1e-12);
+        assert!((m.macro_recall - 0.5).abs() < 1e-12);
+        assert!((m.accuracy - 0.5).abs() < 1e-12);
     }
 }

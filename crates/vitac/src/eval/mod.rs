@@ -1,5 +1,6 @@
-//! Evaluation of a trained run: metrics on its held-out episodes, and
-//! timing of inference.
+//! Evaluation of a trained run: metrics per head on its held-out episodes,
+//! timing of inference, and single-episode prediction. Every function takes
+//! the compute device; inputs are built on it.
 
 pub mod metrics;
 
@@ -8,9 +9,14 @@ use std::time::Instant;
 
 use vitac_models::burn::module::Module;
 use vitac_models::burn::tensor::Device;
+use vitac_models::{Inputs, Model};
 
-use crate::train::{self, checkpoint, RunSplit, Source, TrainConfig, TrainError};
-use metrics::Metrics;
+use crate::batch::{collate, make_sample};
+use crate::train::data::{for_each_batch, Loading};
+use crate::train::predict::{argmax, softmax};
+use crate::train::{
+    self, checkpoint, host_logits, to_inputs, HeadMetrics, RunDir, Source, TrainConfig, TrainError,
+};
 
 /// Which episodes `eval` scores.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -21,13 +27,24 @@ pub enum EvalPart {
     All,
 }
 
-/// Metrics of run `run_dir`'s best checkpoint on `source`.
-pub fn evaluate(run_dir: &Path, source: &Source, part: EvalPart) -> Result<Metrics, TrainError> {
-    let cfg: TrainConfig = train::read_json(&run_dir.join("config.json"))?;
-    let split: RunSplit = train::read_json(&run_dir.join("split.json"))?;
-    let device = Device::flex();
-    let (model, _, _) = checkpoint::load(&run_dir.join("checkpoints").join("best"), &cfg, &device)?;
-    let idx: Vec<usize> = match part {
+/// A run's config and best model, on `device`.
+pub fn load_best(run_dir: &Path, device: &Device) -> Result<(TrainConfig, Model), TrainError> {
+    let dir = RunDir::new(run_dir);
+    let cfg = dir.read_config()?;
+    let (model, _, _) = checkpoint::load(&dir.best(), &cfg, device)?;
+    Ok((cfg, model))
+}
+
+/// Metrics per head of run `run_dir`'s best checkpoint on `source`.
+pub fn evaluate(
+    run_dir: &Path,
+    source: &Source,
+    part: EvalPart,
+    device: &Device,
+) -> Result<Vec<HeadMetrics>, TrainError> {
+    let (cfg, model) = load_best(run_dir, device)?;
+    let split = RunDir::new(run_dir).read_split()?;
+    let episodes: Vec<usize> = match part {
         EvalPart::Test => {
             if let Some(&bad) = split.test.iter().find(|&&i| i >= source.len()) {
                 return Err(TrainError::Invalid(format!("the run's test split names episode {bad}, but {} holds {} episodes: pass the run's own dataset, or --all", source.name(), source.len())));
@@ -36,12 +53,17 @@ pub fn evaluate(run_dir: &Path, source: &Source, part: EvalPart) -> Result<Metri
         }
         EvalPart::All => (0..source.len()).collect(),
     };
-    let (y, p, _) = train::predict(&model, source, &cfg.task, &idx, cfg.batch_size.max(8))?;
-    Ok(Metrics::from_predictions(
-        &y,
-        &p,
-        &cfg.task.label.class_names(&source.classes()),
-    ))
+    let task = cfg.model.task();
+    let samples = train::samples(source, &task, &episodes)?;
+    let p = train::predict(
+        &model,
+        source,
+        &samples,
+        &cfg.norm,
+        cfg.batch_size.max(8),
+        device,
+    )?;
+    Ok(p.metrics(&task, &source.classes()))
 }
 
 /// Inference latency of a run's model: (median and p99 at batch 1, median per batch of `batch`), seconds.
@@ -50,88 +72,128 @@ pub fn latency(
     source: &Source,
     batch: usize,
     runs: usize,
+    device: &Device,
 ) -> Result<(f64, f64, f64), TrainError> {
-    let cfg: TrainConfig = train::read_json(&run_dir.join("config.json"))?;
-    let device = Device::flex();
-    let (model, _, _) = checkpoint::load(&run_dir.join("checkpoints").join("best"), &cfg, &device)?;
+    let (cfg, model) = load_best(run_dir, device)?;
     let model = model.valid();
-    let mut one = None;
-    let mut many = None;
-    train::data::for_each_batch(
+    let task = cfg.model.task();
+    let samples = train::samples(
         source,
-        &cfg.task,
-        &(0..batch.min(source.len())).collect::<Vec<_>>(),
+        &task,
+        &(0..source.len().min(batch)).collect::<Vec<_>>(),
+    )?;
+    let how = Loading {
+        task: &task,
+        norm: &cfg.norm,
+        augment: None,
+        seed: 0,
+        epoch: 0,
         batch,
-        None,
-        0,
-        0,
+    };
+    let mut inputs = Vec::new();
+    for_each_batch(source, &how, &samples[..batch.min(samples.len())], |b| {
+        inputs.push(to_inputs(&b, device)?);
+        Ok(())
+    })?;
+    for_each_batch(
+        source,
+        &Loading { batch: 1, ..how },
+        &samples[..1.min(samples.len())],
         |b| {
-            many = Some(train::to_inputs(&b, &cfg.task, &device));
+            inputs.push(to_inputs(&b, device)?);
             Ok(())
         },
     )?;
-    train::data::for_each_batch(source, &cfg.task, &[0], 1, None, 0, 0, |b| {
-        one = Some(train::to_inputs(&b, &cfg.task, &device));
-        Ok(())
-    })?;
-    let (Some(one), Some(many)) = (one, many) else {
+    let (Some(one), Some(many)) = (inputs.last(), inputs.first()) else {
         return Err(TrainError::Invalid("no episodes to time".into()));
     };
-    let time = |x: &vitac_models::Inputs, n: usize| -> Result<Vec<f64>, TrainError> {
+    let time = |x: &Inputs, n: usize| -> Result<Vec<f64>, TrainError> {
         let mut v = Vec::with_capacity(n);
         for _ in 0..n {
             let t = Instant::now();
-            train::host_logits(model.forward(x).logits.remove(0))?;
+            for l in model.forward(x).logits {
+                host_logits(l)?;
+            }
             v.push(t.elapsed().as_secs_f64());
         }
         v.sort_by(f64::total_cmp);
         Ok(v)
     };
-    let single = time(&one, runs.max(2))?;
-    let batched = time(&many, (runs / 5).max(3))?;
+    let single = time(one, runs.max(2))?;
+    let batched = time(many, (runs / 5).max(3))?;
     let pct = |v: &[f64], q: f64| v[((v.len() - 1) as f64 * q).round() as usize];
     Ok((pct(&single, 0.5), pct(&single, 0.99), pct(&batched, 0.5)))
 }
 
-/// A single prediction: class probabilities and how long the forward took.
-#[derive(Debug, Clone)]
-pub struct Prediction {
+/// One head's prediction for one sample.
+#[derive(Debug, Clone, PartialEq)]
+pub struct HeadPrediction {
+    pub head: String,
     pub classes: Vec<String>,
     pub probabilities: Vec<f64>,
     pub predicted: usize,
+}
+
+/// A prediction of every head for one sample, and how long the forward took.
+#[derive(Debug, Clone)]
+pub struct Prediction {
+    /// The sample's span on the episode clock (seconds).
+    pub span: (f64, f64),
+    pub heads: Vec<HeadPrediction>,
     /// Forward pass at batch 1, seconds (model loaded, input prepared).
     pub latency: f64,
 }
 
-/// Predicts one episode with run `run_dir`'s best checkpoint.
+/// Predicts every sample of one episode (one for per-episode tasks, one per
+/// window otherwise) with run `run_dir`'s best checkpoint.
 pub fn predict_episode(
     run_dir: &Path,
     ep: &vitac_data::Episode,
     object_classes: &[String],
-) -> Result<Prediction, TrainError> {
-    let cfg: TrainConfig = train::read_json(&run_dir.join("config.json"))?;
-    let device = Device::flex();
-    let (model, _, _) = checkpoint::load(&run_dir.join("checkpoints").join("best"), &cfg, &device)?;
+    device: &Device,
+) -> Result<Vec<Prediction>, TrainError> {
+    let (cfg, model) = load_best(run_dir, device)?;
     let model = model.valid();
-    let sample = crate::batch::make_sample(ep, &cfg.task, None)?;
-    let x = train::to_inputs(&crate::batch::collate(vec![sample]), &cfg.task, &device);
-    model.check_inputs(&x)?;
-    // One warm-up pass, then the timed one.
-    train::host_logits(model.forward(&x).logits.remove(0))?;
-    let t = Instant::now();
-    let logits = train::host_logits(model.forward(&x).logits.remove(0))?;
-    let latency = t.elapsed().as_secs_f64();
-    let m = logits.iter().cloned().fold(f32::NEG_INFINITY, f32::max);
-    let e: Vec<f64> = logits.iter().map(|v| ((v - m) as f64).exp()).collect();
-    let s: f64 = e.iter().sum();
-    let probabilities: Vec<f64> = e.iter().map(|v| v / s).collect();
-    let predicted = (0..probabilities.len())
-        .max_by(|&a, &b| probabilities[a].total_cmp(&probabilities[b]))
-        .unwrap_or(0);
-    Ok(Prediction {
-        classes: cfg.task.label.class_names(object_classes),
-        probabilities,
-        predicted,
-        latency,
-    })
+    let task = cfg.model.task();
+    let spans = task.sampling.spans(ep);
+    if spans.is_empty() {
+        return Err(crate::batch::BatchError::MissingWindow {
+            id: ep.id.clone(),
+            window: task.sampling.window().name(),
+        }
+        .into());
+    }
+    let mut out = Vec::with_capacity(spans.len());
+    for span in spans {
+        let sample = make_sample(ep, &task, span, &cfg.norm, None)?;
+        let x = to_inputs(&collate(&task, vec![sample])?, device)?;
+        model.check_inputs(&x)?;
+        // One warm-up pass, then the timed one.
+        let _ = model.forward(&x);
+        let t = Instant::now();
+        let logits = model
+            .forward(&x)
+            .logits
+            .into_iter()
+            .map(host_logits)
+            .collect::<Result<Vec<_>, _>>()?;
+        let latency = t.elapsed().as_secs_f64();
+        let heads = task
+            .heads
+            .iter()
+            .zip(logits)
+            .map(|(h, l)| HeadPrediction {
+                head: h.name.clone(),
+                classes: h.label.class_names(object_classes),
+                probabilities: softmax(&l),
+                predicted: argmax(&l),
+            })
+            .collect();
+        out.push(Prediction {
+            span,
+            heads,
+            latency,
+        });
+    }
+    Ok(out)
 }

@@ -8,9 +8,11 @@ use serde::{Deserialize, Serialize};
 use vitac_models::burn::module::{Module, ModuleVisitor, Param};
 use vitac_models::burn::store::ModuleRecord;
 use vitac_models::burn::tensor::{Device, Tensor};
-use vitac_models::{Model, ModelConfig};
+use vitac_models::Model;
 
-use super::{init_model, optimizer, read_json, write_json, EpochRecord, TrainConfig, TrainError};
+pub use super::run_dir::write_atomic;
+use super::run_dir::{read_json, write_json, RunDir};
+use super::{init_model, optimizer, EpochRecord, TrainConfig, TrainError};
 
 /// Where a run stands after its last finished epoch.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
@@ -24,13 +26,6 @@ pub struct State {
     pub since_best: usize,
     pub stopped_early: bool,
     pub history: Vec<EpochRecord>,
-}
-
-/// Writes `bytes` to `path` through a temporary file and a rename.
-pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), TrainError> {
-    let tmp = path.with_extension("tmp");
-    std::fs::write(&tmp, bytes).map_err(|e| TrainError::file(&tmp, e))?;
-    std::fs::rename(&tmp, path).map_err(|e| TrainError::file(path, e))
 }
 
 /// Saves checkpoint `name` (`last` or `best`) under `dir`.
@@ -140,13 +135,12 @@ pub struct InitReport {
 /// path and shape match; the others keep their fresh initialisation.
 pub fn init_from(
     model: Model,
-    _cfg: &ModelConfig,
     from: &Path,
     device: &Device,
 ) -> Result<(Model, InitReport), TrainError> {
-    let src_cfg: TrainConfig = read_json(&from.join("config.json"))?;
-    let src_dir = from.join("checkpoints").join("best");
-    let src_file = src_dir.join("model.bpk");
+    let src = RunDir::new(from);
+    let src_cfg: TrainConfig = src.read_config()?;
+    let src_file = src.best().join("model.bpk");
     let src_shapes = shapes(&init_model(&src_cfg.model, device, src_cfg.seed)?);
     let mine = shapes(&model);
     let (mut loaded, mut reinitialised) = (Vec::new(), Vec::new());

@@ -5,11 +5,14 @@ use std::borrow::Cow;
 use std::sync::mpsc;
 
 use rayon::prelude::*;
-use vitac_data::prep::{Augment, ClipAugment};
+use vitac_data::prep::{Augment, ClipAugment, SeriesAugment};
 use vitac_data::rng::Rng;
+use vitac_data::task::TaskSpec;
 use vitac_data::{Dataset, Episode};
 
-use crate::batch::{collate, make_sample, ClipTask, HostBatch};
+use crate::batch::{
+    collate, make_sample, HostBatch, Normalisation, Sample, SampleAugment, SampleRef,
+};
 use crate::train::TrainError;
 
 /// Episodes for training and evaluation.
@@ -76,51 +79,79 @@ impl Source {
     }
 }
 
-/// Prepares the batches of `order` (chunks of `batch`) on a background thread,
-/// samples in parallel, two batches ahead, and hands them to `consume` in order.
-/// Augmentation of sample `i` in epoch `epoch` is drawn from (seed, epoch, i).
-#[allow(clippy::too_many_arguments)]
+/// How the loader prepares samples.
+#[derive(Debug, Clone, Copy)]
+pub struct Loading<'a> {
+    pub task: &'a TaskSpec,
+    pub norm: &'a Normalisation,
+    /// Training augmentation (None: inference, or augmentation off).
+    pub augment: Option<&'a Augment>,
+    pub seed: u64,
+    pub epoch: u64,
+    pub batch: usize,
+}
+
+impl Loading<'_> {
+    /// The augmentation of sample `r`, drawn from (seed, epoch, episode,
+    /// window). The first window of an episode keeps the stream the
+    /// per-episode engine drew from, so per-episode runs are unchanged.
+    fn augment_of(&self, r: &SampleRef) -> Option<SampleAugment> {
+        self.augment.map(|a| {
+            let mut path = vec![0xA06, self.epoch, r.episode as u64];
+            if r.window > 0 {
+                path.push(r.window as u64);
+            }
+            let mut rng = Rng::stream(self.seed, &path);
+            let clip = ClipAugment::draw(a, &mut rng);
+            let series = SeriesAugment::draw(a, &mut rng.fork(0x5E21));
+            SampleAugment { clip, series }
+        })
+    }
+}
+
+/// One prepared sample.
+pub fn load_sample(
+    source: &Source,
+    how: &Loading<'_>,
+    r: &SampleRef,
+) -> Result<Sample, TrainError> {
+    let ep = source.get(r.episode)?;
+    let aug = how.augment_of(r);
+    Ok(make_sample(&ep, how.task, r.span, how.norm, aug.as_ref())?)
+}
+
+/// Prepares the batches of `order` (chunks of `how.batch`) on a background
+/// thread, samples in parallel, two batches ahead, and hands them to
+/// `consume` in order.
 pub fn for_each_batch<F>(
     source: &Source,
-    task: &ClipTask,
-    order: &[usize],
-    batch: usize,
-    augment: Option<&Augment>,
-    seed: u64,
-    epoch: u64,
+    how: &Loading<'_>,
+    order: &[SampleRef],
     mut consume: F,
 ) -> Result<(), TrainError>
 where
     F: FnMut(HostBatch) -> Result<(), TrainError>,
 {
-    let chunks: Vec<&[usize]> = order.chunks(batch.max(1)).collect();
+    let chunks: Vec<&[SampleRef]> = order.chunks(how.batch.max(1)).collect();
     std::thread::scope(|scope| {
         let (tx, rx) = mpsc::sync_channel::<Result<HostBatch, TrainError>>(2);
         let producer = scope.spawn(move || {
             for chunk in chunks {
-                let samples: Result<Vec<_>, TrainError> = chunk
+                let batch = chunk
                     .par_iter()
-                    .map(|&i| {
-                        let ep = source.get(i)?;
-                        let aug = augment.map(|a| {
-                            ClipAugment::draw(a, &mut Rng::stream(seed, &[0xA06, epoch, i as u64]))
-                        });
-                        Ok(make_sample(&ep, task, aug.as_ref())?)
-                    })
-                    .collect();
-                if tx.send(samples.map(collate)).is_err() {
+                    .map(|r| load_sample(source, how, r))
+                    .collect::<Result<Vec<_>, TrainError>>()
+                    .and_then(|samples| Ok(collate(how.task, samples)?));
+                if tx.send(batch).is_err() {
                     return;
                 }
             }
         });
         let mut result = Ok(());
         for b in rx.iter() {
-            match b.and_then(&mut consume) {
-                Ok(()) => {}
-                Err(e) => {
-                    result = Err(e);
-                    break;
-                }
+            if let Err(e) = b.and_then(&mut consume) {
+                result = Err(e);
+                break;
             }
         }
         drop(rx);

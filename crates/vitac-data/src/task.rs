@@ -1,0 +1,634 @@
+//! Task specs: what a model reads and what it predicts, declared by the
+//! model's config. The engine builds samples from a [`TaskSpec`] and nothing
+//! else, so a new model needs no change to training, evaluation or the CLI.
+//!
+//! A spec has three parts:
+//! - [`Sampling`]: one sample per episode (a clip of a phase window), or many
+//!   per episode (windows of a fixed duration ending at times t, labelled at t);
+//! - [`InputSpec`]s: named inputs, each read from one or more streams inside
+//!   the sample's time span (or at named moments of the episode);
+//! - [`HeadSpec`]s: named outputs, each with a label source and a loss weight.
+
+use serde::{Deserialize, Serialize};
+
+use crate::episode::{Episode, Phase, Stream, StreamKind};
+use crate::prep::{window_of, Window};
+
+/// Which streams an input reads: the streams named in `names`, else every
+/// stream of `kind` if `all` (in episode order), else the first of `kind`.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct StreamSel {
+    pub kind: StreamKind,
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub names: Vec<String>,
+    #[serde(default)]
+    pub all: bool,
+}
+
+impl StreamSel {
+    pub fn kind(kind: StreamKind) -> Self {
+        StreamSel {
+            kind,
+            names: vec![],
+            all: false,
+        }
+    }
+    /// Every stream of `kind`.
+    pub fn all_of(kind: StreamKind) -> Self {
+        StreamSel {
+            all: true,
+            ..Self::kind(kind)
+        }
+    }
+    /// How many streams are selected, where the spec alone says (None: all of a kind).
+    pub fn count(&self) -> Option<usize> {
+        if !self.names.is_empty() {
+            Some(self.names.len())
+        } else if self.all {
+            None
+        } else {
+            Some(1)
+        }
+    }
+    /// The selected streams of `ep`, in the order of `names` (or episode order).
+    pub fn find<'a>(&self, ep: &'a Episode) -> Vec<&'a Stream> {
+        if self.names.is_empty() {
+            let of_kind = ep.streams.iter().filter(|s| s.info.kind == self.kind);
+            if self.all {
+                of_kind.collect()
+            } else {
+                of_kind.take(1).collect()
+            }
+        } else {
+            self.names
+                .iter()
+                .filter_map(|n| ep.stream(n).filter(|s| s.info.kind == self.kind))
+                .collect()
+        }
+    }
+    pub fn describe(&self) -> String {
+        if self.names.is_empty() {
+            format!(
+                "{} stream{}",
+                self.kind.name(),
+                if self.all { "s" } else { "" }
+            )
+        } else {
+            format!("{} stream(s) {}", self.kind.name(), self.names.join(", "))
+        }
+    }
+}
+
+/// How many samples of a stream an input takes from its span.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Length {
+    /// Exactly n samples spread evenly over the span (first and last
+    /// included); fewer in the span is an error.
+    Fixed(usize),
+    /// Every sample in the span, the most recent n if there are more:
+    /// samples of one batch differ in length and the model gets a mask.
+    UpTo(usize),
+}
+
+impl Length {
+    pub fn max(self) -> usize {
+        match self {
+            Length::Fixed(n) | Length::UpTo(n) => n,
+        }
+    }
+}
+
+/// Whose timestamps an image clip is read at.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum Clock {
+    /// Its own stream's samples in the span.
+    #[default]
+    Own,
+    /// The frames nearest the sample times of another input (by name), so
+    /// two clips share one time grid.
+    Follow(String),
+}
+
+/// A moment of an episode: the start or end of a phase.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Moment {
+    pub phase: Phase,
+    /// true: the phase's end; false: its start.
+    pub end: bool,
+}
+
+impl Moment {
+    /// Before the grasp: the end of the approach, just before contact.
+    pub const BEFORE: Moment = Moment {
+        phase: Phase::BeforeGrasp,
+        end: true,
+    };
+    /// During the grasp: the end of closing, just before the lift.
+    pub const DURING: Moment = Moment {
+        phase: Phase::Grasp,
+        end: true,
+    };
+    pub fn time(&self, ep: &Episode) -> Option<f64> {
+        ep.phase(self.phase)
+            .map(|p| if self.end { p.end } else { p.start })
+    }
+    pub fn describe(&self) -> String {
+        format!(
+            "{} of {}",
+            if self.end { "end" } else { "start" },
+            self.phase.name()
+        )
+    }
+}
+
+/// A scalar read from the episode's force parameters.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Scalar {
+    /// Commanded force threshold, N.
+    ForceThreshold,
+    /// Commanded gripper width, mm (0 where the setup does not record it).
+    GripperWidth,
+}
+
+impl Scalar {
+    pub fn of(self, ep: &Episode) -> f64 {
+        match self {
+            Scalar::ForceThreshold => ep.force.force_threshold_n,
+            Scalar::GripperWidth => ep.force.gripper_width_mm.unwrap_or(0.0),
+        }
+    }
+}
+
+/// What one input is, and its per-sample shape (the batch dimension comes first in tensors).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "kebab-case")]
+pub enum InputKind {
+    /// An image clip `[L, 3, H, W]` in [0, 1]. Several selected streams
+    /// (e.g. two GelSight fingers) are resized each and stacked along the
+    /// height, the first on top: `[L, 3, n * H, W]`.
+    Clip {
+        streams: StreamSel,
+        length: Length,
+        /// (width, height) of each stream's frames after resizing.
+        size: (usize, usize),
+        #[serde(default)]
+        clock: Clock,
+    },
+    /// Images at named moments `[K, 3, H, W]` (e.g. before / during the
+    /// grasp), streams stacked along the height as for clips.
+    Moments {
+        streams: StreamSel,
+        moments: Vec<Moment>,
+        size: (usize, usize),
+    },
+    /// An array series `[L, C]`: C = the concatenated sample lengths of the
+    /// selected streams (e.g. 2 x 16 taxels x 3 = 96), read on the first
+    /// stream's clock (the others' nearest samples).
+    Series {
+        streams: StreamSel,
+        length: Length,
+        /// Standardise each channel with training-set statistics.
+        #[serde(default)]
+        normalise: bool,
+    },
+    /// A series as a one-channel image `[1, rows, C]`: rows = the last `rows`
+    /// samples of the span (time downwards), columns = channels (sensors).
+    SeriesImage {
+        streams: StreamSel,
+        rows: usize,
+        #[serde(default)]
+        normalise: bool,
+    },
+    /// Scalars `[P]` from the force parameters.
+    Scalars {
+        fields: Vec<Scalar>,
+        #[serde(default)]
+        normalise: bool,
+    },
+}
+
+/// One named input of a task.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct InputSpec {
+    pub name: String,
+    #[serde(flatten)]
+    pub kind: InputKind,
+}
+
+impl InputSpec {
+    pub fn new(name: &str, kind: InputKind) -> Self {
+        InputSpec {
+            name: name.to_string(),
+            kind,
+        }
+    }
+    /// Whether samples of this input differ in length (padded and masked in batches).
+    pub fn variable_length(&self) -> bool {
+        matches!(
+            self.kind,
+            InputKind::Clip {
+                length: Length::UpTo(_),
+                ..
+            } | InputKind::Series {
+                length: Length::UpTo(_),
+                ..
+            }
+        )
+    }
+    /// Whether the engine standardises this input's channels.
+    pub fn normalised(&self) -> bool {
+        match &self.kind {
+            InputKind::Series { normalise, .. }
+            | InputKind::SeriesImage { normalise, .. }
+            | InputKind::Scalars { normalise, .. } => *normalise,
+            _ => false,
+        }
+    }
+}
+
+/// Where a head's label comes from.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum LabelSource {
+    /// Slip / safe / over-force.
+    GraspState,
+    /// Failure / success after lift and hold.
+    Outcome,
+    /// No slip / slip at the sample's end time (windowed tasks; the whole
+    /// episode's sampling span for per-episode tasks: slip anywhere in it).
+    SlipAtEnd,
+    /// The object's class, as many classes as the dataset lists.
+    ObjectClass,
+    /// Soft / medium / hard.
+    Hardness,
+    /// Good / medium / poor data quality of a named modality (`vision`, `tactile`).
+    Quality(String),
+}
+
+impl LabelSource {
+    /// A short name for errors and reports.
+    pub fn name(&self) -> String {
+        match self {
+            LabelSource::GraspState => "grasp_state".into(),
+            LabelSource::Outcome => "outcome".into(),
+            LabelSource::SlipAtEnd => "slip".into(),
+            LabelSource::ObjectClass => "object_class".into(),
+            LabelSource::Hardness => "hardness".into(),
+            LabelSource::Quality(m) => format!("{m}_quality"),
+        }
+    }
+    /// Class names, given the dataset's object classes.
+    pub fn class_names(&self, object_classes: &[String]) -> Vec<String> {
+        let v = |s: &[&str]| s.iter().map(|x| x.to_string()).collect();
+        match self {
+            LabelSource::GraspState => v(&["slip", "safe", "over_force"]),
+            LabelSource::Outcome => v(&["failure", "success"]),
+            LabelSource::SlipAtEnd => v(&["no_slip", "slip"]),
+            LabelSource::ObjectClass => object_classes.to_vec(),
+            LabelSource::Hardness => v(&["soft", "medium", "hard"]),
+            LabelSource::Quality(_) => v(&["good", "medium", "poor"]),
+        }
+    }
+    /// The label of `ep` for a sample spanning `span` (None: the episode does not record it).
+    pub fn label(&self, ep: &Episode, span: (f64, f64)) -> Option<usize> {
+        match self {
+            LabelSource::GraspState => ep.labels.grasp_state.map(|g| g.index()),
+            LabelSource::Outcome => ep.labels.outcome.map(|o| o.index()),
+            LabelSource::SlipAtEnd => ep.labels.slip.as_ref().map(|s| s.at(span.1) as usize),
+            LabelSource::ObjectClass => Some(ep.object.class_id as usize),
+            LabelSource::Hardness => Some(ep.object.hardness.index()),
+            LabelSource::Quality(m) => ep.labels.quality.get(m).map(|q| q.index()),
+        }
+    }
+    /// One label per episode for stratified splits: for slip, whether the
+    /// episode slips anywhere in `span`.
+    pub fn episode_label(&self, ep: &Episode, span: (f64, f64)) -> Option<usize> {
+        match self {
+            LabelSource::SlipAtEnd => ep.labels.slip.as_ref().map(|s| {
+                s.t.iter()
+                    .zip(&s.slip)
+                    .any(|(&t, &f)| f != 0 && t >= span.0 && t <= span.1) as usize
+            }),
+            other => other.label(ep, span),
+        }
+    }
+}
+
+/// One named output of a task.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct HeadSpec {
+    pub name: String,
+    pub label: LabelSource,
+    /// Weight of this head's cross-entropy in the total loss.
+    pub loss_weight: f64,
+}
+
+impl HeadSpec {
+    pub fn new(name: &str, label: LabelSource) -> Self {
+        HeadSpec {
+            name: name.to_string(),
+            label,
+            loss_weight: 1.0,
+        }
+    }
+}
+
+/// How samples are cut from episodes.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Sampling {
+    /// One sample per episode, spanning a phase window.
+    PerEpisode { window: Window },
+    /// Windows of `length_s` seconds ending at t = start + length_s,
+    /// start + length_s + stride_s, ... up to the end of `within`.
+    Windows {
+        within: Window,
+        length_s: f64,
+        stride_s: f64,
+    },
+}
+
+impl Sampling {
+    /// The phase window samples are cut from.
+    pub fn window(&self) -> Window {
+        match self {
+            Sampling::PerEpisode { window } | Sampling::Windows { within: window, .. } => *window,
+        }
+    }
+    /// The span `[start, end]` of the phase window in `ep`. For
+    /// [`Window::All`] the slip track's last time counts too, so that
+    /// metadata without streams gives the same windows as the full episode.
+    pub fn episode_span(&self, ep: &Episode) -> Option<(f64, f64)> {
+        let (s, e) = window_of(ep, self.window())?;
+        let e = match (self.window(), &ep.labels.slip) {
+            (Window::All, Some(track)) => e.max(track.t.last().copied().unwrap_or(0.0)),
+            _ => e,
+        };
+        Some((s, e))
+    }
+    /// The time spans of `ep`'s samples, in time order (empty: the episode
+    /// has no such window, or it is shorter than one sample window).
+    pub fn spans(&self, ep: &Episode) -> Vec<(f64, f64)> {
+        let Some((start, end)) = self.episode_span(ep) else {
+            return vec![];
+        };
+        match *self {
+            Sampling::PerEpisode { .. } => vec![(start, end)],
+            Sampling::Windows {
+                length_s, stride_s, ..
+            } => {
+                if !(length_s > 0.0 && stride_s > 0.0) {
+                    return vec![];
+                }
+                let mut v = Vec::new();
+                let mut k = 0usize;
+                loop {
+                    // Multiples of the stride rather than a running sum keep
+                    // window ends free of accumulated rounding.
+                    let t = start + length_s + k as f64 * stride_s;
+                    if t > end + 1e-9 {
+                        break;
+                    }
+                    v.push((t - length_s, t));
+                    k += 1;
+                }
+                v
+            }
+        }
+    }
+    pub fn validate(&self) -> Result<(), String> {
+        if let Sampling::Windows {
+            length_s, stride_s, ..
+        } = self
+        {
+            if !(length_s.is_finite() && *length_s > 0.0 && stride_s.is_finite() && *stride_s > 0.0)
+            {
+                return Err(format!(
+                    "sampling windows need length_s > 0 and stride_s > 0, found {length_s} and {stride_s}"
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Everything the engine needs to build a model's samples.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TaskSpec {
+    pub sampling: Sampling,
+    pub inputs: Vec<InputSpec>,
+    pub heads: Vec<HeadSpec>,
+}
+
+impl TaskSpec {
+    pub fn input(&self, name: &str) -> Option<&InputSpec> {
+        self.inputs.iter().find(|i| i.name == name)
+    }
+    pub fn head_index(&self, name: &str) -> Option<usize> {
+        self.heads.iter().position(|h| h.name == name)
+    }
+    /// Checks names, sizes and references; the message says what to change.
+    pub fn validate(&self) -> Result<(), String> {
+        self.sampling.validate()?;
+        if self.heads.is_empty() {
+            return Err("a task needs at least one head".into());
+        }
+        let mut names = std::collections::BTreeSet::new();
+        for i in &self.inputs {
+            if !names.insert(i.name.as_str()) {
+                return Err(format!("two inputs are named {:?}", i.name));
+            }
+            let bad_len = |l: Length| l.max() == 0;
+            match &i.kind {
+                InputKind::Clip {
+                    length,
+                    size,
+                    clock,
+                    ..
+                } => {
+                    if bad_len(*length) || size.0 == 0 || size.1 == 0 {
+                        return Err(format!("input {:?}: empty clip", i.name));
+                    }
+                    if let Clock::Follow(other) = clock {
+                        match self.input(other).map(|o| &o.kind) {
+                            Some(InputKind::Clip {
+                                clock: Clock::Own,
+                                length: l,
+                                ..
+                            }) if l == length => {}
+                            _ => {
+                                return Err(format!(
+                                "input {:?} follows {other:?}, which must be a clip of the same length on its own clock",
+                                i.name
+                            ))
+                            }
+                        }
+                    }
+                }
+                InputKind::Moments { moments, size, .. } => {
+                    if moments.is_empty() || size.0 == 0 || size.1 == 0 {
+                        return Err(format!("input {:?}: no moments or an empty size", i.name));
+                    }
+                }
+                InputKind::Series { length, .. } => {
+                    if bad_len(*length) {
+                        return Err(format!("input {:?}: zero length", i.name));
+                    }
+                }
+                InputKind::SeriesImage { rows, .. } => {
+                    if *rows == 0 {
+                        return Err(format!("input {:?}: zero rows", i.name));
+                    }
+                }
+                InputKind::Scalars { fields, .. } => {
+                    if fields.is_empty() {
+                        return Err(format!("input {:?}: no scalars", i.name));
+                    }
+                }
+            }
+        }
+        let mut heads = std::collections::BTreeSet::new();
+        for h in &self.heads {
+            if !heads.insert(h.name.as_str()) {
+                return Err(format!("two heads are named {:?}", h.name));
+            }
+            if !(h.loss_weight.is_finite() && h.loss_weight >= 0.0) {
+                return Err(format!(
+                    "head {:?}: loss weight {} must be >= 0",
+                    h.name, h.loss_weight
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::episode::*;
+    use std::collections::BTreeMap;
+
+    fn episode_with_slip() -> Episode {
+        // Lift from 1.0 s to 2.0 s; slip flagged from 1.45 s on, steps of 0.05 s.
+        let t: Vec<f64> = (0..41).map(|i| i as f64 * 0.05).collect();
+        let slip = t.iter().map(|&x| (x >= 1.45) as u8).collect();
+        Episode {
+            id: "toy".into(),
+            object: ObjectInfo {
+                name: "cup".into(),
+                class_id: 0,
+                material: "PET".into(),
+                hardness: Hardness::Medium,
+                shape: "cylinder".into(),
+            },
+            force: ForceParams {
+                force_threshold_n: 5.0,
+                gripper_width_mm: None,
+            },
+            labels: Labels {
+                slip: Some(SlipTrack { t, slip }),
+                ..Default::default()
+            },
+            phases: vec![
+                PhaseMarker {
+                    phase: Phase::Grasp,
+                    start: 0.0,
+                    end: 1.0,
+                },
+                PhaseMarker {
+                    phase: Phase::Lift,
+                    start: 1.0,
+                    end: 2.0,
+                },
+            ],
+            streams: vec![],
+            hidden: BTreeMap::new(),
+        }
+    }
+
+    #[test]
+    fn windows_end_on_the_stride_and_are_labelled_at_their_end() {
+        let ep = episode_with_slip();
+        let s = Sampling::Windows {
+            within: Window::Lift,
+            length_s: 0.3,
+            stride_s: 0.1,
+        };
+        let spans = s.spans(&ep);
+        // Ends at 1.3, 1.4, ..., 2.0: 8 windows, each 0.3 s long.
+        assert_eq!(spans.len(), 8);
+        for (k, &(a, b)) in spans.iter().enumerate() {
+            assert!((b - (1.3 + 0.1 * k as f64)).abs() < 1e-9);
+            assert!((b - a - 0.3).abs() < 1e-9);
+        }
+        let labels: Vec<usize> = spans
+            .iter()
+            .map(|&sp| LabelSource::SlipAtEnd.label(&ep, sp).unwrap())
+            .collect();
+        // Slip from 1.45 s: windows ending at 1.3 and 1.4 are no-slip, the rest slip.
+        assert_eq!(labels, vec![0, 0, 1, 1, 1, 1, 1, 1]);
+        assert_eq!(
+            LabelSource::SlipAtEnd.episode_label(&ep, (1.0, 2.0)),
+            Some(1)
+        );
+        assert_eq!(
+            LabelSource::SlipAtEnd.episode_label(&ep, (1.0, 1.4)),
+            Some(0)
+        );
+        // A window longer than the lift gives no sample.
+        let long = Sampling::Windows {
+            within: Window::Lift,
+            length_s: 1.5,
+            stride_s: 0.1,
+        };
+        assert!(long.spans(&ep).is_empty());
+    }
+
+    #[test]
+    fn specs_round_trip_through_json_and_bad_specs_are_named() {
+        let spec = TaskSpec {
+            sampling: Sampling::PerEpisode {
+                window: Window::Exploration,
+            },
+            inputs: vec![
+                InputSpec::new(
+                    "tactile",
+                    InputKind::Clip {
+                        streams: StreamSel::kind(StreamKind::TactileImage),
+                        length: Length::Fixed(8),
+                        size: (100, 75),
+                        clock: Clock::Own,
+                    },
+                ),
+                InputSpec::new(
+                    "vision",
+                    InputKind::Clip {
+                        streams: StreamSel::kind(StreamKind::Rgb),
+                        length: Length::Fixed(8),
+                        size: (80, 60),
+                        clock: Clock::Follow("tactile".into()),
+                    },
+                ),
+            ],
+            heads: vec![HeadSpec::new("state", LabelSource::GraspState)],
+        };
+        spec.validate().unwrap();
+        let json = serde_json::to_string(&spec).unwrap();
+        assert_eq!(serde_json::from_str::<TaskSpec>(&json).unwrap(), spec);
+        let mut bad = spec.clone();
+        bad.inputs[1].kind = InputKind::Clip {
+            streams: StreamSel::kind(StreamKind::Rgb),
+            length: Length::Fixed(8),
+            size: (80, 60),
+            clock: Clock::Follow("camera".into()),
+        };
+        assert!(bad.validate().unwrap_err().contains("follows \"camera\""));
+        let mut no_heads = spec;
+        no_heads.heads.clear();
+        assert!(no_heads.validate().is_err());
+    }
+}

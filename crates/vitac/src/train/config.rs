@@ -1,0 +1,185 @@
+//! What defines a training run (`config.json`): the model, the recipe, the
+//! split, what selects the best checkpoint, and the normalisation statistics
+//! the run computed on its training part.
+
+use serde::{Deserialize, Serialize};
+use vitac_data::prep::Augment;
+use vitac_models::ModelConfig;
+
+use crate::batch::Normalisation;
+
+/// Which validation figure picks the best checkpoint and drives early stopping.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum Selection {
+    /// Lowest validation loss: smooth, where accuracy on a few hundred
+    /// clips moves in steps of several tenths of a percent with the noise.
+    #[default]
+    ValLoss,
+    /// Highest validation accuracy (ties: lower loss).
+    ValAccuracy,
+}
+
+impl Selection {
+    /// Whether (accuracy, loss) of an epoch beats the best so far.
+    pub fn improves(
+        self,
+        (accuracy, loss): (f64, f64),
+        best_accuracy: f64,
+        best_loss: f64,
+    ) -> bool {
+        match self {
+            Selection::ValLoss => loss < best_loss,
+            Selection::ValAccuracy => {
+                accuracy > best_accuracy + 1e-12
+                    || ((accuracy - best_accuracy).abs() <= 1e-12 && loss < best_loss)
+            }
+        }
+    }
+}
+
+/// How episodes are divided into train / val / test. Windows of one episode
+/// always stay in its part.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case", tag = "kind")]
+pub enum SplitKind {
+    /// Stratified by a head's episode label (None: the first head).
+    Stratified {
+        #[serde(default)]
+        head: Option<String>,
+        val: f64,
+        test: f64,
+    },
+    /// Whole objects held out (grasp outcome on unseen objects).
+    HeldOutObjects {
+        val_objects: usize,
+        test_objects: usize,
+    },
+    /// Every object in every part, each object's episodes split on their own
+    /// (recognition, as VTN's 40 / 10 per object).
+    WithinObject { val: f64, test: f64 },
+}
+
+impl Default for SplitKind {
+    fn default() -> Self {
+        SplitKind::Stratified {
+            head: None,
+            val: 0.15,
+            test: 0.2,
+        }
+    }
+}
+
+/// Everything that defines a training run (stored as `config.json` in the run folder).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrainConfig {
+    pub model: ModelConfig,
+    pub epochs: usize,
+    pub batch_size: usize,
+    /// Peak learning rate (AdamW; 1e-4 in the STR-CMFNet paper).
+    pub lr: f64,
+    pub weight_decay: f64,
+    pub warmup_epochs: usize,
+    /// Final learning rate of the cosine decay, as a fraction of `lr`.
+    pub min_lr_ratio: f64,
+    /// Stop after this many epochs without a better validation figure (0: never).
+    pub patience: usize,
+    pub seed: u64,
+    /// Training-time augmentation (None: off).
+    pub augment: Option<Augment>,
+    /// Gradient-norm clipping (None: off).
+    pub grad_clip: Option<f32>,
+    #[serde(default)]
+    pub split: SplitKind,
+    #[serde(default)]
+    pub selection: Selection,
+    /// The head whose figures select the best checkpoint (None: the total
+    /// loss for `val-loss`, the first head for `val-accuracy`).
+    #[serde(default)]
+    pub select_head: Option<String>,
+    /// Standardisation of the task's normalised inputs, computed on the
+    /// training part when the run starts (eval and predict reuse it).
+    #[serde(default)]
+    pub norm: Normalisation,
+}
+
+impl TrainConfig {
+    /// Defaults of the STR-CMFNet paper's recipe around a model config.
+    pub fn new(model: ModelConfig) -> Self {
+        TrainConfig {
+            model,
+            epochs: 30,
+            batch_size: 8,
+            lr: 1e-4,
+            weight_decay: 0.01,
+            warmup_epochs: 1,
+            min_lr_ratio: 0.05,
+            patience: 8,
+            seed: 0,
+            augment: Some(Augment::default()),
+            grad_clip: Some(1.0),
+            split: SplitKind::default(),
+            selection: Selection::ValLoss,
+            select_head: None,
+            norm: Normalisation::new(),
+        }
+    }
+
+    /// Learning rate at optimizer step `step`: linear warm-up, then cosine decay.
+    pub fn lr_at(&self, step: usize, steps_per_epoch: usize) -> f64 {
+        let warm = self.warmup_epochs * steps_per_epoch;
+        let total = (self.epochs * steps_per_epoch).max(1);
+        if step < warm {
+            return self.lr * (step + 1) as f64 / warm as f64;
+        }
+        let p = ((step - warm) as f64 / (total - warm).max(1) as f64).min(1.0);
+        let floor = self.lr * self.min_lr_ratio;
+        floor + (self.lr - floor) * 0.5 * (1.0 + (std::f64::consts::PI * p).cos())
+    }
+
+    /// Checks the recipe and that `select_head` names a head of the task.
+    pub fn validate(&self) -> Result<(), String> {
+        if self.batch_size == 0 {
+            return Err("batch_size must be at least 1".into());
+        }
+        let task = self.model.task();
+        for name in [
+            self.select_head.as_ref(),
+            match &self.split {
+                SplitKind::Stratified { head, .. } => head.as_ref(),
+                _ => None,
+            },
+        ]
+        .into_iter()
+        .flatten()
+        {
+            if task.head_index(name).is_none() {
+                let heads: Vec<&str> = task.heads.iter().map(|h| h.name.as_str()).collect();
+                return Err(format!(
+                    "no head named {name:?}; the model's heads: {}",
+                    heads.join(", ")
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn selection_by_loss_and_by_accuracy_disagree_where_they_should() {
+        // Best so far: 70 % at loss 0.80. A later epoch at 68 % and loss 0.75
+        // is better by loss, worse by accuracy.
+        assert!(Selection::ValLoss.improves((0.68, 0.75), 0.70, 0.80));
+        assert!(!Selection::ValAccuracy.improves((0.68, 0.75), 0.70, 0.80));
+        // Equal accuracy: the lower loss wins under both.
+        assert!(Selection::ValAccuracy.improves((0.70, 0.79), 0.70, 0.80));
+        assert!(Selection::ValLoss.improves((0.70, 0.79), 0.70, 0.80));
+        // Higher accuracy at a higher loss: only accuracy selection takes it.
+        assert!(Selection::ValAccuracy.improves((0.72, 0.85), 0.70, 0.80));
+        assert!(!Selection::ValLoss.improves((0.72, 0.85), 0.70, 0.80));
+    }
+}

@@ -1,0 +1,157 @@
+//! Host batches into model inputs, and inference over a list of samples:
+//! predictions and losses per head.
+
+use serde::{Deserialize, Serialize};
+use vitac_data::task::TaskSpec;
+use vitac_models::burn::module::Module;
+use vitac_models::burn::tensor::{Device, Tensor, TensorData};
+use vitac_models::{Inputs, Model, Values};
+
+use super::data::{for_each_batch, Loading};
+use super::{Source, TrainError};
+use crate::batch::{HostBatch, Normalisation, SampleRef};
+use crate::eval::metrics::Metrics;
+
+/// Host batch -> model inputs on `device`.
+pub fn to_inputs(b: &HostBatch, device: &Device) -> Result<Inputs, TrainError> {
+    let mut x = Inputs::new();
+    for input in &b.inputs {
+        let data = |shape: Vec<usize>| TensorData::new(input.values.clone(), shape);
+        let s = input.shape.clone();
+        let values = match s.len() {
+            2 => Values::R2(Tensor::from_data(data(s), device)),
+            3 => Values::R3(Tensor::from_data(data(s), device)),
+            4 => Values::R4(Tensor::from_data(data(s), device)),
+            5 => Values::R5(Tensor::from_data(data(s), device)),
+            n => {
+                return Err(TrainError::Invalid(format!(
+                    "input {:?} has rank {n}; models read ranks 2 to 5",
+                    input.name
+                )))
+            }
+        };
+        let mask = input.mask.as_ref().map(|m| {
+            Tensor::<2>::from_data(TensorData::new(m.clone(), [b.size, input.shape[1]]), device)
+        });
+        x.insert(&input.name, values, mask);
+    }
+    Ok(x)
+}
+
+/// Logits `[B, C]` back on the host, row-major.
+pub fn host_logits(t: Tensor<2>) -> Result<Vec<f32>, TrainError> {
+    t.try_into_vec_as::<f32>()
+        .map_err(|e| TrainError::Invalid(format!("reading logits: {e:?}")))
+}
+
+/// The index of the largest value (0 for an empty row).
+pub fn argmax(row: &[f32]) -> usize {
+    row.iter()
+        .enumerate()
+        .max_by(|a, b| a.1.total_cmp(b.1))
+        .map(|(i, _)| i)
+        .unwrap_or(0)
+}
+
+/// Softmax of one row of logits.
+pub fn softmax(row: &[f32]) -> Vec<f64> {
+    let m = row.iter().cloned().fold(f32::NEG_INFINITY, f32::max);
+    let e: Vec<f64> = row.iter().map(|v| ((v - m) as f64).exp()).collect();
+    let s: f64 = e.iter().sum();
+    e.iter().map(|v| v / s).collect()
+}
+
+/// Cross-entropy of one row of logits against class `y`.
+fn cross_entropy(row: &[f32], y: usize) -> f64 {
+    let m = row.iter().cloned().fold(f32::NEG_INFINITY, f32::max);
+    let lse = m + row.iter().map(|v| (v - m).exp()).sum::<f32>().ln();
+    (lse - row.get(y).copied().unwrap_or(f32::NEG_INFINITY)) as f64
+}
+
+/// One head's true labels and predictions over a list of samples.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct HeadPredictions {
+    pub labels: Vec<usize>,
+    pub predicted: Vec<usize>,
+    /// Mean cross-entropy.
+    pub loss: f64,
+}
+
+/// Predictions of every head, and the loss-weighted total.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Predictions {
+    pub heads: Vec<HeadPredictions>,
+    pub loss: f64,
+}
+
+/// Metrics of one head, named (what `test_metrics.json` holds, one per head).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct HeadMetrics {
+    pub head: String,
+    #[serde(flatten)]
+    pub metrics: Metrics,
+}
+
+impl Predictions {
+    /// Metrics per head, with class names from the task and the dataset's object classes.
+    pub fn metrics(&self, task: &TaskSpec, object_classes: &[String]) -> Vec<HeadMetrics> {
+        task.heads
+            .iter()
+            .zip(&self.heads)
+            .map(|(h, p)| HeadMetrics {
+                head: h.name.clone(),
+                metrics: Metrics::from_predictions(
+                    &p.labels,
+                    &p.predicted,
+                    &h.label.class_names(object_classes),
+                ),
+            })
+            .collect()
+    }
+}
+
+/// Evaluates `model` in inference mode on `samples`, inputs built on `device`.
+pub fn predict(
+    model: &Model,
+    source: &Source,
+    samples: &[SampleRef],
+    norm: &Normalisation,
+    batch: usize,
+    device: &Device,
+) -> Result<Predictions, TrainError> {
+    let model = model.clone().valid();
+    let task = model.task();
+    let how = Loading {
+        task: &task,
+        norm,
+        augment: None,
+        seed: 0,
+        epoch: 0,
+        batch,
+    };
+    let mut out = Predictions {
+        heads: vec![HeadPredictions::default(); task.heads.len()],
+        loss: 0.0,
+    };
+    for_each_batch(source, &how, samples, |b| {
+        let x = to_inputs(&b, device)?;
+        model.check_inputs(&x)?;
+        let logits = model.forward(&x).logits;
+        for (h, (l, head)) in logits.into_iter().zip(&mut out.heads).enumerate() {
+            let l = host_logits(l)?;
+            let k = l.len() / b.size.max(1);
+            for (row, &y) in l.chunks(k.max(1)).zip(&b.labels[h]) {
+                head.loss += cross_entropy(row, y);
+                head.predicted.push(argmax(row));
+                head.labels.push(y);
+            }
+        }
+        Ok(())
+    })?;
+    let n = samples.len().max(1) as f64;
+    for (head, spec) in out.heads.iter_mut().zip(&task.heads) {
+        head.loss /= n;
+        out.loss += spec.loss_weight * head.loss;
+    }
+    Ok(out)
+}
