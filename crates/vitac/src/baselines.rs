@@ -4,6 +4,10 @@
 //! held-out episodes. Two references beside them bound what sensing can add:
 //! the hidden truth the exploration reveals, and hand-made tactile statistics.
 
+use linfa::traits::{Fit, Predict};
+use linfa::Dataset;
+use linfa_logistic::{MultiFittedLogisticRegression, MultiLogisticRegression};
+use ndarray::{Array1, Array2};
 use vitac_data::Episode;
 
 /// Features a baseline may use.
@@ -73,18 +77,24 @@ pub fn tactile_statistics(ep: &Episode) -> Vec<f64> {
     out
 }
 
-/// Multinomial logistic regression, trained by full-batch gradient descent
-/// on standardised features with a small L2 penalty.
+/// Multinomial logistic regression on standardised features with a small
+/// L2 penalty, fitted by `linfa-logistic` (L-BFGS).
 #[derive(Debug, Clone)]
 pub struct LogisticRegression {
     features: BaselineFeatures,
-    n_classes: usize,
     n_objects: usize,
     mean: Vec<f64>,
     std: Vec<f64>,
-    /// `[n_classes][n_features + 1]` (last: bias).
-    weights: Vec<Vec<f64>>,
+    /// None where the training labels hold one class (or the fit failed):
+    /// then `fallback`, the most frequent training label, is predicted.
+    model: Option<MultiFittedLogisticRegression<f64, usize>>,
+    fallback: usize,
 }
+
+/// L2 penalty per training sample (linfa's `alpha` multiplies a summed
+/// loss, so the fit uses `L2 * n`): enough to keep one-hot terms of rare
+/// objects finite, small against the data.
+const L2: f64 = 1e-3;
 
 fn raw_features(ep: &Episode, f: BaselineFeatures, n_objects: usize) -> Vec<f64> {
     let mut x = vec![
@@ -144,57 +154,47 @@ impl LogisticRegression {
                     .max(1e-9)
             })
             .collect();
-        let z: Vec<Vec<f64>> = xs
+        let fallback = majority(labels, n_classes);
+        let distinct = labels
             .iter()
-            .map(|x| {
-                x.iter()
-                    .enumerate()
-                    .map(|(j, v)| (v - mean[j]) / std[j])
-                    .collect()
-            })
+            .collect::<std::collections::BTreeSet<_>>()
+            .len();
+        let flat: Vec<f64> = xs
+            .iter()
+            .flat_map(|x| standardise(x, &mean, &std))
             .collect();
-        let mut w = vec![vec![0.0; d + 1]; n_classes];
-        let lr = 0.5;
-        let l2 = 1e-3;
-        for _ in 0..600 {
-            let mut grad = vec![vec![0.0; d + 1]; n_classes];
-            for (x, &y) in z.iter().zip(labels) {
-                let p = softmax(&w, x);
-                for c in 0..n_classes {
-                    let g = p[c] - if c == y { 1.0 } else { 0.0 };
-                    for j in 0..d {
-                        grad[c][j] += g * x[j];
-                    }
-                    grad[c][d] += g;
-                }
-            }
-            for c in 0..n_classes {
-                for j in 0..=d {
-                    let reg = if j < d { l2 * w[c][j] } else { 0.0 };
-                    w[c][j] -= lr * (grad[c][j] / n + reg);
-                }
-            }
-        }
+        let model = Array2::from_shape_vec((xs.len(), d), flat)
+            .ok()
+            .filter(|_| distinct > 1)
+            .and_then(|x| {
+                let data = Dataset::new(x, Array1::from(labels.to_vec()));
+                MultiLogisticRegression::default()
+                    .alpha(L2 * n)
+                    .max_iterations(300)
+                    .fit(&data)
+                    .ok()
+            });
         LogisticRegression {
             features,
-            n_classes,
             n_objects,
             mean,
             std,
-            weights: w,
+            model,
+            fallback,
         }
     }
 
     pub fn predict(&self, ep: &Episode) -> usize {
-        let x: Vec<f64> = raw_features(ep, self.features, self.n_objects)
-            .iter()
-            .enumerate()
-            .map(|(j, v)| (v - self.mean[j]) / self.std[j])
-            .collect();
-        let p = softmax(&self.weights, &x);
-        (0..self.n_classes)
-            .max_by(|&a, &b| p[a].total_cmp(&p[b]))
-            .unwrap_or(0)
+        let x = standardise(
+            &raw_features(ep, self.features, self.n_objects),
+            &self.mean,
+            &self.std,
+        );
+        let d = x.len();
+        match (&self.model, Array2::from_shape_vec((1, d), x)) {
+            (Some(m), Ok(row)) => m.predict(&row).first().copied().unwrap_or(self.fallback),
+            _ => self.fallback,
+        }
     }
 
     /// Fraction of `episodes` predicted as `labels`.
@@ -208,27 +208,27 @@ impl LogisticRegression {
     }
 }
 
-fn softmax(w: &[Vec<f64>], x: &[f64]) -> Vec<f64> {
-    let d = x.len();
-    let logits: Vec<f64> = w
-        .iter()
-        .map(|wc| wc[..d].iter().zip(x).map(|(a, b)| a * b).sum::<f64>() + wc[d])
-        .collect();
-    let m = logits.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
-    let e: Vec<f64> = logits.iter().map(|l| (l - m).exp()).collect();
-    let s: f64 = e.iter().sum();
-    e.into_iter().map(|v| v / s).collect()
+fn standardise(x: &[f64], mean: &[f64], std: &[f64]) -> Vec<f64> {
+    x.iter()
+        .enumerate()
+        .map(|(j, v)| (v - mean[j]) / std[j])
+        .collect()
+}
+
+/// The most frequent label in `0..n_classes` (ties: the highest).
+fn majority(labels: &[usize], n_classes: usize) -> usize {
+    let mut counts = vec![0usize; n_classes.max(1)];
+    for &y in labels {
+        if y < counts.len() {
+            counts[y] += 1;
+        }
+    }
+    (0..counts.len()).max_by_key(|&c| counts[c]).unwrap_or(0)
 }
 
 /// Rate of the most frequent label of `train`, measured on `test`.
 pub fn majority_rate(train: &[usize], test: &[usize], n_classes: usize) -> f64 {
-    let mut counts = vec![0usize; n_classes];
-    for &y in train {
-        if y < n_classes {
-            counts[y] += 1;
-        }
-    }
-    let major = (0..n_classes).max_by_key(|&c| counts[c]).unwrap_or(0);
+    let major = majority(train, n_classes);
     test.iter().filter(|&&y| y == major).count() as f64 / test.len().max(1) as f64
 }
 

@@ -150,7 +150,13 @@ pub fn make_sample(
             if let Some(stats) = norm.get(&input.name) {
                 standardise(&mut host, stats, &input.name)?;
             }
-            if let (Some(a), true) = (aug, input.normalised()) {
+            // Series are augmented after standardising; scalars (the commanded
+            // force the labels are relative to) never are.
+            let series = matches!(
+                input.kind,
+                InputKind::Series { .. } | InputKind::SeriesImage { .. }
+            );
+            if let (Some(a), true) = (aug, series && input.normalised()) {
                 a.series.apply(&mut host.values);
             }
             if let Some(t) = t {

@@ -2,18 +2,18 @@
 //! facade over the data layer (`vitac_data`), the simulator (`vitac_sim`) and
 //! the models (`vitac_models`), and everything the `vitac` binary does:
 //! simulation and its benchmark ([`simulate`]), dataset inspection
-//! ([`inspect`]), contact sheets of single episodes ([`sheet`]) on a small
-//! raster ([`raster`]), non-sensor baselines ([`baselines`]) and the quick
+//! ([`inspect`]), contact sheets of single episodes ([`sheet`]) and the
+//! other pictures ([`figure`], drawn with plotters), non-sensor baselines ([`baselines`]) and the quick
 //! start ([`quickstart`]).
 
 pub mod baselines;
 pub mod batch;
 pub mod bench;
 pub mod eval;
+pub mod figure;
 pub mod inspect;
 pub mod progress;
 pub mod quickstart;
-pub mod raster;
 pub mod report;
 pub mod runs;
 pub mod sheet;

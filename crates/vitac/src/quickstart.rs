@@ -14,6 +14,9 @@ use vitac_data::{split, Episode, GraspState};
 use crate::baselines::{majority_rate, BaselineFeatures, LogisticRegression};
 use crate::sheet::contact_sheet;
 
+/// The run folder inside the quick start's output.
+const RUN: &str = "run";
+
 #[derive(Debug, thiserror::Error)]
 pub enum QuickstartError {
     #[error(transparent)]
@@ -205,7 +208,9 @@ impl std::fmt::Display for QuickstartReport {
             f,
             "done in {:.1} s; run and report: {}",
             self.seconds,
-            self.out.join("run").join("report.md").display()
+            crate::train::RunDir::new(self.out.join(RUN))
+                .report()
+                .display()
         )
     }
 }
@@ -255,7 +260,7 @@ pub fn run(
     cfg.seed = seed;
     cfg.epochs = epochs.max(1);
     cfg.lr = 2e-3;
-    let run_dir = out.join("run");
+    let run_dir = out.join(RUN);
     if run_dir.exists() {
         std::fs::remove_dir_all(&run_dir).map_err(|e| QuickstartError::Io {
             path: run_dir.clone(),
@@ -296,7 +301,7 @@ pub fn run(
     };
     let mut md = String::new();
     let _ = writeln!(md, "# vitac quick start\n\n```\n{qs}\n```");
-    let p = out.join("report.md");
+    let p = crate::train::RunDir::new(out).report();
     std::fs::write(&p, md).map_err(|e| QuickstartError::Io { path: p, source: e })?;
     Ok(qs)
 }

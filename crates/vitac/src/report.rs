@@ -1,159 +1,169 @@
 //! What a run folder shows a person: `report.md`, the learning curves and
-//! the confusion matrix as PNG.
+//! the confusion matrix as PNG (drawn with plotters, see [`crate::figure`]).
 
 use std::fmt::Write as _;
 
+use plotters::prelude::*;
+use plotters::style::text_anchor::{HPos, Pos, VPos};
+
 use crate::eval::metrics::Metrics;
-use crate::raster::{text_width, Rect, Rgb, RgbImage};
+use crate::figure::{colour, font, text_width, Canvas, DrawError, Rgb};
 use crate::train::{EpochRecord, HeadMetrics, RunDir};
 
 const INK: Rgb = [30, 30, 30];
-const GRID: Rgb = [225, 225, 225];
+const TRAIN: Rgb = [40, 90, 200];
+const VAL: Rgb = [220, 80, 40];
 
 /// A plotted series: name, colour, value of an epoch.
 type Series = (&'static str, Rgb, fn(&EpochRecord) -> f64);
 
 /// Loss and accuracy per epoch, train and validation, as two panels.
-pub fn learning_curves(history: &[EpochRecord]) -> RgbImage {
-    let (w, h) = (760usize, 300usize);
-    let mut img = RgbImage::new(w, h, [255, 255, 255]);
+pub fn learning_curves(history: &[EpochRecord]) -> Result<Canvas, DrawError> {
+    let mut img = Canvas::new(760, 300, [255, 255, 255]);
     let panels: [(&str, [Series; 2]); 2] = [
         (
             "loss",
             [
-                ("train", [40, 90, 200], |r| r.train_loss),
-                ("val", [220, 80, 40], |r| r.val_loss),
+                ("train", TRAIN, |r| r.train_loss),
+                ("val", VAL, |r| r.val_loss),
             ],
         ),
         (
             "accuracy",
             [
-                ("train", [40, 90, 200], |r| r.train_accuracy),
-                ("val", [220, 80, 40], |r| r.val_accuracy),
+                ("train", TRAIN, |r| r.train_accuracy),
+                ("val", VAL, |r| r.val_accuracy),
             ],
         ),
     ];
-    for (p, (title, series)) in panels.iter().enumerate() {
-        let area = Rect::new(50 + p as i64 * 370, 30, 300, 220);
-        img.text(area.x, 8, title, 2, INK);
-        let values: Vec<f64> = history
-            .iter()
-            .flat_map(|r| series.iter().map(move |s| (s.2)(r)))
-            .filter(|v| v.is_finite())
-            .collect();
-        let (lo, hi) = if *title == "accuracy" {
-            (0.0, 1.0)
-        } else {
-            (0.0, values.iter().cloned().fold(1e-6, f64::max))
-        };
-        for k in 0..=4 {
-            let y = area.y + area.h - (k as i64 * area.h) / 4;
-            img.line(area.x, y, area.x + area.w, y, GRID);
-            let label = format!("{:.2}", lo + (hi - lo) * k as f64 / 4.0);
-            img.text(area.x - text_width(&label, 1) - 4, y - 4, &label, 1, INK);
-        }
-        img.outline(area, INK);
-        let n = history.len().max(2) - 1;
-        let px = |i: usize| area.x + (i as i64 * area.w) / n as i64;
-        let py = |v: f64| {
-            area.y + area.h
-                - (((v - lo) / (hi - lo).max(1e-12)).clamp(0.0, 1.0) * area.h as f64) as i64
-        };
-        for (k, (name, colour, f)) in series.iter().enumerate() {
-            for i in 1..history.len() {
-                img.line(
-                    px(i - 1),
-                    py(f(&history[i - 1])),
-                    px(i),
-                    py(f(&history[i])),
-                    *colour,
-                );
+    {
+        let root = img.area();
+        let halves = root.split_evenly((1, 2));
+        for (half, (title, series)) in halves.iter().zip(&panels) {
+            let top = if *title == "accuracy" {
+                1.0
+            } else {
+                history
+                    .iter()
+                    .flat_map(|r| series.iter().map(move |s| (s.2)(r)))
+                    .filter(|v| v.is_finite())
+                    .fold(1e-6, f64::max)
+                    * 1.05
+            };
+            let last = history.len().max(2) as f64;
+            let mut chart = ChartBuilder::on(half)
+                .caption(*title, font(18.0, INK))
+                .margin(10)
+                .x_label_area_size(30)
+                .y_label_area_size(45)
+                .build_cartesian_2d(1.0..last, 0.0..top)?;
+            chart
+                .configure_mesh()
+                .x_desc("epoch")
+                .x_labels(history.len().clamp(2, 10))
+                .y_labels(5)
+                // Epochs are whole: label only integer ticks.
+                .x_label_formatter(&|v| {
+                    if (v - v.round()).abs() < 1e-6 {
+                        format!("{v:.0}")
+                    } else {
+                        String::new()
+                    }
+                })
+                .y_label_formatter(&|v| format!("{v:.2}"))
+                .label_style(font(11.0, INK))
+                .light_line_style(RGBColor(235, 235, 235))
+                .draw()?;
+            for (name, c, f) in series {
+                let points: Vec<(f64, f64)> =
+                    history.iter().map(|r| (r.epoch as f64, f(r))).collect();
+                chart
+                    .draw_series(LineSeries::new(points.clone(), colour(*c).stroke_width(2)))?
+                    .label(*name)
+                    .legend(move |(x, y)| {
+                        PathElement::new(vec![(x, y), (x + 16, y)], colour(*c).stroke_width(2))
+                    });
+                chart.draw_series(
+                    points
+                        .into_iter()
+                        .map(|p| Circle::new(p, 2, colour(*c).filled())),
+                )?;
             }
-            if history.len() == 1 {
-                img.fill_rect(Rect::new(px(0) - 2, py(f(&history[0])) - 2, 5, 5), *colour);
-            }
-            img.text(
-                area.x + 8 + k as i64 * 70,
-                area.y + area.h + 28,
-                name,
-                1,
-                *colour,
-            );
+            chart
+                .configure_series_labels()
+                .position(if *title == "accuracy" {
+                    SeriesLabelPosition::LowerRight
+                } else {
+                    SeriesLabelPosition::UpperRight
+                })
+                .label_font(font(11.0, INK))
+                .background_style(WHITE.mix(0.8))
+                .border_style(RGBColor(200, 200, 200))
+                .draw()?;
         }
-        img.text(
-            area.x + area.w / 2 - 20,
-            area.y + area.h + 12,
-            "epoch",
-            1,
-            INK,
-        );
-        img.text(area.x, area.y + area.h + 12, "1", 1, INK);
-        let last = format!("{}", history.len());
-        img.text(
-            area.x + area.w - text_width(&last, 1),
-            area.y + area.h + 12,
-            &last,
-            1,
-            INK,
-        );
     }
-    img
+    Ok(img)
 }
 
-/// Confusion matrix heatmap, rows true, columns predicted, counts written in.
-pub fn confusion_image(m: &Metrics) -> RgbImage {
+/// Confusion matrix heatmap, rows true, columns predicted, counts written in;
+/// shade by the share of the true class.
+pub fn confusion_image(m: &Metrics) -> Result<Canvas, DrawError> {
     let k = m.confusion.len().max(1);
-    let cell = (360 / k).clamp(24, 90) as i64;
     let names: Vec<String> = m.per_class.iter().map(|c| c.name.clone()).collect();
-    let margin = names.iter().map(|n| text_width(n, 1)).max().unwrap_or(0) + 16;
-    let (w, h) = (
-        (margin + cell * k as i64 + 20) as usize,
-        (margin + cell * k as i64 + 40) as usize,
-    );
-    let mut img = RgbImage::new(w, h, [255, 255, 255]);
-    img.text(8, 8, "true \\ predicted", 1, INK);
-    for (i, row) in m.confusion.iter().enumerate() {
-        let total: usize = row.iter().sum::<usize>().max(1);
-        for (j, &count) in row.iter().enumerate() {
-            let share = count as f64 / total as f64;
-            let shade = (255.0 - 200.0 * share) as u8;
-            let r = Rect::new(
-                margin + j as i64 * cell,
-                margin + i as i64 * cell,
-                cell,
-                cell,
-            );
-            img.fill_rect(r, [shade, shade, 255]);
-            img.outline(r, GRID);
-            let label = count.to_string();
-            let c = if share > 0.6 { [255, 255, 255] } else { INK };
-            img.text(
-                r.x + (cell - text_width(&label, 1)) / 2,
-                r.y + cell / 2 - 4,
-                &label,
-                1,
-                c,
-            );
+    let label_w = names.iter().map(|n| text_width(n, 12.0)).max().unwrap_or(0) + 16;
+    let cell = (360 / k).clamp(24, 90) as i64;
+    let side = (label_w + cell * k as i64 + 20) as usize;
+    let mut img = Canvas::new(side, side + 30 - label_w as usize + 30, [255, 255, 255]);
+    {
+        let root = img.area();
+        let mut chart = ChartBuilder::on(&root)
+            .caption("true (rows) \\ predicted (columns)", font(14.0, INK))
+            .margin(8)
+            .x_label_area_size(30)
+            .y_label_area_size(label_w as i32)
+            .build_cartesian_2d(0.0..k as f64, k as f64..0.0)?;
+        let name_at = |v: &f64| {
+            let i = v.floor() as usize;
+            if (v - i as f64 - 0.5).abs() < 1e-6 {
+                names.get(i).cloned().unwrap_or_default()
+            } else {
+                String::new()
+            }
+        };
+        chart
+            .configure_mesh()
+            .disable_mesh()
+            .x_labels(2 * k + 1)
+            .y_labels(2 * k + 1)
+            .x_label_formatter(&name_at)
+            .y_label_formatter(&name_at)
+            .label_style(font(12.0, INK))
+            .draw()?;
+        for (i, row) in m.confusion.iter().enumerate() {
+            let total = row.iter().sum::<usize>().max(1) as f64;
+            for (j, &count) in row.iter().enumerate() {
+                let share = count as f64 / total;
+                let shade = (255.0 - 200.0 * share) as u8;
+                let (x, y) = (j as f64, i as f64);
+                chart.draw_series(std::iter::once(Rectangle::new(
+                    [(x, y), (x + 1.0, y + 1.0)],
+                    RGBColor(shade, shade, 255).filled(),
+                )))?;
+                chart.draw_series(std::iter::once(Rectangle::new(
+                    [(x, y), (x + 1.0, y + 1.0)],
+                    RGBColor(225, 225, 225),
+                )))?;
+                let ink = if share > 0.6 { [255, 255, 255] } else { INK };
+                let style = font(13.0, ink).pos(Pos::new(HPos::Center, VPos::Center));
+                chart.draw_series(std::iter::once(Text::new(
+                    count.to_string(),
+                    (x + 0.5, y + 0.5),
+                    style,
+                )))?;
+            }
         }
-        img.text(
-            4,
-            margin + i as i64 * cell + cell / 2 - 4,
-            &names[i],
-            1,
-            INK,
-        );
-        img.text(
-            margin + i as i64 * cell + 2,
-            margin - 14,
-            &names[i]
-                .chars()
-                .take((cell / 8) as usize)
-                .collect::<String>(),
-            1,
-            INK,
-        );
     }
-    img
+    Ok(img)
 }
 
 /// The metrics table in Markdown.
@@ -222,11 +232,15 @@ pub fn write_figures(
     history: &[EpochRecord],
     test: Option<&[HeadMetrics]>,
 ) -> std::io::Result<()> {
+    let drawn = |e: DrawError| std::io::Error::other(e.to_string());
     if !history.is_empty() {
-        learning_curves(history).save_png(&dir.learning_curves())?;
+        learning_curves(history)
+            .map_err(drawn)?
+            .save_png(&dir.learning_curves())?;
     }
     for h in test.unwrap_or_default() {
         confusion_image(&h.metrics)
+            .map_err(drawn)?
             .save_png(&dir.confusion(&h.head, test.map_or(0, |t| t.len())))?;
     }
     Ok(())

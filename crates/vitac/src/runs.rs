@@ -221,7 +221,8 @@ pub fn train_seeds(
             }
             md.push('\n');
         }
-        write_atomic(&out.join("report.md"), md.as_bytes())?;
+        // The seeds' folder reports like a run folder.
+        write_atomic(&RunDir::new(out).report(), md.as_bytes())?;
     }
     Ok(outcomes)
 }

@@ -3,17 +3,25 @@
 //! labels, hidden ground truth), a phase bar with the slip flags under it,
 //! one row of sample frames per image stream, and line plots of every array
 //! stream. The phase bar and all plots share one time axis, so the eye can
-//! follow a moment straight down the sheet.
+//! follow a moment straight down the sheet. Drawn with plotters (see
+//! [`crate::figure`]): the time axis and every plot's axes are plotters charts.
 
 use std::path::{Path, PathBuf};
 
 use vitac_data::{Episode, Phase, PhaseMarker, Stream, StreamKind};
 
-use crate::raster::{fit, text_width, Rect, Rgb, RgbImage, GLYPH};
+use plotters::prelude::*;
+
+use crate::figure::{
+    colour, fill, fit, fmt_num, font, line, outline, text, text_width, Area, Canvas, DrawError,
+    Rect, Rgb,
+};
 
 /// Why a contact sheet could not be written.
 #[derive(Debug, thiserror::Error)]
 pub enum SheetError {
+    #[error(transparent)]
+    Draw(#[from] DrawError),
     #[error("{}: cannot write the contact sheet: {source}", path.display())]
     Io {
         path: PathBuf,
@@ -47,6 +55,11 @@ const MARGIN: i64 = 12;
 const GUTTER: i64 = 80;
 const SHEET_W: i64 = 2 * MARGIN + MAX_THUMBS as i64 * (THUMB_W as i64 + THUMB_GAP);
 const LINE: i64 = 12;
+/// Text sizes (pixels) of body text and of the title line.
+const TEXT: f64 = 11.0;
+const TITLE: f64 = 18.0;
+/// Average advance of a body-text character, for wrapping header lines.
+const CHAR_W: i64 = 6;
 const BAR_H: i64 = 18;
 const SLIP_H: i64 = 6;
 const PLOT_H: i64 = 80;
@@ -88,7 +101,7 @@ pub fn phase_colour(p: Phase) -> Rgb {
 
 /// Renders the contact sheet of `ep` and writes it to `out` as PNG.
 pub fn contact_sheet(ep: &Episode, out: &Path) -> Result<(), SheetError> {
-    render_contact_sheet(ep)
+    render_contact_sheet(ep)?
         .save_png(out)
         .map_err(|source| SheetError::Io {
             path: out.to_path_buf(),
@@ -97,8 +110,8 @@ pub fn contact_sheet(ep: &Episode, out: &Path) -> Result<(), SheetError> {
 }
 
 /// Renders the contact sheet of `ep` in memory.
-pub fn render_contact_sheet(ep: &Episode) -> RgbImage {
-    render_with_layout(ep).0
+pub fn render_contact_sheet(ep: &Episode) -> Result<Canvas, DrawError> {
+    Ok(render_with_layout(ep)?.0)
 }
 
 /// Maps episode time to x on the sheet.
@@ -141,7 +154,7 @@ enum Section<'a> {
 }
 
 /// Renders the sheet and reports where its parts are.
-pub fn render_with_layout(ep: &Episode) -> (RgbImage, SheetLayout) {
+pub fn render_with_layout(ep: &Episode) -> Result<(Canvas, SheetLayout), DrawError> {
     let header = header_lines(ep);
     let sections: Vec<Section> = ep.streams.iter().map(plan).collect();
     let header_h: i64 = header.iter().map(|(_, s, _)| line_h(*s)).sum();
@@ -149,7 +162,7 @@ pub fn render_with_layout(ep: &Episode) -> (RgbImage, SheetLayout) {
     let body: i64 = sections.iter().map(section_h).sum();
     let height = MARGIN + header_h + SECTION_GAP + bar_block + SECTION_GAP + body + MARGIN;
 
-    let mut img = RgbImage::new(SHEET_W as usize, height.max(1) as usize, BG);
+    let mut img = Canvas::new(SHEET_W as usize, height.max(1) as usize, BG);
     let dur = ep.duration();
     let axis = TimeAxis {
         x0: MARGIN + GUTTER,
@@ -160,57 +173,75 @@ pub fn render_with_layout(ep: &Episode) -> (RgbImage, SheetLayout) {
             1.0
         },
     };
-
-    let mut y = MARGIN;
-    for (text, scale, colour) in &header {
-        img.text(MARGIN, y, text, *scale, *colour);
-        y += line_h(*scale);
-    }
-    y += SECTION_GAP;
-
-    let (phase_bar, slip_strip) = draw_phase_bar(&mut img, ep, &axis, y);
-    y += bar_block + SECTION_GAP;
-
     let mut layout = SheetLayout {
-        phase_bar,
-        slip_strip,
+        phase_bar: Rect::new(0, 0, 0, 0),
+        slip_strip: None,
         thumbs: Vec::new(),
         plots: Vec::new(),
         time_axis: (axis.x0, axis.x1, axis.dur),
     };
-    for sec in &sections {
-        let h = section_h(sec);
-        match sec {
-            Section::Frames(s) => {
-                let rects = draw_frames(&mut img, ep, s, y);
-                layout.thumbs.push((s.info.name.clone(), rects));
-            }
-            Section::Plots { stream, plots } => {
-                let mut py = y;
-                for (title, series) in plots {
-                    img.text(MARGIN, py, title, 1, INK);
-                    let mut lx = axis.x1 - legend_width(series);
-                    for s in series {
-                        lx = img.text(lx, py, &s.label, 1, s.colour) + GLYPH as i64;
+    // Thumbnails are copied in after plotters has drawn the rest.
+    let mut thumbs: Vec<(&Stream, Vec<(usize, Rect)>)> = Vec::new();
+    {
+        let area = img.area();
+        let mut y = MARGIN;
+        for (line_text, scale, c) in &header {
+            text(&area, MARGIN, y, line_text, size(*scale), *c)?;
+            y += line_h(*scale);
+        }
+        y += SECTION_GAP;
+        (layout.phase_bar, layout.slip_strip) = draw_phase_bar(&area, ep, &axis, y)?;
+        y += bar_block + SECTION_GAP;
+        for sec in &sections {
+            let h = section_h(sec);
+            match sec {
+                Section::Frames(s) => thumbs.push((s, draw_frame_row(&area, ep, s, y)?)),
+                Section::Plots { stream, plots } => {
+                    let mut py = y;
+                    for (title, series) in plots {
+                        text(&area, MARGIN, py, title, TEXT, INK)?;
+                        let mut lx = axis.x1 - legend_width(series);
+                        for s in series {
+                            lx = text(&area, lx, py, &s.label, TEXT, s.colour)? + CHAR_W;
+                        }
+                        let r = draw_plot(&area, &axis, py + LINE, series, &ep.phases)?;
+                        layout.plots.push((stream.info.name.clone(), r));
+                        py += plot_h();
                     }
-                    let area = Rect::new(axis.x0, py + LINE, axis.x1 - axis.x0 + 1, PLOT_H);
-                    draw_plot(&mut img, &axis, area, series, &ep.phases);
-                    layout.plots.push((stream.info.name.clone(), area));
-                    py += plot_h();
+                }
+                Section::Note(s, why) => {
+                    text(&area, MARGIN, y, &stream_title(s), TEXT, INK)?;
+                    text(&area, MARGIN, y + LINE, why, TEXT, MUTED)?;
                 }
             }
-            Section::Note(s, why) => {
-                img.text(MARGIN, y, &stream_title(s), 1, INK);
-                img.text(MARGIN, y + LINE, why, 1, MUTED);
+            y += h;
+        }
+    }
+    for (s, slots) in thumbs {
+        let Some((h, w)) = image_dims(s) else {
+            continue;
+        };
+        let mut rects = Vec::new();
+        for (i, r) in slots {
+            if s.frame(i).is_some_and(|f| img.blit(f, w, h, r)) {
+                rects.push(r);
             }
         }
-        y += h;
+        layout.thumbs.push((s.info.name.clone(), rects));
     }
-    (img, layout)
+    Ok((img, layout))
+}
+
+fn size(scale: usize) -> f64 {
+    if scale > 1 {
+        TITLE
+    } else {
+        TEXT
+    }
 }
 
 fn line_h(scale: usize) -> i64 {
-    (GLYPH * scale) as i64 + 4
+    size(scale).ceil() as i64 + 4
 }
 
 fn plot_h() -> i64 {
@@ -234,7 +265,7 @@ fn section_h(sec: &Section) -> i64 {
 fn legend_width(series: &[Series]) -> i64 {
     series
         .iter()
-        .map(|s| text_width(&s.label, 1) + GLYPH as i64)
+        .map(|s| text_width(&s.label, TEXT) + CHAR_W)
         .sum()
 }
 
@@ -254,7 +285,7 @@ fn stream_title(s: &Stream) -> String {
 /// Header text lines with their scale and colour.
 fn header_lines(ep: &Episode) -> Vec<(String, usize, Rgb)> {
     let o = &ep.object;
-    let width_chars = ((SHEET_W - 2 * MARGIN) / GLYPH as i64) as usize;
+    let width_chars = ((SHEET_W - 2 * MARGIN) / CHAR_W) as usize;
     let mut lines = vec![(format!("episode {}", ep.id), 2, INK)];
     let push = |s: String, c: Rgb, lines: &mut Vec<(String, usize, Rgb)>| {
         lines.extend(wrap(&s, width_chars).into_iter().map(|l| (l, 1, c)));
@@ -346,20 +377,6 @@ fn truncate(s: &str, max: usize) -> String {
     s.chars().take(max).collect()
 }
 
-/// A compact number for axis labels: at most 9 characters for usual values.
-fn fmt_num(v: f64) -> String {
-    let a = v.abs();
-    if v == 0.0 {
-        "0".into()
-    } else if !(0.01..10_000.0).contains(&a) {
-        format!("{v:.2e}")
-    } else if a >= 100.0 {
-        format!("{v:.1}")
-    } else {
-        format!("{v:.2}")
-    }
-}
-
 /// The phase `t` falls in (`[start, end)`, or the end of the last phase).
 fn phase_at(phases: &[PhaseMarker], t: f64) -> Option<Phase> {
     phases
@@ -369,65 +386,76 @@ fn phase_at(phases: &[PhaseMarker], t: f64) -> Option<Phase> {
         .map(|p| p.phase)
 }
 
-/// Draws the phase bar, its time ticks and the slip strip at `y`.
+/// Draws the phase bar, the slip strip under it and the time axis (a
+/// plotters chart over the bar's width) at `y`.
 fn draw_phase_bar(
-    img: &mut RgbImage,
+    area: &Area<'_>,
     ep: &Episode,
     axis: &TimeAxis,
     y: i64,
-) -> (Rect, Option<Rect>) {
-    img.text(MARGIN, y, "timeline", 1, INK);
+) -> Result<(Rect, Option<Rect>), DrawError> {
+    text(area, MARGIN, y, "timeline", TEXT, INK)?;
     let bar = Rect::new(axis.x0, y + LINE, axis.x1 - axis.x0 + 1, BAR_H);
-    img.fill_rect(bar, [245, 245, 245]);
+    let strip_y = bar.y + BAR_H + 1;
+    // The chart's plotting area spans bar and strip; its x axis runs below them.
+    let chart_area = area.clone().shrink(
+        (bar.x as i32, bar.y as i32),
+        (bar.w as u32, (BAR_H + 1 + SLIP_H + 2 + LINE) as u32),
+    );
+    ChartBuilder::on(&chart_area)
+        .x_label_area_size(LINE as u32)
+        .build_cartesian_2d(0.0..axis.dur, 0.0..1.0)?
+        .configure_mesh()
+        .disable_mesh()
+        .disable_y_axis()
+        .x_labels(10)
+        .x_label_formatter(&|t| format!("{}s", fmt_num(*t)))
+        .axis_style(colour(MUTED))
+        .label_style(font(TEXT - 1.0, MUTED))
+        .draw()?;
+    fill(area, bar, [245, 245, 245])?;
     for p in &ep.phases {
         let (x0, x1) = (axis.x(p.start), axis.x(p.end));
         let seg = Rect::new(x0, bar.y, (x1 - x0).max(1), BAR_H);
-        img.fill_rect(seg, phase_colour(p.phase));
-        let name = p.phase.name();
+        fill(area, seg, phase_colour(p.phase))?;
         // Label only where it fits, cut to the segment's width otherwise.
-        let room = ((seg.w - 4) / GLYPH as i64).max(0) as usize;
-        img.text(x0 + 3, bar.y + 5, &truncate(name, room), 1, INK);
-        img.line(x0, bar.y, x0, bar.y + BAR_H - 1, BG);
+        let room = ((seg.w - 4) / CHAR_W).max(0) as usize;
+        text(
+            area,
+            x0 + 3,
+            bar.y + 3,
+            &truncate(p.phase.name(), room),
+            TEXT,
+            INK,
+        )?;
+        line(area, (x0, bar.y), (x0, bar.y + BAR_H - 1), BG)?;
     }
     if ep.phases.is_empty() {
-        img.text(bar.x + 4, bar.y + 5, "(no phase markers)", 1, MUTED);
+        text(
+            area,
+            bar.x + 4,
+            bar.y + 3,
+            "(no phase markers)",
+            TEXT,
+            MUTED,
+        )?;
     }
-    img.text(MARGIN, bar.y + 5, "phase", 1, MUTED);
-
-    let strip_y = bar.y + BAR_H + 1;
-    let slip = ep.labels.slip.as_ref().map(|track| {
-        let strip = Rect::new(axis.x0, strip_y, bar.w, SLIP_H);
-        for (i, (&t, &flag)) in track.t.iter().zip(&track.slip).enumerate() {
-            let t1 = track.t.get(i + 1).copied().unwrap_or(axis.dur);
-            let (x0, x1) = (axis.x(t), axis.x(t1));
-            let c = if flag == 1 { SLIP } else { NO_SLIP };
-            img.fill_rect(Rect::new(x0, strip_y, (x1 - x0).max(1), SLIP_H), c);
+    text(area, MARGIN, bar.y + 3, "phase", TEXT, MUTED)?;
+    let slip = match ep.labels.slip.as_ref() {
+        Some(track) => {
+            let strip = Rect::new(axis.x0, strip_y, bar.w, SLIP_H);
+            for (i, (&t, &flag)) in track.t.iter().zip(&track.slip).enumerate() {
+                let t1 = track.t.get(i + 1).copied().unwrap_or(axis.dur);
+                let (x0, x1) = (axis.x(t), axis.x(t1));
+                let c = if flag == 1 { SLIP } else { NO_SLIP };
+                fill(area, Rect::new(x0, strip_y, (x1 - x0).max(1), SLIP_H), c)?;
+            }
+            text(area, MARGIN, strip_y - 3, "slip", TEXT, SLIP)?;
+            Some(strip)
         }
-        img.text(MARGIN, strip_y - 1, "slip", 1, SLIP);
-        strip
-    });
-
-    // Time ticks at a round step, about ten over the episode.
-    let tick_y = strip_y + SLIP_H + 2;
-    let step = [
-        0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0,
-    ]
-    .into_iter()
-    .find(|s| axis.dur / s <= 10.0)
-    .unwrap_or(axis.dur / 10.0);
-    let mut last_label_end = i64::MIN;
-    for k in 0..=((axis.dur / step).floor() as usize).min(1000) {
-        let t = k as f64 * step;
-        let x = axis.x(t);
-        img.line(x, tick_y - 2, x, tick_y, MUTED);
-        let label = format!("{}s", fmt_num(t));
-        // The last labels move left rather than run off the sheet.
-        let lx = x.min(SHEET_W - MARGIN - text_width(&label, 1));
-        if lx > last_label_end {
-            last_label_end = img.text(lx, tick_y + 1, &label, 1, MUTED) + GLYPH as i64;
-        }
-    }
-    (bar, slip)
+        None => None,
+    };
+    Ok((bar, slip))
 }
 
 /// `(h, w)` of an image stream's frames, when its sample shape is `[H, W, 3]`.
@@ -532,99 +560,112 @@ fn series(label: &str, colour: usize, pts: Vec<(f64, f64)>) -> Series {
     }
 }
 
-/// Draws a row of thumbnails of an image stream at `y`; returns their rectangles.
-fn draw_frames(img: &mut RgbImage, ep: &Episode, s: &Stream, y: i64) -> Vec<Rect> {
-    img.text(MARGIN, y, &stream_title(s), 1, INK);
+/// Draws the title, frame outlines and captions of an image stream's
+/// thumbnail row at `y`; returns (frame index, rectangle) of each thumbnail
+/// to copy in.
+fn draw_frame_row(
+    area: &Area<'_>,
+    ep: &Episode,
+    s: &Stream,
+    y: i64,
+) -> Result<Vec<(usize, Rect)>, DrawError> {
+    text(area, MARGIN, y, &stream_title(s), TEXT, INK)?;
     let Some((h, w)) = image_dims(s) else {
-        return Vec::new();
+        return Ok(Vec::new());
     };
     if s.is_empty() {
-        img.text(MARGIN, y + LINE + 2, "(no frames)", 1, MUTED);
-        return Vec::new();
+        text(area, MARGIN, y + LINE + 2, "(no frames)", TEXT, MUTED)?;
+        return Ok(Vec::new());
     }
     let (tw, th) = fit(w, h, THUMB_W, THUMB_H);
     let ty = y + LINE + 2;
-    let mut rects = Vec::new();
+    let mut slots = Vec::new();
     for (col, i) in pick_indices(s.len(), MAX_THUMBS).into_iter().enumerate() {
         let x = MARGIN + col as i64 * (THUMB_W as i64 + THUMB_GAP);
         let r = Rect::new(x, ty, tw as i64, th as i64);
-        let drawn = s.frame(i).is_some_and(|f| img.blit_scaled(f, w, h, r));
-        if !drawn {
-            img.text(x, ty, "(missing)", 1, MUTED);
+        if s.frame(i).is_some_and(|f| f.len() == w * h * 3) {
+            slots.push((i, r));
+        } else {
+            text(area, x, ty, "(missing)", TEXT, MUTED)?;
         }
-        img.outline(Rect::new(r.x - 1, r.y - 1, r.w + 2, r.h + 2), FRAME);
+        outline(area, Rect::new(r.x - 1, r.y - 1, r.w + 2, r.h + 2), FRAME)?;
         let t = s.t.get(i).copied().unwrap_or(f64::NAN);
         let below = ty + th as i64 + 3;
-        img.text(x, below, &format!("t={t:.2}s #{i}"), 1, INK);
+        text(area, x, below, &format!("t={t:.2}s #{i}"), TEXT, INK)?;
         let phase = phase_at(&ep.phases, t).map_or("-", |p| p.name());
-        img.text(x, below + LINE - 2, phase, 1, MUTED);
-        if drawn {
-            rects.push(r);
-        }
+        text(area, x, below + LINE - 2, phase, TEXT, MUTED)?;
     }
-    rects
+    Ok(slots)
 }
 
-/// Draws one plot into `area`: frame, phase boundaries, y range, lines.
+/// Draws one plot at `y` as a plotters chart whose plotting area spans the
+/// shared time axis (the value labels in the gutter left of it): phase
+/// boundaries, the series' range, the lines. Returns the plotting area.
 fn draw_plot(
-    img: &mut RgbImage,
+    area: &Area<'_>,
     axis: &TimeAxis,
-    area: Rect,
+    y: i64,
     series: &[Series],
     phases: &[PhaseMarker],
-) {
-    for p in phases {
-        for t in [p.start, p.end] {
-            let x = axis.x(t);
-            img.line(x, area.y, x, area.y + area.h - 1, FAINT);
-        }
-    }
-    img.outline(area, FRAME);
+) -> Result<Rect, DrawError> {
     let values = series.iter().flat_map(|s| s.pts.iter().map(|p| p.1));
     let (lo, hi) = values
         .filter(|v| v.is_finite())
         .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
             (lo.min(v), hi.max(v))
         });
-    if lo > hi {
-        img.text(area.x + 4, area.y + 4, "(no samples)", 1, MUTED);
-        return;
-    }
+    let empty = lo > hi;
     // A constant signal gets a unit range so it draws as a flat line mid-plot.
-    let (lo, hi) = if hi - lo < 1e-12 {
+    let (lo, hi) = if empty {
+        (0.0, 1.0)
+    } else if hi - lo < 1e-12 {
         (lo - 1.0, hi + 1.0)
     } else {
         (lo, hi)
     };
-    img.text(MARGIN, area.y, &fmt_num(hi), 1, MUTED);
-    img.text(
-        MARGIN,
-        area.y + area.h - GLYPH as i64,
-        &fmt_num(lo),
-        1,
-        MUTED,
+    let plot_area = area.clone().shrink(
+        (MARGIN as i32, y as i32),
+        ((axis.x1 - MARGIN + 1) as u32, (PLOT_H + LINE) as u32),
     );
-    let below = area.y + area.h + 2;
-    img.text(area.x, below, "0s", 1, MUTED);
-    let end = format!("{}s", fmt_num(axis.dur));
-    img.text(area.x + area.w - text_width(&end, 1), below, &end, 1, MUTED);
-    let inner = (area.h - 3) as f64;
-    let y_of = |v: f64| area.y + 1 + ((hi - v) / (hi - lo) * inner).round() as i64;
-    for s in series {
-        let mut prev: Option<(i64, i64)> = None;
-        for &(t, v) in &s.pts {
-            if !(t.is_finite() && v.is_finite()) {
-                prev = None;
-                continue;
-            }
-            let p = (axis.x(t), y_of(v));
-            match prev {
-                Some(q) => img.line(q.0, q.1, p.0, p.1, s.colour),
-                None => img.set(p.0, p.1, s.colour),
-            }
-            prev = Some(p);
+    let mut chart = ChartBuilder::on(&plot_area)
+        .x_label_area_size(LINE as u32)
+        .y_label_area_size(GUTTER as u32)
+        .build_cartesian_2d(0.0..axis.dur, lo..hi)?;
+    chart
+        .configure_mesh()
+        .disable_mesh()
+        .x_labels(6)
+        .y_labels(3)
+        .x_label_formatter(&|t| format!("{}s", fmt_num(*t)))
+        .y_label_formatter(&|v| fmt_num(*v))
+        .axis_style(colour(FRAME))
+        .label_style(font(TEXT - 1.0, MUTED))
+        .draw()?;
+    let (xs, ys) = chart.plotting_area().get_pixel_range();
+    let r = Rect::from_ranges(xs, ys);
+    for p in phases {
+        for t in [p.start, p.end] {
+            let x = axis.x(t);
+            line(area, (x, r.y), (x, r.y + r.h - 1), FAINT)?;
         }
     }
+    if empty {
+        text(area, r.x + 4, r.y + 4, "(no samples)", TEXT, MUTED)?;
+        return Ok(r);
+    }
+    for s in series {
+        // Non-finite samples break the line rather than end the plot.
+        let mut run: Vec<(f64, f64)> = Vec::new();
+        let c = colour(s.colour);
+        for &(t, v) in s.pts.iter().chain(std::iter::once(&(f64::NAN, f64::NAN))) {
+            if t.is_finite() && v.is_finite() {
+                run.push((t, v));
+            } else if !run.is_empty() {
+                chart.draw_series(LineSeries::new(std::mem::take(&mut run), c))?;
+            }
+        }
+    }
+    Ok(r)
 }
 
 #[cfg(test)]
@@ -757,15 +798,15 @@ pub(crate) mod tests {
     #[test]
     fn sheet_grows_with_streams() {
         let ep = synthetic_episode("ep0");
-        let full = render_contact_sheet(&ep);
+        let full = render_contact_sheet(&ep).unwrap();
         let mut fewer = ep.clone();
         fewer.streams.truncate(2);
         let mut none = ep.clone();
         none.streams.clear();
         let (a, b, c) = (
             full.h,
-            render_contact_sheet(&fewer).h,
-            render_contact_sheet(&none).h,
+            render_contact_sheet(&fewer).unwrap().h,
+            render_contact_sheet(&none).unwrap().h,
         );
         assert!(a > b && b > c, "heights {a} {b} {c}");
         assert_eq!(full.w, SHEET_W as usize);
@@ -775,7 +816,7 @@ pub(crate) mod tests {
     #[test]
     fn phase_bar_has_phase_colours_and_slip_strip_is_red_in_lift() {
         let ep = synthetic_episode("ep0");
-        let (img, lay) = render_with_layout(&ep);
+        let (img, lay) = render_with_layout(&ep).unwrap();
         let (x0, x1, dur) = lay.time_axis;
         assert_eq!(dur, 1.0);
         let x_at = |t: f64| x0 + ((x1 - x0) as f64 * t).round() as i64;
@@ -792,7 +833,7 @@ pub(crate) mod tests {
     #[test]
     fn thumbnails_show_frame_colours_and_include_first_and_last() {
         let ep = synthetic_episode("ep0");
-        let (img, lay) = render_with_layout(&ep);
+        let (img, lay) = render_with_layout(&ep).unwrap();
         assert_eq!(lay.thumbs.len(), 2);
         let (name, cam) = &lay.thumbs[0];
         assert_eq!(name, "camera");
@@ -816,13 +857,18 @@ pub(crate) mod tests {
     #[test]
     fn plots_draw_series_inside_their_area() {
         let ep = synthetic_episode("ep0");
-        let (img, lay) = render_with_layout(&ep);
+        let (img, lay) = render_with_layout(&ep).unwrap();
         let names: Vec<&str> = lay.plots.iter().map(|(n, _)| n.as_str()).collect();
         assert_eq!(names, ["taxel", "gripper", "gripper"]);
         for (name, r) in &lay.plots {
             let coloured = (r.y + 1..r.y + r.h - 1)
                 .flat_map(|y| (r.x + 1..r.x + r.w - 1).map(move |x| (x, y)))
-                .filter(|&(x, y)| img.get(x, y).is_some_and(|c| PALETTE.contains(&c)))
+                // Lines are anti-aliased: count clearly coloured (not grey) pixels.
+                .filter(|&(x, y)| {
+                    img.get(x, y).is_some_and(|c| {
+                        c.iter().max().unwrap_or(&0) - c.iter().min().unwrap_or(&0) > 40
+                    })
+                })
                 .count();
             assert!(coloured > 100, "{name}: {coloured} line pixels");
         }
@@ -835,14 +881,14 @@ pub(crate) mod tests {
         ep.phases.clear();
         ep.labels = Labels::default();
         ep.hidden.clear();
-        let img = render_contact_sheet(&ep);
+        let img = render_contact_sheet(&ep).unwrap();
         assert!(img.h > 40);
         // Data that does not match its shape is reported on the sheet, not a panic.
         let mut bad = synthetic_episode("bad");
         bad.streams[0].data = StreamData::Frames(vec![1, 2, 3]);
         bad.streams[2].info.sample_shape = vec![4];
         bad.streams[3].t.push(f64::NAN);
-        let (_, lay) = render_with_layout(&bad);
+        let (_, lay) = render_with_layout(&bad).unwrap();
         assert!(lay.thumbs[0].1.is_empty());
         assert_eq!(lay.plots.len(), 2);
     }
@@ -853,7 +899,7 @@ pub(crate) mod tests {
         let ep = synthetic_episode("ep0");
         let path = dir.path().join("sheet.png");
         contact_sheet(&ep, &path).expect("write sheet");
-        let img = render_contact_sheet(&ep);
+        let img = render_contact_sheet(&ep).unwrap();
         let bytes = std::fs::read(&path).expect("read back");
         let px =
             vitac_data::format::png_io::decode_rgb(&bytes, &path, img.w, img.h).expect("decodes");

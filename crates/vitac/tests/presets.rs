@@ -24,7 +24,7 @@ fn every_preset_simulates_validates_and_shows() {
                 s.info.name
             );
         }
-        let sheet = vitac::sheet::render_contact_sheet(&ep);
+        let sheet = vitac::sheet::render_contact_sheet(&ep).unwrap();
         assert!(
             sheet.w >= 400 && sheet.h >= 200,
             "{name}: sheet {}x{}",

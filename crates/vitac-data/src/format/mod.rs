@@ -191,7 +191,8 @@ fn write_episode_files(ep: &Episode, dir: &Path) -> Result<()> {
                 let mut shape = vec![s.len()];
                 shape.extend_from_slice(&s.info.sample_shape);
                 let p = dir.join(format!("{name}.npy"));
-                fs::write(&p, npy::encode_f32(&shape, v)).map_err(|e| DataError::io(&p, e))?;
+                let bytes = npy::encode_f32(&shape, v).map_err(|e| DataError::io(&p, e))?;
+                fs::write(&p, bytes).map_err(|e| DataError::io(&p, e))?;
                 "npy"
             }
         };

@@ -1,122 +1,123 @@
-//! Minimal `.npy` (NumPy format version 1.0) for little-endian float32 arrays,
-//! C order. Enough for `numpy.load` to read what we write and for us to read
-//! what numpy writes with `np.save(path, a.astype('<f4'))`.
+//! `.npy` arrays through the `npyz` crate. Streams are written as
+//! little-endian float32 in C order (what `np.save(path, a.astype('<f4'))`
+//! writes); real recordings are read in any plain numeric dtype numpy writes
+//! (bool, u8 to u64, i8 to i64, float32, float64, either byte order) and in
+//! C or Fortran order, and come back as float32 in C order.
 
 use std::path::Path;
 
+use npyz::{DType, NpyFile, Order, TypeChar, WriterBuilder};
+
 use crate::error::{DataError, Result};
 
-const MAGIC: &[u8] = b"\x93NUMPY";
-
-/// Encodes `values` with `shape` as an `.npy` file image.
-pub fn encode_f32(shape: &[usize], values: &[f32]) -> Vec<u8> {
-    debug_assert_eq!(shape.iter().product::<usize>(), values.len());
-    let dims: Vec<String> = shape.iter().map(|d| d.to_string()).collect();
-    let shape_txt = if dims.len() == 1 {
-        format!("({},)", dims[0])
-    } else {
-        format!("({})", dims.join(", "))
-    };
-    let mut header = format!("{{'descr': '<f4', 'fortran_order': False, 'shape': {shape_txt}, }}");
-    // Magic (6) + version (2) + header length (2) + header + '\n' must be a multiple of 64.
-    let unpadded = MAGIC.len() + 4 + header.len() + 1;
-    header.push_str(&" ".repeat((64 - unpadded % 64) % 64));
-    header.push('\n');
-    let mut out = Vec::with_capacity(MAGIC.len() + 4 + header.len() + values.len() * 4);
-    out.extend_from_slice(MAGIC);
-    out.extend_from_slice(&[1, 0]);
-    out.extend_from_slice(&(header.len() as u16).to_le_bytes());
-    out.extend_from_slice(header.as_bytes());
-    for v in values {
-        out.extend_from_slice(&v.to_le_bytes());
-    }
-    out
+/// Encodes `values` with `shape` as a float32, C-order `.npy` file image.
+pub fn encode_f32(shape: &[usize], values: &[f32]) -> std::io::Result<Vec<u8>> {
+    let shape: Vec<u64> = shape.iter().map(|&d| d as u64).collect();
+    let mut out = Vec::with_capacity(128 + 4 * values.len());
+    let mut w = npyz::WriteOptions::new()
+        .default_dtype()
+        .shape(&shape)
+        .writer(&mut out)
+        .begin_nd()?;
+    w.extend(values.iter().copied())?;
+    w.finish()?;
+    Ok(out)
 }
 
-/// Decodes a float32 `.npy` file image; `path` names the file in errors.
+/// The dtypes read, as numpy names them.
+const READABLE: &str = "bool, uint8-64, int8-64, float32 or float64";
+
+/// Decodes an `.npy` file image into float32 values in C order; `path`
+/// names the file in errors.
 pub fn decode_f32(bytes: &[u8], path: &Path) -> Result<(Vec<usize>, Vec<f32>)> {
-    let bad = |what: String| DataError::corrupt(path, what);
-    if bytes.len() < 10 || &bytes[..6] != MAGIC {
-        return Err(bad("not an .npy file (missing the \\x93NUMPY magic)".into()));
-    }
-    let (major, hlen, start) = match bytes[6] {
-        1 => (1, u16::from_le_bytes([bytes[8], bytes[9]]) as usize, 10),
-        2 | 3 if bytes.len() >= 12 => (
-            bytes[6],
-            u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]) as usize,
-            12,
-        ),
-        v => return Err(bad(format!("unsupported .npy version {v}"))),
-    };
-    let _ = major;
-    let header = bytes
-        .get(start..start + hlen)
-        .ok_or_else(|| bad(format!("header of {hlen} bytes is cut off")))?;
-    let header = std::str::from_utf8(header).map_err(|_| bad("header is not text".into()))?;
-    let descr = dict_value(header, "descr").ok_or_else(|| bad("header has no 'descr'".into()))?;
-    if descr.trim_matches(|c| c == '\'' || c == '"') != "<f4" {
+    let npy = NpyFile::new(bytes)
+        .map_err(|e| DataError::corrupt(path, format!("not a readable .npy file: {e}")))?;
+    let shape: Vec<usize> = npy.shape().iter().map(|&d| d as usize).collect();
+    let order = npy.order();
+    let DType::Plain(ts) = npy.dtype() else {
         return Err(DataError::invalid(
             path,
             "descr",
-            "'<f4' (little-endian float32)",
-            descr.to_string(),
+            format!("a plain numeric dtype ({READABLE})"),
+            "a structured or array dtype",
         ));
-    }
-    let fortran = dict_value(header, "fortran_order")
-        .ok_or_else(|| bad("header has no 'fortran_order'".into()))?;
-    if fortran != "False" {
-        return Err(DataError::invalid(
-            path,
-            "fortran_order",
-            "False (C order)",
-            fortran.to_string(),
-        ));
-    }
-    let shape_txt =
-        dict_value(header, "shape").ok_or_else(|| bad("header has no 'shape'".into()))?;
-    let inner = shape_txt
-        .trim()
-        .trim_start_matches('(')
-        .trim_end_matches(')');
-    let mut shape = Vec::new();
-    for part in inner.split(',').map(str::trim).filter(|p| !p.is_empty()) {
-        shape.push(
-            part.parse::<usize>()
-                .map_err(|_| bad(format!("bad shape entry {part:?}")))?,
-        );
-    }
-    let n: usize = shape.iter().product();
-    let body = &bytes[start + hlen..];
-    if body.len() != n * 4 {
-        return Err(DataError::invalid(
+    };
+    let descr = ts.to_string();
+    let short = |e: std::io::Error| {
+        DataError::invalid(
             path,
             "data",
-            format!("{} bytes for shape {:?}", n * 4, shape),
-            format!("{} bytes", body.len()),
-        ));
+            format!(
+                "{} values of {descr} for shape {shape:?}",
+                shape.iter().product::<usize>()
+            ),
+            format!("a file that ends early or cannot be read ({e})"),
+        )
+    };
+    macro_rules! read_as {
+        ($t:ty) => {
+            npy.into_vec::<$t>()
+                .map_err(short)?
+                .into_iter()
+                .map(|v| v as f32)
+                .collect::<Vec<f32>>()
+        };
     }
-    let values = body
-        .chunks_exact(4)
-        .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-        .collect();
+    let values = match (ts.type_char(), ts.size_field()) {
+        (TypeChar::Float, 4) => npy.into_vec::<f32>().map_err(short)?,
+        (TypeChar::Float, 8) => read_as!(f64),
+        (TypeChar::Uint, 1) => read_as!(u8),
+        (TypeChar::Uint, 2) => read_as!(u16),
+        (TypeChar::Uint, 4) => read_as!(u32),
+        (TypeChar::Uint, 8) => read_as!(u64),
+        (TypeChar::Int, 1) => read_as!(i8),
+        (TypeChar::Int, 2) => read_as!(i16),
+        (TypeChar::Int, 4) => read_as!(i32),
+        (TypeChar::Int, 8) => read_as!(i64),
+        (TypeChar::Bool, 1) => npy
+            .into_vec::<bool>()
+            .map_err(short)?
+            .into_iter()
+            .map(|b| b as u8 as f32)
+            .collect(),
+        _ => {
+            return Err(DataError::invalid(
+                path,
+                "descr",
+                format!("a numeric dtype ({READABLE})"),
+                descr,
+            ))
+        }
+    };
+    let values = match order {
+        Order::Fortran if shape.len() > 1 => fortran_to_c(&shape, &values),
+        _ => values,
+    };
     Ok((shape, values))
 }
 
-/// The raw text of `key`'s value in a Python dict literal header.
-fn dict_value<'a>(header: &'a str, key: &str) -> Option<&'a str> {
-    let pat1 = format!("'{key}':");
-    let pat2 = format!("\"{key}\":");
-    let pos = header
-        .find(&pat1)
-        .map(|p| p + pat1.len())
-        .or_else(|| header.find(&pat2).map(|p| p + pat2.len()))?;
-    let rest = header[pos..].trim_start();
-    let end = if rest.starts_with('(') {
-        rest.find(')')? + 1
-    } else {
-        rest.find([',', '}']).unwrap_or(rest.len())
-    };
-    Some(rest[..end].trim())
+/// Reorders column-major values of `shape` into row-major order.
+fn fortran_to_c(shape: &[usize], values: &[f32]) -> Vec<f32> {
+    // Fortran strides: the first axis varies fastest.
+    let mut strides = vec![1usize; shape.len()];
+    for j in 1..shape.len() {
+        strides[j] = strides[j - 1] * shape[j - 1];
+    }
+    let mut index = vec![0usize; shape.len()];
+    let mut out = Vec::with_capacity(values.len());
+    for _ in 0..values.len() {
+        let at: usize = index.iter().zip(&strides).map(|(i, s)| i * s).sum();
+        out.push(values[at]);
+        // Advance the C-order multi-index: the last axis varies fastest.
+        for j in (0..shape.len()).rev() {
+            index[j] += 1;
+            if index[j] < shape[j] {
+                break;
+            }
+            index[j] = 0;
+        }
+    }
+    out
 }
 
 #[cfg(test)]
@@ -126,9 +127,12 @@ mod tests {
     #[test]
     fn round_trip_and_header_alignment() {
         let v: Vec<f32> = (0..24).map(|i| i as f32 * 0.5 - 3.0).collect();
-        let bytes = encode_f32(&[2, 4, 3], &v);
+        let bytes = encode_f32(&[2, 4, 3], &v).unwrap();
         let hlen = u16::from_le_bytes([bytes[8], bytes[9]]) as usize;
         assert_eq!((10 + hlen) % 64, 0, "numpy requires 64-byte aligned data");
+        assert!(std::str::from_utf8(&bytes[10..10 + hlen])
+            .unwrap()
+            .contains("'descr': '<f4'"));
         let (shape, back) = decode_f32(&bytes, Path::new("x.npy")).unwrap();
         assert_eq!(shape, vec![2, 4, 3]);
         assert_eq!(back, v);
@@ -151,19 +155,70 @@ mod tests {
         assert_eq!(v, vec![0.0; 3]);
     }
 
+    /// An `.npy` image of `values` with numpy dtype `descr`, in `order`.
+    fn npy_of<T: npyz::Serialize>(
+        descr: &str,
+        shape: &[u64],
+        order: Order,
+        values: &[T],
+    ) -> Vec<u8> {
+        let dtype = DType::Plain(descr.parse().unwrap());
+        let mut out = vec![];
+        let mut w = npyz::WriteOptions::new()
+            .dtype(dtype)
+            .shape(shape)
+            .order(order)
+            .writer(&mut out)
+            .begin_nd()
+            .unwrap();
+        for v in values {
+            w.push(v).unwrap();
+        }
+        w.finish().unwrap();
+        out
+    }
+
     #[test]
-    fn rejects_float64_and_truncation() {
-        let bytes = encode_f32(&[4], &[1.0; 4]);
-        let mut f64_header = bytes.clone();
-        let at = f64_header.windows(3).position(|w| w == b"<f4").unwrap();
-        f64_header[at + 2] = b'8';
-        let e = decode_f32(&f64_header, Path::new("a.npy"))
+    fn other_dtypes_and_fortran_order_come_back_as_c_order_float32() {
+        let p = Path::new("a.npy");
+        let (s, v) = decode_f32(&npy_of("|u1", &[4], Order::C, &[0u8, 7, 200, 255]), p).unwrap();
+        assert_eq!((s, v), (vec![4], vec![0.0, 7.0, 200.0, 255.0]));
+        let (_, v) = decode_f32(&npy_of("<i2", &[3], Order::C, &[-300i16, 0, 12]), p).unwrap();
+        assert_eq!(v, vec![-300.0, 0.0, 12.0]);
+        let (_, v) = decode_f32(&npy_of(">f8", &[2], Order::C, &[0.25f64, -1.5e3]), p).unwrap();
+        assert_eq!(v, vec![0.25, -1500.0]);
+        // The 2 x 3 matrix [[1, 2, 3], [4, 5, 6]] stored column by column.
+        let f = npy_of(
+            "<f4",
+            &[2, 3],
+            Order::Fortran,
+            &[1.0f32, 4.0, 2.0, 5.0, 3.0, 6.0],
+        );
+        let (s, v) = decode_f32(&f, p).unwrap();
+        assert_eq!((s, v), (vec![2, 3], vec![1.0, 2.0, 3.0, 4.0, 5.0, 6.0]));
+        // 2 x 2 x 2 in Fortran order: element (i, j, k) at i + 2 j + 4 k.
+        let vals: Vec<f32> = (0..8).map(|x| x as f32).collect();
+        let (_, v) = decode_f32(&npy_of("<f4", &[2, 2, 2], Order::Fortran, &vals), p).unwrap();
+        assert_eq!(v, vec![0.0, 4.0, 2.0, 6.0, 1.0, 5.0, 3.0, 7.0]);
+    }
+
+    #[test]
+    fn rejects_strings_and_truncation() {
+        let p = Path::new("a.npy");
+        let bytes = encode_f32(&[4], &[1.0; 4]).unwrap();
+        let e = decode_f32(&bytes[..bytes.len() - 2], p)
             .unwrap_err()
             .to_string();
-        assert!(e.contains("<f8") && e.contains("float32"), "{e}");
-        let e = decode_f32(&bytes[..bytes.len() - 2], Path::new("a.npy"))
-            .unwrap_err()
-            .to_string();
-        assert!(e.contains("16 bytes") && e.contains("14 bytes"), "{e}");
+        assert!(
+            e.contains("4 values of <f4") && e.contains("ends early"),
+            "{e}"
+        );
+        let mut text = bytes.clone();
+        let at = text.windows(3).position(|w| w == b"<f4").unwrap();
+        text[at..at + 3].copy_from_slice(b"<U1");
+        let e = decode_f32(&text, p).unwrap_err().to_string();
+        assert!(e.contains("<U1") && e.contains("float64"), "{e}");
+        let e = decode_f32(b"not numpy", p).unwrap_err().to_string();
+        assert!(e.contains("not a readable .npy"), "{e}");
     }
 }

@@ -201,7 +201,7 @@ fn rejects_wrong_shapes() {
     // An array whose shape disagrees with meta.json.
     fs::write(
         d.path().join("episodes/e1/taxel_left.npy"),
-        npy::encode_f32(&[6, 3, 3], &[0.0; 54]),
+        npy::encode_f32(&[6, 3, 3], &[0.0; 54]).unwrap(),
     )
     .unwrap();
     let e = err_of(d.path(), "e1");

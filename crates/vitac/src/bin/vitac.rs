@@ -558,7 +558,7 @@ fn train(a: TrainArgs, quiet: bool) -> Result<()> {
                     o.history.len(),
                     o.best_epoch,
                     figures.join("; "),
-                    o.run_dir.join("report.md").display()
+                    vitac::train::RunDir::new(&o.run_dir).report().display()
                 )
             }
             None => println!(
