@@ -126,6 +126,12 @@ pub struct PhaseMarker {
     pub end: f64,
 }
 
+impl PhaseMarker {
+    pub fn new(phase: Phase, start: f64, end: f64) -> Self {
+        PhaseMarker { phase, start, end }
+    }
+}
+
 /// The grasped object as a label source.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ObjectInfo {

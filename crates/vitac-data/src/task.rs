@@ -430,6 +430,20 @@ impl TaskSpec {
     pub fn head_index(&self, name: &str) -> Option<usize> {
         self.heads.iter().position(|h| h.name == name)
     }
+    /// `name (label source)` of every head, comma-separated (reports, listings).
+    pub fn heads_summary(&self) -> String {
+        let v: Vec<String> = self
+            .heads
+            .iter()
+            .map(|h| format!("{} ({})", h.name, h.label.name()))
+            .collect();
+        v.join(", ")
+    }
+    /// The input names, comma-separated.
+    pub fn inputs_summary(&self) -> String {
+        let v: Vec<&str> = self.inputs.iter().map(|i| i.name.as_str()).collect();
+        v.join(", ")
+    }
     /// Checks names, sizes and references; the message says what to change.
     pub fn validate(&self) -> Result<(), String> {
         self.sampling.validate()?;
@@ -534,16 +548,8 @@ mod tests {
                 ..Default::default()
             },
             phases: vec![
-                PhaseMarker {
-                    phase: Phase::Grasp,
-                    start: 0.0,
-                    end: 1.0,
-                },
-                PhaseMarker {
-                    phase: Phase::Lift,
-                    start: 1.0,
-                    end: 2.0,
-                },
+                PhaseMarker::new(Phase::Grasp, 0.0, 1.0),
+                PhaseMarker::new(Phase::Lift, 1.0, 2.0),
             ],
             streams: vec![],
             hidden: BTreeMap::new(),

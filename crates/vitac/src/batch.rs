@@ -505,7 +505,6 @@ mod tests {
             t,
             data,
         };
-        let phase = |phase, start, end| PhaseMarker { phase, start, end };
         Episode {
             id: "toy".into(),
             object: ObjectInfo {
@@ -524,9 +523,9 @@ mod tests {
                 ..Default::default()
             },
             phases: vec![
-                phase(Phase::BeforeGrasp, 0.0, 0.5),
-                phase(Phase::Grasp, 0.5, 1.2),
-                phase(Phase::Lift, 1.2, 2.0),
+                PhaseMarker::new(Phase::BeforeGrasp, 0.0, 0.5),
+                PhaseMarker::new(Phase::Grasp, 0.5, 1.2),
+                PhaseMarker::new(Phase::Lift, 1.2, 2.0),
             ],
             streams: vec![
                 stream(

@@ -124,15 +124,9 @@ pub fn write_run_report(
     report::write_figures(&dir, &out.history, out.test.as_deref())
         .map_err(|e| TrainError::file(dir.root(), e))?;
     let task = cfg.model.task();
-    let heads: Vec<String> = task
-        .heads
-        .iter()
-        .map(|h| format!("{} ({})", h.name, h.label.name()))
-        .collect();
-    let inputs: Vec<&str> = task.inputs.iter().map(|i| i.name.as_str()).collect();
     let mut md = String::new();
     let _ = writeln!(md, "# {} run\n", cfg.model.name());
-    let _ = writeln!(md, "- data: {data}\n- heads: {}\n- inputs: {}\n- sampling: {:?}\n- split: {:?}\n- parameters: {}\n- GFLOPs per forward (batch 1): {:.3}\n- epochs run: {} (best: {})\n- wall time: {:.1} s\n", heads.join(", "), inputs.join(", "), task.sampling, cfg.split, out.parameters, cfg.model.flops() / 1e9, out.history.len(), out.best_epoch, out.seconds);
+    let _ = writeln!(md, "- data: {data}\n- heads: {}\n- inputs: {}\n- sampling: {:?}\n- split: {:?}\n- parameters: {}\n- GFLOPs per forward (batch 1): {:.3}\n- epochs run: {} (best: {})\n- wall time: {:.1} s\n", task.heads_summary(), task.inputs_summary(), task.sampling, cfg.split, out.parameters, cfg.model.flops() / 1e9, out.history.len(), out.best_epoch, out.seconds);
     if let Some(r) = &out.init_report {
         let _ = writeln!(
             md,

@@ -46,10 +46,6 @@ fn episode(id: String, object: String, class_id: u32, hardness: Hardness) -> Epi
     }
 }
 
-fn phase(phase: Phase, start: f64, end: f64) -> PhaseMarker {
-    PhaseMarker { phase, start, end }
-}
-
 /// 3 object classes x 3 hardness levels, `per` episodes each: a 10-sensor
 /// force array at 50 Hz for 1.2 s where sensor 0 reads the class and
 /// sensor 1 the hardness (plus noise), the others noise only.
@@ -77,7 +73,7 @@ fn recognition_set(per: usize) -> Source {
                     c,
                     h,
                 );
-                ep.phases = vec![phase(Phase::Grasp, 0.0, 1.2)];
+                ep.phases = vec![PhaseMarker::new(Phase::Grasp, 0.0, 1.2)];
                 ep.streams = vec![stream("fsr", StreamKind::ForceArray, vec![10], t, v)];
                 episodes.push(ep);
             }
@@ -112,7 +108,10 @@ fn slip_set(n: usize) -> Source {
             let slip = track_t.iter().map(|&x| flag(x) as u8).collect();
             let mut ep = episode(format!("s{i:03}"), format!("o{}", i % 5), 0, Hardness::Hard);
             ep.labels.slip = Some(SlipTrack { t: track_t, slip });
-            ep.phases = vec![phase(Phase::Grasp, 0.0, 1.0), phase(Phase::Lift, 1.0, 2.0)];
+            ep.phases = vec![
+                PhaseMarker::new(Phase::Grasp, 0.0, 1.0),
+                PhaseMarker::new(Phase::Lift, 1.0, 2.0),
+            ];
             ep.streams = vec![stream("taxel", StreamKind::Taxel, vec![16, 3], t, v)];
             ep
         })

@@ -384,16 +384,10 @@ fn run(cli: Cli) -> Result<()> {
                 println!("{name}");
                 for (preset, cfg) in presets {
                     let task = cfg.task();
-                    let heads: Vec<String> = task
-                        .heads
-                        .iter()
-                        .map(|h| format!("{} ({})", h.name, h.label.name()))
-                        .collect();
-                    let inputs: Vec<&str> = task.inputs.iter().map(|i| i.name.as_str()).collect();
                     println!(
                         "  --preset {preset:<12} inputs: {}; heads: {}",
-                        inputs.join(", "),
-                        heads.join(", ")
+                        task.inputs_summary(),
+                        task.heads_summary()
                     );
                 }
             }
