@@ -14,12 +14,16 @@ use serde::{Deserialize, Serialize};
 use crate::episode::{Episode, Phase, Stream, StreamKind};
 use crate::prep::{window_of, Window};
 
+/// Slack of time comparisons at span edges, seconds: window ends are sums
+/// of floats, and a sample stamped at the end must count as inside.
+pub const TIME_EPS: f64 = 1e-9;
+
 /// Which streams an input reads: the streams named in `names`, else every
 /// stream of `kind` if `all` (in episode order), else the first of `kind`.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct StreamSel {
     pub kind: StreamKind,
-    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    #[serde(default)]
     pub names: Vec<String>,
     #[serde(default)]
     pub all: bool,
@@ -257,8 +261,8 @@ pub enum LabelSource {
     GraspState,
     /// Failure / success after lift and hold.
     Outcome,
-    /// No slip / slip at the sample's end time (windowed tasks; the whole
-    /// episode's sampling span for per-episode tasks: slip anywhere in it).
+    /// No slip / slip at the sample's end time (windowed tasks); for
+    /// per-episode tasks, slip anywhere in the span.
     SlipAtEnd,
     /// The object's class, as many classes as the dataset lists.
     ObjectClass,
@@ -292,25 +296,31 @@ impl LabelSource {
             LabelSource::Quality(_) => v(&["good", "medium", "poor"]),
         }
     }
-    /// The label of `ep` for a sample spanning `span` (None: the episode does not record it).
+    /// The label of `ep` for a window spanning `span`, read at its end
+    /// (None: the episode does not record it).
     pub fn label(&self, ep: &Episode, span: (f64, f64)) -> Option<usize> {
         match self {
             LabelSource::GraspState => ep.labels.grasp_state.map(|g| g.index()),
             LabelSource::Outcome => ep.labels.outcome.map(|o| o.index()),
-            LabelSource::SlipAtEnd => ep.labels.slip.as_ref().map(|s| s.at(span.1) as usize),
+            LabelSource::SlipAtEnd => ep
+                .labels
+                .slip
+                .as_ref()
+                .map(|s| s.at(span.1 + TIME_EPS) as usize),
             LabelSource::ObjectClass => Some(ep.object.class_id as usize),
             LabelSource::Hardness => Some(ep.object.hardness.index()),
             LabelSource::Quality(m) => ep.labels.quality.get(m).map(|q| q.index()),
         }
     }
-    /// One label per episode for stratified splits: for slip, whether the
-    /// episode slips anywhere in `span`.
+    /// One label per episode (per-episode samples, stratified splits): for
+    /// slip, whether the episode slips anywhere in `span`.
     pub fn episode_label(&self, ep: &Episode, span: (f64, f64)) -> Option<usize> {
         match self {
             LabelSource::SlipAtEnd => ep.labels.slip.as_ref().map(|s| {
                 s.t.iter()
                     .zip(&s.slip)
-                    .any(|(&t, &f)| f != 0 && t >= span.0 && t <= span.1) as usize
+                    .any(|(&t, &f)| f != 0 && t >= span.0 - TIME_EPS && t <= span.1 + TIME_EPS)
+                    as usize
             }),
             other => other.label(ep, span),
         }
@@ -389,7 +399,7 @@ impl Sampling {
                     // Multiples of the stride rather than a running sum keep
                     // window ends free of accumulated rounding.
                     let t = start + length_s + k as f64 * stride_s;
-                    if t > end + 1e-9 {
+                    if t > end + TIME_EPS {
                         break;
                     }
                     v.push((t - length_s, t));
@@ -456,6 +466,29 @@ impl TaskSpec {
                 return Err(format!("two inputs are named {:?}", i.name));
             }
             let bad_len = |l: Length| l.max() == 0;
+            let (images, streams) = match &i.kind {
+                InputKind::Clip { streams, .. } | InputKind::Moments { streams, .. } => {
+                    (true, Some(streams))
+                }
+                InputKind::Series { streams, .. } | InputKind::SeriesImage { streams, .. } => {
+                    (false, Some(streams))
+                }
+                InputKind::Scalars { .. } => (false, None),
+            };
+            if let Some(sel) = streams {
+                if sel.kind.is_image() != images {
+                    return Err(format!(
+                        "input {:?} reads a {} stream, which holds {}",
+                        i.name,
+                        sel.kind.name(),
+                        if sel.kind.is_image() {
+                            "images (use a clip or moments input)"
+                        } else {
+                            "arrays (use a series or series-image input)"
+                        }
+                    ));
+                }
+            }
             match &i.kind {
                 InputKind::Clip {
                     length,
@@ -633,8 +666,20 @@ mod tests {
             clock: Clock::Follow("camera".into()),
         };
         assert!(bad.validate().unwrap_err().contains("follows \"camera\""));
-        let mut no_heads = spec;
+        let mut no_heads = spec.clone();
         no_heads.heads.clear();
         assert!(no_heads.validate().is_err());
+        // A series over an image stream would read nothing: refused by name.
+        let mut wrong_kind = spec;
+        wrong_kind.inputs[0].kind = InputKind::Series {
+            streams: StreamSel::kind(StreamKind::Rgb),
+            length: Length::UpTo(4),
+            normalise: false,
+        };
+        let e = wrong_kind.validate().unwrap_err();
+        assert!(
+            e.contains("\"tactile\"") && e.contains("clip or moments"),
+            "{e}"
+        );
     }
 }

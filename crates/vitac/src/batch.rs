@@ -8,14 +8,18 @@
 //!
 //! Span rules: fixed-length inputs take n samples spread evenly over the
 //! half-open span `[start, end)` (a phase window); capped inputs and series
-//! images take the samples with `start <= t <= end`, the most recent ones
-//! if there are more (a window ending now includes now).
+//! images take the samples with `start <= t <= end` (within
+//! [`TIME_EPS`]), the most recent ones if there are more (a window ending
+//! now includes now). Windowed samples are labelled at their end,
+//! per-episode ones over their whole span.
 
 use std::collections::BTreeMap;
 
 use serde::{Deserialize, Serialize};
 use vitac_data::prep::{self, ClipAugment, SeriesAugment};
-use vitac_data::task::{Clock, InputKind, InputSpec, Length, StreamSel, TaskSpec};
+use vitac_data::task::{
+    Clock, InputKind, InputSpec, Length, Sampling, StreamSel, TaskSpec, TIME_EPS,
+};
 use vitac_data::{Episode, Stream, StreamKind};
 
 /// One sample of a task: an episode and the time span it reads.
@@ -112,16 +116,20 @@ pub fn make_sample(
     norm: &Normalisation,
     aug: Option<&SampleAugment>,
 ) -> Result<Sample, BatchError> {
+    let per_episode = matches!(task.sampling, Sampling::PerEpisode { .. });
     let labels = task
         .heads
         .iter()
         .map(|h| {
-            h.label
-                .label(ep, span)
-                .ok_or_else(|| BatchError::MissingLabel {
-                    id: ep.id.clone(),
-                    label: h.label.name(),
-                })
+            let label = if per_episode {
+                h.label.episode_label(ep, span)
+            } else {
+                h.label.label(ep, span)
+            };
+            label.ok_or_else(|| BatchError::MissingLabel {
+                id: ep.id.clone(),
+                label: h.label.name(),
+            })
         })
         .collect::<Result<Vec<_>, _>>()?;
     // Clips on their own clock first: the others may follow their times.
@@ -324,8 +332,8 @@ impl Reader<'_> {
                 self.too_few(found, format!("T = {n}"))
             }),
             Length::UpTo(n) => {
-                let first = s.t.partition_point(|&t| t < start) as i64;
-                let past = s.t.partition_point(|&t| t <= end) as i64;
+                let first = s.t.partition_point(|&t| t < start - TIME_EPS) as i64;
+                let past = s.t.partition_point(|&t| t <= end + TIME_EPS) as i64;
                 // Shift the whole window, keeping it inside the recording.
                 let shift = shift.clamp(-first, s.len() as i64 - past);
                 let (first, past) = ((first + shift) as usize, (past + shift) as usize);
@@ -663,6 +671,57 @@ mod tests {
         );
         assert_eq!(&b.inputs[0].values[3..12], &[0.0; 9]);
         assert_eq!(b.labels, vec![vec![1, 1]]);
+    }
+
+    #[test]
+    fn window_ends_include_the_sample_stamped_there_and_per_episode_slip_is_any_slip() {
+        // Samples every 0.1 s: 3 * 0.1 is 0.30000000000000004, just past a
+        // window ending at 0.0 + 0.3.
+        let mut ep = toy();
+        let t: Vec<f64> = (0..20).map(|i| i as f64 * 0.1).collect();
+        ep.streams[1] = Stream {
+            t: t.clone(),
+            data: StreamData::Array((0..60).map(|v| v as f32).collect()),
+            ..ep.streams[1].clone()
+        };
+        ep.labels.slip = Some(SlipTrack {
+            t: t.clone(),
+            slip: t.iter().map(|&x| (x > 0.25 && x < 0.35) as u8).collect(),
+        });
+        let series = |sampling| TaskSpec {
+            sampling,
+            inputs: vec![InputSpec::new(
+                "fsr",
+                InputKind::Series {
+                    streams: StreamSel::kind(StreamKind::ForceArray),
+                    length: Length::UpTo(3),
+                    normalise: false,
+                },
+            )],
+            heads: vec![HeadSpec::new("slip", LabelSource::SlipAtEnd)],
+        };
+        let windows = series(Sampling::Windows {
+            within: Window::All,
+            length_s: 0.3,
+            stride_s: 0.3,
+        });
+        let first = samples_of(&ep, 0, &windows)[0];
+        let s = make_sample(&ep, &windows, first.span, &Normalisation::new(), None).unwrap();
+        // The last 3 samples up to 0.3 s: indices 1, 2, 3 (sensor 0 reads 3 i).
+        assert_eq!(s.inputs[0].shape, vec![3, 3]);
+        assert_eq!(s.inputs[0].values[6], 9.0);
+        // Slip is flagged at 0.3 s only: the window ending there slips.
+        assert_eq!(s.labels, vec![1]);
+        let later = samples_of(&ep, 0, &windows)[1];
+        let s = make_sample(&ep, &windows, later.span, &Normalisation::new(), None).unwrap();
+        assert_eq!(s.labels, vec![0]);
+        // One sample per episode: slip anywhere in the span counts.
+        let whole = series(Sampling::PerEpisode {
+            window: Window::All,
+        });
+        let span = whole.sampling.spans(&ep)[0];
+        let s = make_sample(&ep, &whole, span, &Normalisation::new(), None).unwrap();
+        assert_eq!(s.labels, vec![1]);
     }
 
     #[test]

@@ -197,14 +197,16 @@ pub fn train_seeds(
     if seeds > 1 {
         let mut md = format!("# {} over {} seeds\n\n", cfg.model.name(), outcomes.len());
         for (h, head) in cfg.model.task().heads.iter().enumerate() {
-            let tests: Vec<&Metrics> = outcomes
+            // Runs with their test metrics, so names and figures stay paired.
+            let runs: Vec<(&TrainOutcome, &Metrics)> = outcomes
                 .iter()
-                .filter_map(|o| o.test.as_ref().and_then(|t| t.get(h)).map(|m| &m.metrics))
+                .filter_map(|o| Some((o, &o.test.as_ref()?.get(h)?.metrics)))
                 .collect();
+            let tests: Vec<&Metrics> = runs.iter().map(|r| r.1).collect();
             let (acc, acc_sd) = mean_std(&tests.iter().map(|m| m.accuracy).collect::<Vec<_>>());
             let (f1, f1_sd) = mean_std(&tests.iter().map(|m| m.macro_f1).collect::<Vec<_>>());
             let _ = writeln!(md, "## head {}\n\naccuracy {:.1} % ({:.1} %), macro F1 {:.1} % ({:.1} %)\n\n| run | accuracy | macro F1 |\n|---|---|---|", head.name, 100.0 * acc, 100.0 * acc_sd, 100.0 * f1, 100.0 * f1_sd);
-            for (o, m) in outcomes.iter().zip(&tests) {
+            for (o, m) in &runs {
                 let _ = writeln!(
                     md,
                     "| {} | {:.1} % | {:.1} % |",

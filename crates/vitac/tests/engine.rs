@@ -258,6 +258,91 @@ fn within_object_shares_every_object_and_held_out_objects_shares_none() {
     assert!(tr.is_disjoint(&te) && tr.is_disjoint(&va) && va.is_disjoint(&te));
 }
 
+#[test]
+fn a_dataset_folder_gives_the_samples_of_the_same_episodes_in_memory() {
+    // Window::All ends where the recording ends, which only the streams' timestamps tell.
+    let Source::Memory {
+        episodes,
+        classes,
+        name,
+    } = recognition_set(1)
+    else {
+        unreachable!()
+    };
+    // The phase markers end at 0.6 s, the force array runs on to 1.18 s.
+    let episodes: Vec<Episode> = episodes
+        .into_iter()
+        .map(|mut e| {
+            e.phases = vec![PhaseMarker::new(Phase::Grasp, 0.0, 0.6)];
+            e
+        })
+        .collect();
+    let src = Source::Memory {
+        name,
+        classes,
+        episodes: episodes.clone(),
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("d");
+    let w = DatasetWriter::create(&root).unwrap();
+    for ep in &episodes {
+        w.write_episode(ep, 3).unwrap();
+    }
+    let info = DatasetInfo {
+        format_version: FORMAT_VERSION,
+        name: "hand-made".into(),
+        classes: vec!["a".into(), "b".into(), "c".into()],
+        sensors: episodes[0].streams.iter().map(|s| s.info.clone()).collect(),
+        tasks: vec!["object_class".into(), "hardness".into()],
+        episodes: episodes.iter().map(|e| e.id.clone()).collect(),
+        provenance: Provenance {
+            generator: "engine test".into(),
+            preset: None,
+            seed: None,
+            notes: Default::default(),
+        },
+    };
+    let disk = Source::Disk(w.finish(&info).unwrap());
+    let mut task = ProbeConfig::recognition().task;
+    task.sampling = vitac::data::task::Sampling::Windows {
+        within: vitac::data::prep::Window::All,
+        length_s: 0.5,
+        stride_s: 0.25,
+    };
+    let all: Vec<usize> = (0..src.len()).collect();
+    let a = train::samples(&src, &task, &all).unwrap();
+    let b = train::samples(&disk, &task, &all).unwrap();
+    assert_eq!(a, b);
+    // Windows end at 0.5, 0.75 and 1.0 s, past the last phase marker.
+    assert_eq!(a.len(), 3 * src.len());
+}
+
+#[test]
+fn a_run_without_its_normalisation_statistics_is_refused() {
+    let src = recognition_set(4);
+    let mut cfg = TrainConfig::new(ModelConfig::Probe(ProbeConfig::recognition()));
+    cfg.epochs = 1;
+    let dir = tempfile::tempdir().unwrap();
+    train::train(&cfg, &src, dir.path(), &quiet()).unwrap();
+    let run = train::RunDir::new(dir.path());
+    let mut saved: serde_json::Value = train::read_json(&run.config()).unwrap();
+    assert!(saved["norm"]["tactile_image"]["mean"].is_array());
+    saved.as_object_mut().unwrap().remove("norm");
+    std::fs::write(run.config(), serde_json::to_string(&saved).unwrap()).unwrap();
+    let e = vitac::eval::evaluate(
+        dir.path(),
+        &src,
+        vitac::eval::EvalPart::Test,
+        &vitac::models::burn::tensor::Device::flex(),
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(
+        e.contains("normalisation statistics") && e.contains("tactile_image"),
+        "{e}"
+    );
+}
+
 fn vitac(args: &[&str]) -> (bool, String) {
     let out = Command::new(env!("CARGO_BIN_EXE_vitac"))
         .args(args)

@@ -355,6 +355,37 @@ impl Dataset {
         })
     }
 
+    /// One episode's metadata and every stream's timestamps, without its
+    /// samples (streams hold empty data): what spans, windows and labels
+    /// need, at the cost of the timestamp files. Never a model input.
+    pub fn timeline(&self, id: &str) -> Result<Episode> {
+        let (dir, m) = self.read_meta(id)?;
+        let mut streams = Vec::with_capacity(m.streams.len());
+        for entry in m.streams {
+            check_id(&entry.info.name)?;
+            let t = read_times(&dir.join(format!("{}.t.csv", entry.info.name)))?;
+            let data = if entry.info.kind.is_image() {
+                StreamData::Frames(vec![])
+            } else {
+                StreamData::Array(vec![])
+            };
+            streams.push(Stream {
+                info: entry.info,
+                t,
+                data,
+            });
+        }
+        Ok(Episode {
+            id: m.id,
+            object: m.object,
+            force: m.force,
+            labels: m.labels,
+            phases: m.phases,
+            streams,
+            hidden: m.hidden,
+        })
+    }
+
     /// Loads and fully validates one episode.
     pub fn load(&self, id: &str) -> Result<Episode> {
         let (dir, meta) = self.read_meta(id)?;

@@ -34,7 +34,8 @@ pub struct Augment {
     /// Std dev of added noise, in the same units.
     #[serde(default = "default_series_noise")]
     pub series_noise: f32,
-    /// Max time shift of a series window, in samples (either way).
+    /// Max time shift of a series window, in samples, always earlier: a
+    /// window labelled at its end must not see past it.
     #[serde(default = "default_series_shift")]
     pub series_shift: usize,
 }
@@ -76,7 +77,7 @@ pub struct SeriesAugment {
     pub gain: f32,
     pub offset: f32,
     pub noise: f32,
-    /// Samples to move the window by: negative reads earlier samples.
+    /// Samples to move the window by (0 or negative: earlier samples).
     pub shift: i64,
     noise_seed: u64,
 }
@@ -99,7 +100,7 @@ impl SeriesAugment {
             gain: 1.0 + a.series_gain * sym(rng),
             offset: a.series_offset * sym(rng),
             noise: a.series_noise,
-            shift: rng.int(-(a.series_shift as i64), a.series_shift as i64),
+            shift: rng.int(-(a.series_shift as i64), 0),
             noise_seed: rng.next_u64(),
         }
     }

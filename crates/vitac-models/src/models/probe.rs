@@ -29,7 +29,7 @@ use vitac_data::task::{
 };
 use vitac_data::StreamKind;
 
-use crate::io::{Inputs, Outputs, Values};
+use crate::io::{InputError, Inputs, Outputs, Values};
 use crate::nn::attention::MultiHeadAttention;
 use crate::zoo::{DataFacts, ModelSpec, Network};
 
@@ -299,6 +299,31 @@ pub struct Probe {
 impl Network for Probe {
     fn task(&self) -> TaskSpec {
         self.config.task.clone()
+    }
+
+    /// Series widths must be those the probe was fitted to.
+    fn check(&self, x: &Inputs) -> Result<(), InputError> {
+        for spec in &self.config.task.inputs {
+            let (Some(&want), Some(input)) =
+                (self.config.in_features.get(&spec.name), x.get(&spec.name))
+            else {
+                continue;
+            };
+            let dims = input.values.dims();
+            let found = match spec.kind {
+                InputKind::Series { .. } => dims.last().copied().unwrap_or(0),
+                InputKind::SeriesImage { .. } => dims[1..].iter().product(),
+                _ => continue,
+            };
+            if found != want {
+                return Err(InputError::Shape {
+                    input: spec.name.clone(),
+                    expected: format!("{want} features a step, as in training"),
+                    found: found.to_string(),
+                });
+            }
+        }
+        Ok(())
     }
 
     /// Every input of the task -> logits `[B, classes_h]` per head.

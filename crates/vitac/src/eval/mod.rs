@@ -13,7 +13,7 @@ use vitac_models::{Inputs, Model};
 
 use crate::batch::{collate, make_sample};
 use crate::train::data::{for_each_batch, Loading};
-use crate::train::predict::{argmax, softmax};
+use crate::train::predict::{argmax, check_outputs, head_classes, softmax};
 use crate::train::{
     self, checkpoint, host_logits, to_inputs, HeadMetrics, RunDir, Source, TrainConfig, TrainError,
 };
@@ -171,13 +171,13 @@ pub fn predict_episode(
         // One warm-up pass, then the timed one.
         let _ = model.forward(&x);
         let t = Instant::now();
-        let logits = model
-            .forward(&x)
-            .logits
+        let raw = model.forward(&x).logits;
+        let latency = t.elapsed().as_secs_f64();
+        check_outputs(&raw, &task, &head_classes(&task, object_classes))?;
+        let logits = raw
             .into_iter()
             .map(host_logits)
             .collect::<Result<Vec<_>, _>>()?;
-        let latency = t.elapsed().as_secs_f64();
         let heads = task
             .heads
             .iter()

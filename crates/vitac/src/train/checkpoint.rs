@@ -83,6 +83,7 @@ pub fn load(
             ));
         }
     };
+    cfg.check_norm().map_err(TrainError::Invalid)?;
     let state: State = read_json(&dir.join("state.json"))?;
     let record = ModuleRecord::load(dir.join("model.bpk"))
         .map_err(|e| TrainError::file(&dir.join("model.bpk"), e))?;

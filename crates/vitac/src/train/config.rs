@@ -137,10 +137,37 @@ impl TrainConfig {
         floor + (self.lr - floor) * 0.5 * (1.0 + (std::f64::consts::PI * p).cos())
     }
 
+    /// Checks that every standardised input has its statistics (a run
+    /// folder from another version of vitac may lack them).
+    pub fn check_norm(&self) -> Result<(), String> {
+        for input in self.model.task().inputs.iter().filter(|i| i.normalised()) {
+            if !self.norm.contains_key(&input.name) {
+                return Err(format!(
+                    "the run stores no normalisation statistics for input {:?} (made by another version of vitac?); train it again",
+                    input.name
+                ));
+            }
+        }
+        Ok(())
+    }
+
     /// Checks the recipe and that `select_head` names a head of the task.
     pub fn validate(&self) -> Result<(), String> {
         if self.batch_size == 0 {
             return Err("batch_size must be at least 1".into());
+        }
+        if self.epochs == 0 {
+            return Err("epochs must be at least 1".into());
+        }
+        if let SplitKind::Stratified { val, test, .. } | SplitKind::WithinObject { val, test } =
+            &self.split
+        {
+            let ok = |f: f64| f.is_finite() && (0.0..1.0).contains(&f);
+            if !(ok(*val) && ok(*test) && val + test < 1.0) {
+                return Err(format!(
+                    "validation and test fractions must be in [0, 1) with a sum below 1, found {val} and {test}"
+                ));
+            }
         }
         let task = self.model.task();
         for name in [

@@ -48,22 +48,15 @@ impl Source {
         }
     }
     /// Episode `i` without its samples where that is cheaper (labels, force
-    /// parameters, object, phases): a folder reads only `meta.json`.
+    /// parameters, object, phases, stream timestamps): a folder reads
+    /// `meta.json` and the timestamp files, so spans and windows come out as
+    /// they do for the full episode.
     pub fn meta(&self, i: usize) -> Result<Cow<'_, Episode>, TrainError> {
         match self {
             Source::Memory { .. } => self.get(i),
             Source::Disk(d) => {
                 let id = d.info.episodes.get(i).ok_or(TrainError::Index(i))?;
-                let h = d.header(id)?;
-                Ok(Cow::Owned(Episode {
-                    id: h.id,
-                    object: h.object,
-                    force: h.force,
-                    labels: h.labels,
-                    phases: h.phases,
-                    streams: vec![],
-                    hidden: h.hidden,
-                }))
+                Ok(Cow::Owned(d.timeline(id)?))
             }
         }
     }
@@ -116,8 +109,38 @@ pub fn load_sample(
     r: &SampleRef,
 ) -> Result<Sample, TrainError> {
     let ep = source.get(r.episode)?;
+    prepare(&ep, how, r)
+}
+
+fn prepare(ep: &Episode, how: &Loading<'_>, r: &SampleRef) -> Result<Sample, TrainError> {
     let aug = how.augment_of(r);
-    Ok(make_sample(&ep, how.task, r.span, how.norm, aug.as_ref())?)
+    Ok(make_sample(ep, how.task, r.span, how.norm, aug.as_ref())?)
+}
+
+/// The samples of one batch: each episode read once (windows of one episode
+/// share it; in evaluation order they come together), episodes and samples
+/// prepared in parallel.
+fn load_chunk(
+    source: &Source,
+    how: &Loading<'_>,
+    chunk: &[SampleRef],
+) -> Result<Vec<Sample>, TrainError> {
+    let mut ids: Vec<usize> = chunk.iter().map(|r| r.episode).collect();
+    ids.sort_unstable();
+    ids.dedup();
+    let episodes = ids
+        .par_iter()
+        .map(|&i| source.get(i))
+        .collect::<Result<Vec<_>, TrainError>>()?;
+    chunk
+        .par_iter()
+        .map(|r| {
+            let k = ids
+                .binary_search(&r.episode)
+                .map_err(|_| TrainError::Index(r.episode))?;
+            prepare(&episodes[k], how, r)
+        })
+        .collect()
 }
 
 /// Prepares the batches of `order` (chunks of `how.batch`) on a background
@@ -137,10 +160,7 @@ where
         let (tx, rx) = mpsc::sync_channel::<Result<HostBatch, TrainError>>(2);
         let producer = scope.spawn(move || {
             for chunk in chunks {
-                let batch = chunk
-                    .par_iter()
-                    .map(|r| load_sample(source, how, r))
-                    .collect::<Result<Vec<_>, TrainError>>()
+                let batch = load_chunk(source, how, chunk)
                     .and_then(|samples| Ok(collate(how.task, samples)?));
                 if tx.send(batch).is_err() {
                     return;
@@ -155,7 +175,12 @@ where
             }
         }
         drop(rx);
-        let _ = producer.join();
+        // A panic while preparing samples must not pass for a short epoch.
+        if producer.join().is_err() && result.is_ok() {
+            result = Err(TrainError::Invalid(
+                "preparing a batch failed (a panic in the sample loader)".into(),
+            ));
+        }
         result
     })
 }

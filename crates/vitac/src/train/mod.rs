@@ -179,6 +179,8 @@ struct Session {
     optim: ModuleOptimizer,
     state: checkpoint::State,
     init_report: Option<checkpoint::InitReport>,
+    /// Classes of each head in this data.
+    head_classes: Vec<usize>,
 }
 
 /// Opens the run in `dir` (resume) or starts it: split, statistics, data
@@ -194,6 +196,7 @@ fn open_session(
         let cfg = dir.read_config()?;
         let split = dir.read_split()?;
         let (model, optim, state) = checkpoint::load(&dir.last(), &cfg, ad)?;
+        let head_classes = predict::head_classes(&cfg.model.task(), &source.classes());
         return Ok(Session {
             cfg,
             split,
@@ -201,6 +204,7 @@ fn open_session(
             optim,
             state,
             init_report: None,
+            head_classes,
         });
     }
     if dir.holds_run() {
@@ -237,6 +241,7 @@ fn open_session(
         optim,
         state: checkpoint::State::default(),
         init_report,
+        head_classes: facts.head_classes,
     })
 }
 
@@ -273,6 +278,7 @@ fn step(
         .collect();
     seeded(ad, step_seed, || {
         let out = s.model.forward(&x);
+        predict::check_outputs(&out.logits, &task, &s.head_classes)?;
         let mut loss: Option<Tensor<1>> = None;
         for ((logits, y), head) in out.logits.iter().zip(labels).zip(&task.heads) {
             let l = ce.forward(logits.clone(), y);

@@ -7,7 +7,7 @@ use vitac_models::DataFacts;
 
 use super::data::{load_sample, Loading};
 use super::{Source, TrainError};
-use crate::batch::{ChannelStats, Normalisation, SampleRef};
+use crate::batch::{BatchError, ChannelStats, Normalisation, SampleRef};
 
 /// At most this many training samples are read for series statistics
 /// (spread evenly over the part): enough for a mean and std per channel, and
@@ -76,6 +76,18 @@ pub fn statistics(
             if sum.is_empty() {
                 *sum = vec![0.0; c];
                 *sq = vec![0.0; c];
+            }
+            if sum.len() != c {
+                let ep = source.meta(r.episode)?;
+                return Err(BatchError::Shape {
+                    input: normalised[k].name.clone(),
+                    message: format!(
+                        "episode {} has {c} channels, earlier training episodes {} (do all episodes have the same sensors?)",
+                        ep.id,
+                        sum.len()
+                    ),
+                }
+                .into());
             }
             for row in x.values.chunks(c) {
                 for (j, &v) in row.iter().enumerate() {

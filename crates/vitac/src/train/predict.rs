@@ -68,6 +68,42 @@ fn cross_entropy(row: &[f32], y: usize) -> f64 {
     (lse - row.get(y).copied().unwrap_or(f32::NEG_INFINITY)) as f64
 }
 
+/// Checks a model's logits against its task: one `[B, classes]` tensor a
+/// head, as wide as the head's classes in this data (`classes`).
+pub fn check_outputs(
+    logits: &[Tensor<2>],
+    task: &TaskSpec,
+    classes: &[usize],
+) -> Result<(), TrainError> {
+    if logits.len() != task.heads.len() {
+        return Err(TrainError::Invalid(format!(
+            "the model returned {} logits tensors for {} heads ({})",
+            logits.len(),
+            task.heads.len(),
+            task.heads_summary()
+        )));
+    }
+    for ((l, h), &k) in logits.iter().zip(&task.heads).zip(classes) {
+        let width = l.dims()[1];
+        if width != k {
+            return Err(TrainError::Invalid(format!(
+                "head {:?}: the model predicts {width} classes, this data's {} labels have {k} (a dataset with other classes than the run's?)",
+                h.name,
+                h.label.name()
+            )));
+        }
+    }
+    Ok(())
+}
+
+/// The number of classes of each head of `task` in data with `object_classes`.
+pub fn head_classes(task: &TaskSpec, object_classes: &[String]) -> Vec<usize> {
+    task.heads
+        .iter()
+        .map(|h| h.label.class_names(object_classes).len())
+        .collect()
+}
+
 /// One head's true labels and predictions over a list of samples.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct HeadPredictions {
@@ -133,10 +169,12 @@ pub fn predict(
         heads: vec![HeadPredictions::default(); task.heads.len()],
         loss: 0.0,
     };
+    let classes = head_classes(&task, &source.classes());
     for_each_batch(source, &how, samples, |b| {
         let x = to_inputs(&b, device)?;
         model.check_inputs(&x)?;
         let logits = model.forward(&x).logits;
+        check_outputs(&logits, &task, &classes)?;
         for (h, (l, head)) in logits.into_iter().zip(&mut out.heads).enumerate() {
             let l = host_logits(l)?;
             let k = l.len() / b.size.max(1);
