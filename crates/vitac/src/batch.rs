@@ -116,9 +116,20 @@ pub fn make_sample(
     norm: &Normalisation,
     aug: Option<&SampleAugment>,
 ) -> Result<Sample, BatchError> {
+    Ok(Sample {
+        labels: labels_of(ep, task, span)?,
+        inputs: make_inputs(ep, task, span, norm, aug)?,
+    })
+}
+
+/// Each head's label for a sample of `ep` spanning `span`.
+pub fn labels_of(
+    ep: &Episode,
+    task: &TaskSpec,
+    span: (f64, f64),
+) -> Result<Vec<usize>, BatchError> {
     let per_episode = matches!(task.sampling, Sampling::PerEpisode { .. });
-    let labels = task
-        .heads
+    task.heads
         .iter()
         .map(|h| {
             let label = if per_episode {
@@ -131,7 +142,18 @@ pub fn make_sample(
                 label: h.label.name(),
             })
         })
-        .collect::<Result<Vec<_>, _>>()?;
+        .collect()
+}
+
+/// The inputs of a sample, in the order of the task's inputs (no labels
+/// needed: what a deployed model reads).
+pub fn make_inputs(
+    ep: &Episode,
+    task: &TaskSpec,
+    span: (f64, f64),
+    norm: &Normalisation,
+    aug: Option<&SampleAugment>,
+) -> Result<Vec<HostInput>, BatchError> {
     // Clips on their own clock first: the others may follow their times.
     let mut times: BTreeMap<&str, Vec<f64>> = BTreeMap::new();
     let mut built: Vec<Option<HostInput>> = vec![None; task.inputs.len()];
@@ -173,10 +195,7 @@ pub fn make_sample(
             built[k] = Some(host);
         }
     }
-    Ok(Sample {
-        inputs: built.into_iter().flatten().collect(),
-        labels,
-    })
+    Ok(built.into_iter().flatten().collect())
 }
 
 /// Standardises the last dimension (channels) of `x` in place.
@@ -419,7 +438,7 @@ pub struct BatchInput {
 pub struct HostBatch {
     pub size: usize,
     pub inputs: Vec<BatchInput>,
-    /// `labels[head][sample]`.
+    /// `labels[head][sample]` (empty for unlabelled samples).
     pub labels: Vec<Vec<usize>>,
 }
 
@@ -472,9 +491,15 @@ pub fn collate(task: &TaskSpec, samples: Vec<Sample>) -> Result<HostBatch, Batch
             mask: variable.then_some(mask),
         });
     }
-    let labels = (0..task.heads.len())
-        .map(|h| samples.iter().map(|s| s.labels[h]).collect())
-        .collect();
+    // Unlabelled samples (prediction) give a batch without labels.
+    let labelled = samples.iter().all(|s| s.labels.len() == task.heads.len());
+    let labels = if labelled {
+        (0..task.heads.len())
+            .map(|h| samples.iter().map(|s| s.labels[h]).collect())
+            .collect()
+    } else {
+        vec![]
+    };
     Ok(HostBatch {
         size,
         inputs,

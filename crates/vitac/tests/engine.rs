@@ -227,6 +227,17 @@ fn windows_follow_the_slip_track_and_never_straddle_the_split() {
     // Slipping windows: ends 1.5 .. 2.0 of the slipping half, 6 / 16 of all;
     // the model must beat calling every window "no slip" (62.5 %).
     assert!(m.accuracy > 0.8, "accuracy {:.3}", m.accuracy);
+    // A deployed model reads an episode without labels: one prediction a window.
+    let mut ep = src.get(split.test[0]).unwrap().into_owned();
+    ep.labels.slip = None;
+    let device = vitac::models::burn::tensor::Device::flex();
+    let preds = vitac::eval::predict_episode(dir.path(), &ep, &src.classes(), &device).unwrap();
+    assert_eq!(preds.len(), 8);
+    for p in &preds {
+        let probs = &p.heads[0].probabilities;
+        assert_eq!(p.heads[0].classes, vec!["no_slip", "slip"]);
+        assert!((probs.iter().sum::<f64>() - 1.0).abs() < 1e-9);
+    }
 }
 
 #[test]

@@ -11,7 +11,7 @@ use vitac_models::burn::module::Module;
 use vitac_models::burn::tensor::Device;
 use vitac_models::{Inputs, Model};
 
-use crate::batch::{collate, make_sample};
+use crate::batch::{collate, make_inputs};
 use crate::train::data::{for_each_batch, Loading};
 use crate::train::predict::{argmax, check_outputs, head_classes, softmax};
 use crate::train::{
@@ -145,7 +145,8 @@ pub struct Prediction {
 }
 
 /// Predicts every sample of one episode (one for per-episode tasks, one per
-/// window otherwise) with run `run_dir`'s best checkpoint.
+/// window otherwise) with run `run_dir`'s best checkpoint. The episode needs
+/// no labels.
 pub fn predict_episode(
     run_dir: &Path,
     ep: &vitac_data::Episode,
@@ -165,7 +166,10 @@ pub fn predict_episode(
     }
     let mut out = Vec::with_capacity(spans.len());
     for span in spans {
-        let sample = make_sample(ep, &task, span, &cfg.norm, None)?;
+        let sample = crate::batch::Sample {
+            inputs: make_inputs(ep, &task, span, &cfg.norm, None)?,
+            labels: vec![],
+        };
         let x = to_inputs(&collate(&task, vec![sample])?, device)?;
         model.check_inputs(&x)?;
         // One warm-up pass, then the timed one.
