@@ -338,60 +338,13 @@ fn run(cli: Cli) -> Result<()> {
             println!("wrote {}", out.display());
         }
         Command::Bench {
-            what:
-                Some(BenchCommand::Simulate {
-                    preset,
-                    episodes,
-                    seed,
-                    scratch,
-                }),
-            ..
-        } => {
-            if episodes == 0 {
-                bail!("--episodes must be at least 1");
-            }
-            std::fs::create_dir_all(&scratch).with_context(|| {
-                format!("{}: cannot create the scratch folder", scratch.display())
-            })?;
-            println!(
-                "{}",
-                vitac::simulate::bench_simulate(&preset, episodes, seed, &scratch)?
-            );
-        }
-        Command::Bench {
-            what: None,
+            what,
             model,
             preset,
             runs,
             device,
-        } => {
-            let device = device.device()?;
-            let Some(model) = model else {
-                bail!("pass --model NAME (e.g. str-cmfnet), or `vitac bench simulate`")
-            };
-            if runs < 50 {
-                bail!("--runs must be at least 50 for a p99, found {runs}");
-            }
-            let preset = default_preset(&model, preset)?;
-            println!(
-                "{}",
-                vitac::bench::bench_model(&model, &preset, runs, 5, &device)?
-            );
-        }
-        Command::Models => {
-            for &name in vitac::models::MODELS {
-                let presets = vitac::models::ModelConfig::presets_of(name)?;
-                println!("{name}");
-                for (preset, cfg) in presets {
-                    let task = cfg.task();
-                    println!(
-                        "  --preset {preset:<12} inputs: {}; heads: {}",
-                        task.inputs_summary(),
-                        task.heads_summary()
-                    );
-                }
-            }
-        }
+        } => bench(what, model, preset, runs, device)?,
+        Command::Models => list_models()?,
         Command::Train(a) => train(*a, cli.quiet)?,
         Command::Eval {
             run,
@@ -413,36 +366,97 @@ fn run(cli: Cli) -> Result<()> {
             run,
             episode,
             device,
-        } => {
-            let device = device.device()?;
-            let id = episode
-                .file_name()
-                .map(|s| s.to_string_lossy().into_owned())
-                .ok_or_else(|| anyhow::anyhow!("{}: not an episode folder", episode.display()))?;
-            let root = episode.parent().and_then(|p| p.parent()).ok_or_else(|| {
-                anyhow::anyhow!("{}: expected DATASET/episodes/ID", episode.display())
-            })?;
-            let ds = vitac::data::Dataset::open(root)?;
-            let ep = ds.load(&id)?;
-            let preds = vitac::eval::predict_episode(&run, &ep, &ds.info.classes, &device)?;
-            for p in &preds {
-                let names: Vec<String> = p
-                    .heads
-                    .iter()
-                    .map(|h| format!("{} {}", h.head, h.classes[h.predicted]))
-                    .collect();
-                println!(
-                    "episode {id} [{:.3}, {:.3}] s: {} (forward {:.2} ms at batch 1)",
-                    p.span.0,
-                    p.span.1,
-                    names.join(", "),
-                    1e3 * p.latency
-                );
-                for h in &p.heads {
-                    for (c, pr) in h.classes.iter().zip(&h.probabilities) {
-                        println!("  {:<12} {c:<12} {:.3}", h.head, pr);
-                    }
-                }
+        } => predict(&run, &episode, device)?,
+    }
+    Ok(())
+}
+
+/// `vitac bench simulate` or `vitac bench --model NAME`.
+fn bench(
+    what: Option<BenchCommand>,
+    model: Option<String>,
+    preset: Option<String>,
+    runs: usize,
+    device: DeviceName,
+) -> Result<()> {
+    if let Some(BenchCommand::Simulate {
+        preset,
+        episodes,
+        seed,
+        scratch,
+    }) = what
+    {
+        if episodes == 0 {
+            bail!("--episodes must be at least 1");
+        }
+        std::fs::create_dir_all(&scratch)
+            .with_context(|| format!("{}: cannot create the scratch folder", scratch.display()))?;
+        println!(
+            "{}",
+            vitac::simulate::bench_simulate(&preset, episodes, seed, &scratch)?
+        );
+        return Ok(());
+    }
+    let device = device.device()?;
+    let Some(model) = model else {
+        bail!("pass --model NAME (e.g. str-cmfnet), or `vitac bench simulate`")
+    };
+    if runs < 50 {
+        bail!("--runs must be at least 50 for a p99, found {runs}");
+    }
+    let preset = default_preset(&model, preset)?;
+    println!(
+        "{}",
+        vitac::bench::bench_model(&model, &preset, runs, 5, &device)?
+    );
+    Ok(())
+}
+
+/// `vitac models`: every model, its presets, their inputs and heads.
+fn list_models() -> Result<()> {
+    for &name in vitac::models::MODELS {
+        println!("{name}");
+        for (preset, cfg) in vitac::models::ModelConfig::presets_of(name)? {
+            let task = cfg.task();
+            println!(
+                "  --preset {preset:<12} inputs: {}; heads: {}",
+                task.inputs_summary(),
+                task.heads_summary()
+            );
+        }
+    }
+    Ok(())
+}
+
+/// `vitac predict RUN DATASET/episodes/ID`: each head's class and probabilities per sample.
+fn predict(run: &std::path::Path, episode: &std::path::Path, device: DeviceName) -> Result<()> {
+    let device = device.device()?;
+    let id = episode
+        .file_name()
+        .map(|s| s.to_string_lossy().into_owned())
+        .ok_or_else(|| anyhow::anyhow!("{}: not an episode folder", episode.display()))?;
+    let root = episode
+        .parent()
+        .and_then(|p| p.parent())
+        .ok_or_else(|| anyhow::anyhow!("{}: expected DATASET/episodes/ID", episode.display()))?;
+    let ds = vitac::data::Dataset::open(root)?;
+    let ep = ds.load(&id)?;
+    for p in vitac::eval::predict_episode(run, &ep, &ds.info.classes, &device)? {
+        let names: Vec<String> = p
+            .heads
+            .iter()
+            .map(|h| format!("{} {}", h.head, h.classes[h.predicted]))
+            .collect();
+        println!(
+            "episode {id} [{:.3}, {:.3}] s: {} (forward {:.2} ms at batch 1)",
+            p.span.0,
+            p.span.1,
+            names.join(", "),
+            1e3 * p.latency
+        );
+        for h in &p.heads {
+            for (c, pr) in h.classes.iter().zip(&h.probabilities) {
+                println!("  {:<12} {c:<12} {:.3}", h.head, pr);
             }
         }
     }
@@ -460,8 +474,57 @@ fn default_preset(model: &str, preset: Option<String>) -> Result<String> {
     }
 }
 
+impl TrainArgs {
+    /// The run's definition: the model preset with the settings applied, and the recipe flags.
+    fn config(&self) -> Result<vitac::train::TrainConfig> {
+        use vitac::train::{Selection, SplitKind};
+        let a = self;
+        let preset = default_preset(&a.model, a.preset.clone())?;
+        let mut model = vitac::models::ModelConfig::preset(&a.model, &preset)?;
+        vitac::runs::apply_settings(&mut model, &a.settings())?;
+        let mut cfg = vitac::train::TrainConfig::new(model);
+        cfg.seed = a.seed;
+        if let Some(v) = a.epochs {
+            cfg.epochs = v;
+        }
+        if let Some(v) = a.lr {
+            cfg.lr = v;
+        }
+        if let Some(v) = a.batch {
+            cfg.batch_size = v;
+        }
+        if let Some(v) = a.patience {
+            cfg.patience = v;
+        }
+        cfg.selection = match a.select {
+            SelectBy::ValLoss => Selection::ValLoss,
+            SelectBy::ValAccuracy => Selection::ValAccuracy,
+        };
+        cfg.select_head = a.select_head.clone();
+        cfg.split = match a.split {
+            SplitBy::Stratified => SplitKind::Stratified {
+                head: a.split_head.clone(),
+                val: a.val_fraction,
+                test: a.test_fraction,
+            },
+            SplitBy::HeldOutObjects => SplitKind::HeldOutObjects {
+                val_objects: a.val_objects,
+                test_objects: a.test_objects,
+            },
+            SplitBy::WithinObject => SplitKind::WithinObject {
+                val: a.val_fraction,
+                test: a.test_fraction,
+            },
+        };
+        if a.no_augment {
+            cfg.augment = None;
+        }
+        cfg.validate().map_err(anyhow::Error::msg)?;
+        Ok(cfg)
+    }
+}
+
 fn train(a: TrainArgs, quiet: bool) -> Result<()> {
-    use vitac::train::{Selection, SplitKind};
     let device = a.device.device()?;
     let data = match (&a.data, &a.sim) {
         (Some(d), None) => vitac::runs::DataSpec::Folder(d.clone()),
@@ -472,47 +535,7 @@ fn train(a: TrainArgs, quiet: bool) -> Result<()> {
         },
         _ => bail!("pass --data DIR or --sim PRESET"),
     };
-    let preset = default_preset(&a.model, a.preset.clone())?;
-    let mut model = vitac::models::ModelConfig::preset(&a.model, &preset)?;
-    vitac::runs::apply_settings(&mut model, &a.settings())?;
-    let mut cfg = vitac::train::TrainConfig::new(model);
-    cfg.seed = a.seed;
-    if let Some(v) = a.epochs {
-        cfg.epochs = v;
-    }
-    if let Some(v) = a.lr {
-        cfg.lr = v;
-    }
-    if let Some(v) = a.batch {
-        cfg.batch_size = v;
-    }
-    if let Some(v) = a.patience {
-        cfg.patience = v;
-    }
-    cfg.selection = match a.select {
-        SelectBy::ValLoss => Selection::ValLoss,
-        SelectBy::ValAccuracy => Selection::ValAccuracy,
-    };
-    cfg.select_head = a.select_head.clone();
-    cfg.split = match a.split {
-        SplitBy::Stratified => SplitKind::Stratified {
-            head: a.split_head.clone(),
-            val: a.val_fraction,
-            test: a.test_fraction,
-        },
-        SplitBy::HeldOutObjects => SplitKind::HeldOutObjects {
-            val_objects: a.val_objects,
-            test_objects: a.test_objects,
-        },
-        SplitBy::WithinObject => SplitKind::WithinObject {
-            val: a.val_fraction,
-            test: a.test_fraction,
-        },
-    };
-    if a.no_augment {
-        cfg.augment = None;
-    }
-    cfg.validate().map_err(anyhow::Error::msg)?;
+    let cfg = a.config()?;
     let source = vitac::runs::load_source(&data, quiet)?;
     let opts = vitac::train::TrainOptions {
         resume: a.resume,
