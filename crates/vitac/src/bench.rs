@@ -169,7 +169,8 @@ pub fn bench_model(
         let loss = logits
             .into_iter()
             .zip(ys.iter().cloned())
-            .map(|(l, y)| ce.forward(l, y))
+            .zip(&task.heads)
+            .map(|((l, y), h)| ce.forward(l, y).mul_scalar(h.loss_weight))
             .reduce(|a, b| a + b)
             .ok_or_else(|| TrainError::Invalid("the model returned no logits".into()))?;
         let grads = GradientsParams::from_grads(loss.backward(), &tm);

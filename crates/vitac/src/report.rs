@@ -14,38 +14,79 @@ const INK: Rgb = [30, 30, 30];
 const TRAIN: Rgb = [40, 90, 200];
 const VAL: Rgb = [220, 80, 40];
 
-/// A plotted series: name, colour, value of an epoch.
-type Series = (&'static str, Rgb, fn(&EpochRecord) -> f64);
+/// Line colours of the heads of a multi-head run (matplotlib's tab10).
+const HEAD_COLOURS: [Rgb; 6] = [
+    [31, 119, 180],
+    [255, 127, 14],
+    [44, 160, 44],
+    [214, 39, 40],
+    [148, 103, 189],
+    [140, 86, 75],
+];
 
-/// Loss and accuracy per epoch, train and validation, as two panels.
+/// A plotted line: label, colour, stroke width, (epoch, value) points.
+type Line = (String, Rgb, u32, Vec<(f64, f64)>);
+
+fn line_of(
+    history: &[EpochRecord],
+    label: &str,
+    c: Rgb,
+    width: u32,
+    f: impl Fn(&EpochRecord) -> f64,
+) -> Line {
+    let points = history.iter().map(|r| (r.epoch as f64, f(r))).collect();
+    (label.to_string(), c, width, points)
+}
+
+/// The accuracy lines: train and val, or for several heads each head's
+/// val (thick) and train (thin) in the head's colour.
+fn accuracy_lines(history: &[EpochRecord]) -> Vec<Line> {
+    let heads = history.first().map_or(0, |r| r.heads.len());
+    if heads <= 1 {
+        return vec![
+            line_of(history, "train", TRAIN, 2, |r| r.train_accuracy),
+            line_of(history, "val", VAL, 2, |r| r.val_accuracy),
+        ];
+    }
+    let mut lines = Vec::new();
+    for h in 0..heads {
+        let name = &history[0].heads[h].head;
+        let c = HEAD_COLOURS[h % HEAD_COLOURS.len()];
+        let at = |r: &EpochRecord| r.heads.get(h).cloned();
+        lines.push(line_of(history, &format!("{name} val"), c, 2, |r| {
+            at(r).map_or(f64::NAN, |e| e.val_accuracy)
+        }));
+        lines.push(line_of(history, &format!("{name} train"), c, 1, |r| {
+            at(r).map_or(f64::NAN, |e| e.train_accuracy)
+        }));
+    }
+    lines
+}
+
+/// Loss and accuracy per epoch, train and validation (per head for a
+/// multi-head run), as two panels.
 pub fn learning_curves(history: &[EpochRecord]) -> Result<Canvas, DrawError> {
     let mut img = Canvas::new(760, 300, [255, 255, 255]);
-    let panels: [(&str, [Series; 2]); 2] = [
+    let panels = [
         (
             "loss",
-            [
-                ("train", TRAIN, |r| r.train_loss),
-                ("val", VAL, |r| r.val_loss),
+            vec![
+                line_of(history, "train", TRAIN, 2, |r| r.train_loss),
+                line_of(history, "val", VAL, 2, |r| r.val_loss),
             ],
         ),
-        (
-            "accuracy",
-            [
-                ("train", TRAIN, |r| r.train_accuracy),
-                ("val", VAL, |r| r.val_accuracy),
-            ],
-        ),
+        ("accuracy", accuracy_lines(history)),
     ];
     {
         let root = img.area();
         let halves = root.split_evenly((1, 2));
-        for (half, (title, series)) in halves.iter().zip(&panels) {
+        for (half, (title, lines)) in halves.iter().zip(&panels) {
             let top = if *title == "accuracy" {
                 1.0
             } else {
-                history
+                lines
                     .iter()
-                    .flat_map(|r| series.iter().map(move |s| (s.2)(r)))
+                    .flat_map(|l| l.3.iter().map(|p| p.1))
                     .filter(|v| v.is_finite())
                     .fold(1e-6, f64::max)
                     * 1.05
@@ -74,19 +115,23 @@ pub fn learning_curves(history: &[EpochRecord]) -> Result<Canvas, DrawError> {
                 .label_style(font(11.0, INK))
                 .light_line_style(RGBColor(235, 235, 235))
                 .draw()?;
-            for (name, c, f) in series {
+            for (name, c, width, points) in lines {
+                let (c, width) = (*c, *width);
                 let points: Vec<(f64, f64)> =
-                    history.iter().map(|r| (r.epoch as f64, f(r))).collect();
+                    points.iter().copied().filter(|p| p.1.is_finite()).collect();
                 chart
-                    .draw_series(LineSeries::new(points.clone(), colour(*c).stroke_width(2)))?
-                    .label(*name)
+                    .draw_series(LineSeries::new(
+                        points.clone(),
+                        colour(c).stroke_width(width),
+                    ))?
+                    .label(name.as_str())
                     .legend(move |(x, y)| {
-                        PathElement::new(vec![(x, y), (x + 16, y)], colour(*c).stroke_width(2))
+                        PathElement::new(vec![(x, y), (x + 16, y)], colour(c).stroke_width(width))
                     });
                 chart.draw_series(
                     points
                         .into_iter()
-                        .map(|p| Circle::new(p, 2, colour(*c).filled())),
+                        .map(|p| Circle::new(p, 2, colour(c).filled())),
                 )?;
             }
             chart
