@@ -38,6 +38,15 @@ pub struct Augment {
     /// window labelled at its end must not see past it.
     #[serde(default = "default_series_shift")]
     pub series_shift: usize,
+    /// Flip tactile frames with the camera. A GelSight's lights are fixed,
+    /// so a flipped frame shows its shading from the wrong side (false:
+    /// flip the camera only, keeping tactile frames physical).
+    #[serde(default = "default_true")]
+    pub flip_tactile: bool,
+}
+
+fn default_true() -> bool {
+    true
 }
 
 fn default_series_gain() -> f32 {
@@ -67,6 +76,7 @@ impl Default for Augment {
             series_offset: default_series_offset(),
             series_noise: default_series_noise(),
             series_shift: default_series_shift(),
+            flip_tactile: true,
         }
     }
 }
@@ -121,6 +131,8 @@ impl SeriesAugment {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ClipAugment {
     pub flip: bool,
+    /// Whether the flip applies to tactile frames too.
+    pub flip_tactile: bool,
     pub brightness: f32,
     pub contrast: f32,
     pub saturation: f32,
@@ -137,6 +149,7 @@ impl ClipAugment {
     pub fn identity() -> Self {
         ClipAugment {
             flip: false,
+            flip_tactile: true,
             brightness: 1.0,
             contrast: 1.0,
             saturation: 1.0,
@@ -154,6 +167,7 @@ impl ClipAugment {
         let j = |rng: &mut Rng, s: f32| 1.0 + s * (2.0 * rng.uniform() as f32 - 1.0);
         ClipAugment {
             flip: rng.chance(a.flip_prob),
+            flip_tactile: a.flip_tactile,
             brightness: j(rng, a.camera_jitter),
             contrast: j(rng, a.camera_jitter),
             saturation: j(rng, a.camera_jitter),
@@ -215,7 +229,7 @@ impl ClipAugment {
         let plane = w * h;
         let mut rng = Rng::stream(self.noise_seed, &[]);
         for f in frames.chunks_exact_mut(3 * plane) {
-            if self.flip {
+            if self.flip && self.flip_tactile {
                 flip_planes(f, w, h);
             }
             let mean: f32 = f.iter().sum::<f32>() / f.len() as f32;
@@ -305,6 +319,33 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn with_tactile_flip_off_only_the_camera_mirrors() {
+        let (w, h) = (5, 4);
+        let orig = frames(2, w, h);
+        let aug = ClipAugment {
+            flip: true,
+            flip_tactile: false,
+            ..ClipAugment::identity()
+        };
+        let mut t = orig.clone();
+        aug.tactile(&mut t, w, h);
+        assert!(t.iter().zip(&orig).all(|(a, b)| (a - b).abs() < 1e-6));
+        let mut c = orig.clone();
+        aug.camera(&mut c, w, h);
+        // Column 0 of the camera frame now holds what column w - 1 held.
+        assert!((c[0] - orig[w - 1]).abs() < 1e-6 && (c[0] - orig[0]).abs() > 1e-6);
+        // Drawn from the config: the flip itself is still drawn as before.
+        let a = Augment {
+            flip_tactile: false,
+            ..Augment::default()
+        };
+        let drawn = ClipAugment::draw(&a, &mut Rng::stream(1, &[2, 3]));
+        let with = ClipAugment::draw(&Augment::default(), &mut Rng::stream(1, &[2, 3]));
+        assert!(!drawn.flip_tactile && with.flip_tactile);
+        assert_eq!(drawn.flip, with.flip);
     }
 
     #[test]

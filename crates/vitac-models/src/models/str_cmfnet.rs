@@ -155,6 +155,14 @@ pub struct StrCmfNetConfig {
     /// streams), as GelSight processing subtracts a reference frame.
     #[serde(default)]
     pub frame_delta: bool,
+    /// With `frame_delta`, also embed the change's magnitude `|x_t - x_0|`
+    /// (a signed change cancels within a patch; its magnitude does not).
+    #[serde(default)]
+    pub delta_magnitude: bool,
+    /// Initial bias of the FRM's gate outputs (None: default initialisation;
+    /// about -4 starts the rectification near the identity).
+    #[serde(default)]
+    pub frm_gate_bias: Option<f32>,
     #[serde(default)]
     pub time_pooling: TimePooling,
 }
@@ -185,6 +193,8 @@ impl StrCmfNetConfig {
             dropout: 0.1,
             head_hidden: 0,
             frame_delta: true,
+            delta_magnitude: false,
+            frm_gate_bias: None,
             time_pooling: TimePooling::PerFrame,
         }
     }
@@ -413,10 +423,9 @@ impl StrCmfNetConfig {
                     blocks_t.push(SpaceTimeBlock::new(d, h, self.mlp_ratio, device));
                 }
                 let here = two && fusion.contains(&block);
-                frms.push(
-                    (here && self.frm != FrmMode::Off)
-                        .then(|| FeatureRectification::new(self.frames, d, lt, ls, device)),
-                );
+                frms.push((here && self.frm != FrmMode::Off).then(|| {
+                    FeatureRectification::new(self.frames, d, lt, ls, self.frm_gate_bias, device)
+                }));
                 cross.push(
                     (here && self.cross_attention)
                         .then(|| CrossModalFusion::new(d, h, self.shared_qkv, device)),
@@ -453,6 +462,7 @@ impl StrCmfNetConfig {
                     self.vision_patch,
                     self.dims[0],
                     self.frame_delta,
+                    self.delta_magnitude,
                     device,
                 )
             }),
@@ -463,6 +473,7 @@ impl StrCmfNetConfig {
                     self.tactile_patch,
                     self.dims[0],
                     self.frame_delta,
+                    self.delta_magnitude,
                     device,
                 )
             }),
@@ -501,7 +512,11 @@ impl StrCmfNetConfig {
             * self.modality.vision() as u8 as f64
             + (self.tactile_size.0 * self.tactile_size.1) as f64
                 * self.modality.tactile() as u8 as f64;
-        let embeds = if self.frame_delta { 2.0 } else { 1.0 };
+        let embeds = match (self.frame_delta, self.delta_magnitude) {
+            (false, _) => 1.0,
+            (true, false) => 2.0,
+            (true, true) => 3.0,
+        };
         flops += embeds * 2.0 * t * px * 3.0 * self.dims[0] as f64;
         let mut grid = (gw, gh);
         let fusion = self.fusion_blocks();

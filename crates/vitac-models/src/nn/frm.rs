@@ -12,7 +12,7 @@
 //! - Out = In + L_T rec^T + L_S rec^S (eq. 7), L_T = L_S = 0.5 by default;
 //!   the time-only / space-only ablations set (1, 0) / (0, 1).
 
-use burn::module::Module;
+use burn::module::{Module, Param};
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::{Linear, LinearConfig, Relu};
 use burn::tensor::activation::sigmoid;
@@ -31,20 +31,30 @@ pub struct FeatureRectification {
 
 impl FeatureRectification {
     /// `frames` T and `channels` C fix the parameter shapes (the temporal MLP maps 4T to 2T).
+    /// `gate_bias`: start both gates' last biases at this value (e.g. -4: the
+    /// sigmoid gates start near 0, so the module starts near the identity
+    /// and learns when to mix); None keeps the default initialisation.
     pub fn new(
         frames: usize,
         channels: usize,
         lambda_t: f32,
         lambda_s: f32,
+        gate_bias: Option<f32>,
         device: &Device,
     ) -> Self {
         let hidden_t = (4 * frames).max(8);
         let hidden_s = (channels / 4).max(4);
+        let mut temporal_fc2 = LinearConfig::new(hidden_t, 2 * frames).init(device);
+        let mut spatial_conv2 = Conv2dConfig::new([hidden_s, 2], [1, 1]).init(device);
+        if let Some(b) = gate_bias {
+            temporal_fc2.bias = Some(Param::from_tensor(Tensor::full([2 * frames], b, device)));
+            spatial_conv2.bias = Some(Param::from_tensor(Tensor::full([2], b, device)));
+        }
         FeatureRectification {
             temporal_fc1: LinearConfig::new(4 * frames, hidden_t).init(device),
-            temporal_fc2: LinearConfig::new(hidden_t, 2 * frames).init(device),
+            temporal_fc2,
             spatial_conv1: Conv2dConfig::new([2 * channels, hidden_s], [1, 1]).init(device),
-            spatial_conv2: Conv2dConfig::new([hidden_s, 2], [1, 1]).init(device),
+            spatial_conv2,
             relu: Relu::new(),
             lambda_t,
             lambda_s,
@@ -110,7 +120,6 @@ impl FeatureRectification {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use burn::module::Param;
     use burn::tensor::{Distribution, Tensor};
 
     fn zero_linear(l: &mut Linear, bias: Vec<f32>, device: &Device) {
@@ -130,7 +139,7 @@ mod tests {
     fn zero_weights_give_half_gates() {
         let device = Device::flex();
         let (frames, c) = (3, 4);
-        let mut frm = FeatureRectification::new(frames, c, 0.5, 0.5, &device);
+        let mut frm = FeatureRectification::new(frames, c, 0.5, 0.5, None, &device);
         zero_linear(&mut frm.temporal_fc2, vec![0.0; 2 * frames], &device);
         let w2 = frm.spatial_conv2.weight.val().dims();
         frm.spatial_conv2.weight = Param::from_tensor(Tensor::zeros(w2, &device));
@@ -161,7 +170,7 @@ mod tests {
         let device = Device::flex();
         let (frames, c) = (2, 4);
         // Time only (L_T = 1, L_S = 0); biases saturate W_vision^T -> 1, W_tactile^T -> 0.
-        let mut frm = FeatureRectification::new(frames, c, 1.0, 0.0, &device);
+        let mut frm = FeatureRectification::new(frames, c, 1.0, 0.0, None, &device);
         zero_linear(
             &mut frm.temporal_fc2,
             vec![30.0, 30.0, -30.0, -30.0],
@@ -187,7 +196,7 @@ mod tests {
     fn descriptor_uses_gap_and_gmp_per_frame() {
         let device = Device::flex();
         let frames = 2;
-        let mut frm = FeatureRectification::new(frames, 1, 1.0, 0.0, &device);
+        let mut frm = FeatureRectification::new(frames, 1, 1.0, 0.0, None, &device);
         // fc1 picks the descriptor through (identity weights, no bias), fc2 reads entry k to output k.
         let d = 4 * frames;
         let h = frm.temporal_fc1.weight.val().dims()[1];
@@ -217,5 +226,38 @@ mod tests {
         let wt: Vec<f32> = wt.into_data().try_to_vec::<f32>().unwrap();
         assert!((wv[0] - sig(2.0)).abs() < 1e-5, "{wv:?}");
         assert!((wt[0] - sig(4.0)).abs() < 1e-5, "{wt:?}");
+    }
+
+    #[test]
+    fn a_negative_gate_bias_starts_the_module_near_the_identity() {
+        let device = Device::flex();
+        let (frames, c) = (4, 8);
+        let v = Tensor::<5>::random(
+            [2, frames, c, 3, 3],
+            Distribution::Normal(0.0, 1.0),
+            &device,
+        );
+        let t = Tensor::<5>::random(
+            [2, frames, c, 3, 3],
+            Distribution::Normal(0.0, 1.0),
+            &device,
+        );
+        let frm = FeatureRectification::new(frames, c, 0.5, 0.5, Some(-4.0), &device);
+        let (wv, wt) = frm.temporal_weights(&v, &t);
+        let (sv, st) = frm.spatial_weights(&v, &t);
+        // sigmoid(-4) = 0.018; the random first layers move it only a little.
+        let mean = |x: Tensor<2>| x.mean().into_scalar::<f32>();
+        for m in [mean(wv), mean(wt)] {
+            assert!(m < 0.08, "temporal gate mean {m}");
+        }
+        for m in [
+            sv.mean().into_scalar::<f32>(),
+            st.mean().into_scalar::<f32>(),
+        ] {
+            assert!(m < 0.08, "spatial gate mean {m}");
+        }
+        let default = FeatureRectification::new(frames, c, 0.5, 0.5, None, &device);
+        let (wv, _) = default.temporal_weights(&v, &t);
+        assert!(mean(wv) > 0.2, "default gates start near one half");
     }
 }

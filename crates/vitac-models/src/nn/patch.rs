@@ -14,6 +14,10 @@ pub struct PatchEmbed {
     /// Embeds `x_t - x_0`, added to `proj`'s output (a 6-channel patch
     /// embedding of frame and change, written as two convolutions).
     pub delta_proj: Option<Conv2d>,
+    /// Embeds `|x_t - x_0|`: a dent brightens one flank and darkens the
+    /// other, and a marker moving inside a patch keeps its sum, so the signed
+    /// change cancels within a patch where its magnitude does not.
+    pub delta_magnitude_proj: Option<Conv2d>,
     /// `[1, 1, C, Gh, Gw]`.
     pub pos_space: Param<Tensor<5>>,
     /// `[1, T, C, 1, 1]`.
@@ -29,6 +33,7 @@ impl PatchEmbed {
         patch: (usize, usize),
         dim: usize,
         frame_delta: bool,
+        delta_magnitude: bool,
         device: &Device,
     ) -> Self {
         let grid = (size.0 / patch.0, size.1 / patch.1);
@@ -47,6 +52,7 @@ impl PatchEmbed {
         PatchEmbed {
             proj: conv(),
             delta_proj: frame_delta.then(conv),
+            delta_magnitude_proj: (frame_delta && delta_magnitude).then(conv),
             pos_space: init([1, 1, dim, grid.1, grid.0]),
             pos_time: init([1, frames, dim, 1, 1]),
         }
@@ -66,8 +72,11 @@ impl PatchEmbed {
             // travel in the slide) from the static gel pattern, which the
             // network would otherwise have to learn to cancel from few clips.
             let first = x.clone().narrow(1, 0, 1);
-            let delta = (x - first).mul_scalar(4.0);
-            y = y + delta_proj.forward(delta.reshape([b * t, c, h, w]));
+            let delta = (x - first).mul_scalar(4.0).reshape([b * t, c, h, w]);
+            if let Some(magnitude_proj) = &self.delta_magnitude_proj {
+                y = y + magnitude_proj.forward(delta.clone().abs());
+            }
+            y = y + delta_proj.forward(delta);
         }
         let [_, d, gh, gw] = y.dims();
         y.reshape([b, t, d, gh, gw]) + self.pos_space.val() + self.pos_time.val()
@@ -119,7 +128,7 @@ mod tests {
     #[test]
     fn frame_delta_adds_only_the_change() {
         let device = Device::flex();
-        let with = PatchEmbed::new(3, (8, 6), (4, 3), 5, true, &device);
+        let with = PatchEmbed::new(3, (8, 6), (4, 3), 5, true, false, &device);
         let bias = values(
             with.delta_proj
                 .as_ref()
@@ -130,6 +139,7 @@ mod tests {
         let without = PatchEmbed {
             proj: with.proj.clone(),
             delta_proj: None,
+            delta_magnitude_proj: None,
             pos_space: with.pos_space.clone(),
             pos_time: with.pos_time.clone(),
         };

@@ -220,6 +220,10 @@ struct TrainArgs {
     with_width: bool,
     #[arg(long)]
     no_augment: bool,
+    /// Flip tactile frames with the camera in augmentation (off: camera only,
+    /// keeping GelSight shading physical).
+    #[arg(long, value_enum)]
+    tactile_flip: Option<OnOff>,
     /// Stop after this many epochs without a better validation figure (0: never).
     #[arg(long)]
     patience: Option<usize>,
@@ -516,6 +520,9 @@ impl TrainArgs {
                 test: a.test_fraction,
             },
         };
+        if let (Some(aug), Some(flip)) = (cfg.augment.as_mut(), a.tactile_flip) {
+            aug.flip_tactile = matches!(flip, OnOff::On);
+        }
         if a.no_augment {
             cfg.augment = None;
         }
