@@ -17,6 +17,20 @@ pub const FONT: &str = "sans-serif";
 
 pub type Rgb = [u8; 3];
 
+/// Line colours for series and heads (matplotlib's tab10), cycled.
+pub const TAB10: [Rgb; 10] = [
+    [31, 119, 180],
+    [255, 127, 14],
+    [44, 160, 44],
+    [214, 39, 40],
+    [148, 103, 189],
+    [140, 86, 75],
+    [227, 119, 194],
+    [127, 127, 127],
+    [188, 189, 34],
+    [23, 190, 207],
+];
+
 /// A pixel rectangle: top-left corner and size.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Rect {

@@ -7,22 +7,12 @@ use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
 
 use crate::eval::metrics::Metrics;
-use crate::figure::{colour, font, text_width, Canvas, DrawError, Rgb};
+use crate::figure::{colour, font, text_width, Canvas, DrawError, Rgb, TAB10};
 use crate::train::{EpochRecord, HeadMetrics, RunDir};
 
 const INK: Rgb = [30, 30, 30];
 const TRAIN: Rgb = [40, 90, 200];
 const VAL: Rgb = [220, 80, 40];
-
-/// Line colours of the heads of a multi-head run (matplotlib's tab10).
-const HEAD_COLOURS: [Rgb; 6] = [
-    [31, 119, 180],
-    [255, 127, 14],
-    [44, 160, 44],
-    [214, 39, 40],
-    [148, 103, 189],
-    [140, 86, 75],
-];
 
 /// A plotted line: label, colour, stroke width, (epoch, value) points.
 type Line = (String, Rgb, u32, Vec<(f64, f64)>);
@@ -51,7 +41,7 @@ fn accuracy_lines(history: &[EpochRecord]) -> Vec<Line> {
     let mut lines = Vec::new();
     for h in 0..heads {
         let name = &history[0].heads[h].head;
-        let c = HEAD_COLOURS[h % HEAD_COLOURS.len()];
+        let c = TAB10[h % TAB10.len()];
         let at = |r: &EpochRecord| r.heads.get(h).cloned();
         lines.push(line_of(history, &format!("{name} val"), c, 2, |r| {
             at(r).map_or(f64::NAN, |e| e.val_accuracy)

@@ -14,7 +14,7 @@ use plotters::prelude::*;
 
 use crate::figure::{
     colour, fill, fit, fmt_num, font, line, outline, text, text_width, Area, Canvas, DrawError,
-    Rect, Rgb,
+    Rect, Rgb, TAB10,
 };
 
 /// Why a contact sheet could not be written.
@@ -72,19 +72,8 @@ const FAINT: Rgb = [222, 222, 222];
 const FRAME: Rgb = [170, 170, 170];
 const SLIP: Rgb = [220, 30, 30];
 const NO_SLIP: Rgb = [215, 215, 215];
-/// Line colours (matplotlib's tab10), cycled.
-const PALETTE: [Rgb; 10] = [
-    [31, 119, 180],
-    [255, 127, 14],
-    [44, 160, 44],
-    [214, 39, 40],
-    [148, 103, 189],
-    [140, 86, 75],
-    [227, 119, 194],
-    [127, 127, 127],
-    [188, 189, 34],
-    [23, 190, 207],
-];
+/// Line colours, cycled.
+const PALETTE: [Rgb; 10] = TAB10;
 
 /// The colour a phase has on the phase bar.
 pub fn phase_colour(p: Phase) -> Rgb {
