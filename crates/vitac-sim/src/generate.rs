@@ -13,7 +13,7 @@ use vitac_data::*;
 use crate::grasp::{self, Body, GraspPlan, Hidden, State};
 use crate::objects::ObjectSpec;
 use crate::presets::{ForceSampling, Hand, Preset};
-use crate::sensors::camera::{CameraScene, Occlusion};
+use crate::sensors::camera::{CameraScene, Look, Occlusion};
 use crate::sensors::force_array::{self, T_APPROACH, T_HOLD, T_RELEASE, T_SQUEEZE};
 use crate::sensors::tactile::TactileScene;
 use crate::sensors::taxel::TaxelScene;
@@ -36,6 +36,15 @@ fn pick<T: Copy>(rng: &mut Rng, probs: &[f64; 3], values: [T; 3]) -> T {
     } else {
         values[2]
     }
+}
+
+/// Path tag of an episode's look stream.
+const LOOK_STREAM: u64 = 0x100C;
+
+/// A catalogue entry and how this specimen of it looks.
+struct Specimen<'a> {
+    spec: &'a ObjectSpec,
+    look: Look,
 }
 
 /// Simulates episode `index` of `preset` with `seed`.
@@ -76,10 +85,21 @@ pub fn episode(preset: &Preset, seed: u64, index: usize) -> Episode {
         shape: spec.shape.name().to_string(),
     };
     let mut hidden_map = hidden.to_map();
+    // The look has a stream of its own, so adding it left every other draw
+    // of the episode as it was.
+    let look = Look::sample(
+        spec,
+        &hidden,
+        &preset.variation,
+        &mut Rng::stream(seed, &[index as u64, LOOK_STREAM]),
+    );
+    hidden_map.insert("ripeness".into(), look.ripeness);
+    hidden_map.insert("gloss".into(), look.gloss);
+    let specimen = Specimen { spec, look };
     match preset.hand {
         Hand::ThreeFinger => three_finger_episode(
             preset,
-            spec,
+            &specimen,
             &hidden,
             object,
             quality,
@@ -116,7 +136,7 @@ pub fn episode(preset: &Preset, seed: u64, index: usize) -> Episode {
             hidden_map.insert("max_rotation_rad".into(), traj.max_rotation);
             hidden_map.insert("grasp_load_n".into(), traj.grasp_load);
             let streams =
-                render_parallel_jaw(preset, spec, &body, &traj, &plan, occlusion, &mut rng);
+                render_parallel_jaw(preset, &specimen, &body, &traj, &plan, occlusion, &mut rng);
             let tasks = &preset.tasks;
             let slip = preset.slip_rate.map(|rate| {
                 let end = plan.duration();
@@ -148,7 +168,7 @@ pub fn episode(preset: &Preset, seed: u64, index: usize) -> Episode {
 
 fn render_parallel_jaw(
     preset: &Preset,
-    spec: &ObjectSpec,
+    specimen: &Specimen,
     body: &Body,
     traj: &grasp::Trajectory,
     plan: &GraspPlan,
@@ -169,7 +189,15 @@ fn render_parallel_jaw(
             _ => (cfg.rate_hz, camera_clock / cfg.rate_hz),
         };
         let times = sample_times(rate, offset, rec, &traj.phases, end);
-        let scene = CameraScene::new(cfg, spec, body.shape, occlusion, false, &mut srng);
+        let scene = CameraScene::new(
+            cfg,
+            specimen.spec,
+            &specimen.look,
+            body.shape,
+            occlusion,
+            false,
+            &mut srng,
+        );
         let noise = NoiseTable::new(&mut srng);
         streams.push(image_stream(
             "camera",
@@ -184,7 +212,7 @@ fn render_parallel_jaw(
     if let (Some((cfg, rec)), Some(offset)) = (&preset.tactile, tactile_clock) {
         let mut srng = rng.fork(2);
         let times = sample_times(cfg.rate_hz, offset, rec, &traj.phases, end);
-        let scene = TactileScene::new(cfg, &spec.texture, body.surface.radii, &mut srng);
+        let scene = TactileScene::new(cfg, &specimen.spec.texture, body.surface.radii, &mut srng);
         let noise = NoiseTable::new(&mut srng);
         streams.push(image_stream(
             "tactile",
@@ -295,7 +323,7 @@ fn slip_speed(traj: &grasp::Trajectory, t: f64) -> f64 {
 #[allow(clippy::too_many_arguments)]
 fn three_finger_episode(
     preset: &Preset,
-    spec: &ObjectSpec,
+    specimen: &Specimen,
     hidden: &Hidden,
     object: ObjectInfo,
     quality: BTreeMap<String, Quality>,
@@ -305,6 +333,7 @@ fn three_finger_episode(
     index: usize,
     hidden_map: BTreeMap<String, f64>,
 ) -> Episode {
+    let spec = specimen.spec;
     let shape = spec.shape.scaled(hidden.size_scale);
     let phases = vec![
         PhaseMarker {
@@ -357,7 +386,7 @@ fn three_finger_episode(
             &phases,
             phases[2].end,
         );
-        let scene = CameraScene::new(cfg, spec, shape, occlusion, true, &mut srng);
+        let scene = CameraScene::new(cfg, spec, &specimen.look, shape, occlusion, true, &mut srng);
         let noise = NoiseTable::new(&mut srng);
         let held = State {
             finger_gap: shape.grasp_width(),

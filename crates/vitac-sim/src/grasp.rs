@@ -19,10 +19,15 @@
 //!   tangential force, markers shear with the object until it reaches mu P,
 //!   then the texture slips through the contact — the slip onset time and
 //!   the marker shear at onset are proportional to mu, and the texture's
-//!   travel by the end of the slide falls with it;
+//!   travel by the end of the slide falls with it. The camera sees the
+//!   fingers travel up the object after an early slip (a few pixels), and
+//!   the skin's gloss, which waxier (more slippery) skin raises — partly
+//!   informative, see `sensors::camera::Look`;
 //! - stiffness: the pinch; at a constant closing speed the load, contact
 //!   radius and indentation grow more slowly on a softer object, and the
-//!   gripper width travels further;
+//!   gripper width travels further. The camera sees ripeness in the skin's
+//!   colour, which follows firmness loosely (`Look`), and so the damage
+//!   pressure that firmness sets;
 //! - density, lift acceleration, shake and centre-of-mass offset: not
 //!   observed before the lift; they keep labels near the thresholds uncertain.
 
@@ -200,6 +205,9 @@ pub struct State {
     pub finger_z: f64,
     /// Object slid down relative to the fingers, m.
     pub drop: f64,
+    /// How far the fingers slid up along the object in the exploratory
+    /// slide, m (kept afterwards: they grasp where the slide left them).
+    pub explore_slid: f64,
     /// Object rotation about the grasp axis, rad (rotational slip).
     pub rotation: f64,
     /// Object sliding relative to the fingers right now (lift and hold only).
@@ -562,6 +570,7 @@ pub fn simulate(body: &Body, hidden: &Hidden, plan: &GraspPlan, pad: &Pad, dt: f
         s.finger_gap = width0 - 2.0 * c.approach() + 2.0 * approach_gap;
         s.finger_z = finger_z;
         s.drop = drop;
+        s.explore_slid = explore_slid;
         s.rotation = rotation;
         s.dropped = dropped;
         states.push(s);

@@ -33,6 +33,17 @@ pub enum SimError {
 }
 
 /// Simulates `count` episodes in memory, in parallel; `progress` is called once per episode.
+/// The episode index that stands in for episode `index` of a `count`-episode
+/// set in `epoch` of online training: past every index of the set and of
+/// the earlier epochs, of the same object (episode `i` grasps object
+/// `i mod objects`), so fresh episodes never repeat a fixed one and
+/// object-based splits keep their objects.
+pub fn online_index(preset: &Preset, count: usize, epoch: u64, index: usize) -> usize {
+    let objects = preset.objects.len().max(1);
+    let stride = count.div_ceil(objects) * objects;
+    index + epoch as usize * stride
+}
+
 pub fn simulate(
     preset: &Preset,
     count: usize,

@@ -62,3 +62,29 @@ fn same_seed_same_bytes_whatever_the_thread_count() {
     let other = vitac_sim::simulate(&preset, 3, 43, &|| {});
     assert_ne!(m1[0].streams, other[0].streams);
 }
+
+/// Online training's fresh episodes: beyond the fixed set and every earlier
+/// epoch, of the same object, and different episodes from the ones they replace.
+#[test]
+fn online_episodes_keep_the_object_and_never_repeat() {
+    let preset = Preset::by_name("fruit-grasp").unwrap();
+    let objects = preset.objects.len();
+    let count = 21; // not a multiple of the 5 objects
+    let mut seen = std::collections::BTreeSet::new();
+    for epoch in 0..4u64 {
+        for i in 0..count {
+            let j = vitac_sim::online_index(&preset, count, epoch, i);
+            assert_eq!(j % objects, i % objects, "epoch {epoch}, episode {i}");
+            assert!(
+                epoch == 0 || j >= count,
+                "epoch {epoch} reuses fixed episode {j}"
+            );
+            assert!(seen.insert(j), "index {j} drawn twice");
+        }
+    }
+    let fixed = vitac_sim::generate::episode(&preset, 5, 3);
+    let fresh =
+        vitac_sim::generate::episode(&preset, 5, vitac_sim::online_index(&preset, count, 1, 3));
+    assert_eq!(fixed.object.name, fresh.object.name);
+    assert_ne!(fixed.hidden, fresh.hidden);
+}

@@ -6,7 +6,7 @@ use vitac_data::rng::Rng;
 use vitac_sim::contact::Pad;
 use vitac_sim::grasp::{simulate, Body, GraspPlan, Hidden, State, Trajectory};
 use vitac_sim::objects::fruits;
-use vitac_sim::sensors::camera::{CameraConfig, CameraScene, Occlusion};
+use vitac_sim::sensors::camera::{CameraConfig, CameraScene, Look, Occlusion};
 use vitac_sim::sensors::tactile::{TactileConfig, TactileScene};
 use vitac_sim::sensors::NoiseTable;
 
@@ -68,7 +68,15 @@ fn slip_moves_the_object_down_relative_to_the_fingers_in_the_camera() {
     let cfg = CameraConfig::default_160();
     let spec = fruits().into_iter().find(|o| o.name == "apple").unwrap();
     let mut rng = Rng::stream(5, &[]);
-    let scene = CameraScene::new(&cfg, &spec, body.shape, Occlusion::None, false, &mut rng);
+    let scene = CameraScene::new(
+        &cfg,
+        &spec,
+        &Look::nominal(&spec),
+        body.shape,
+        Occlusion::None,
+        false,
+        &mut rng,
+    );
     let noise = NoiseTable::new(&mut rng);
     let n = cfg.width * cfg.height * 3;
     let render = |s: &State| {
@@ -213,4 +221,101 @@ fn shear_and_slip_move_the_markers_and_the_texture_in_the_tactile_image() {
         diff > 2.0 * static_diff + 0.5,
         "sliding texture changes the image ({diff} vs {static_diff})"
     );
+}
+
+/// Left-right asymmetry of the red channel's change where the pad presses:
+/// sum of (pressed - unpressed) red right of the contact's centre minus left
+/// of it. A GelSight's red light shines from one fixed side, so the sign of
+/// this is a property of the sensor.
+fn red_asymmetry(pressed: &[f32], unpressed: &[f32], w: usize, h: usize) -> f64 {
+    let plane = w * h;
+    let d: Vec<f64> = (0..plane)
+        .map(|k| (pressed[k] - unpressed[k]) as f64)
+        .collect();
+    let total: f64 = d.iter().map(|v| v.abs()).sum();
+    let cx: f64 = d
+        .iter()
+        .enumerate()
+        .map(|(k, v)| (k % w) as f64 * v.abs())
+        .sum::<f64>()
+        / total;
+    d.iter()
+        .enumerate()
+        .map(|(k, v)| if ((k % w) as f64) > cx { *v } else { -*v })
+        .sum()
+}
+
+/// `[3, H, W]` planes in [0, 1] from `[H, W, 3]` bytes.
+fn planes(px: &[u8], w: usize, h: usize) -> Vec<f32> {
+    let mut out = vec![0f32; 3 * w * h];
+    for (k, p) in px.chunks(3).enumerate() {
+        for c in 0..3 {
+            out[c * w * h + k] = p[c] as f32 / 255.0;
+        }
+    }
+    out
+}
+
+/// The default training augmentation keeps tactile frames physical: with a
+/// flip drawn, the camera mirrors, and the tactile frame keeps its shading on
+/// the side its fixed light makes (no channel swap can mirror a GelSight:
+/// no light shines from the mirrored side).
+#[test]
+fn default_augmentation_keeps_tactile_shading_on_the_lit_side() {
+    use vitac_data::prep::{Augment, ClipAugment};
+    let (body, _, _, traj) = apple(0.6, 10.0);
+    let spec = fruits().into_iter().find(|o| o.name == "apple").unwrap();
+    let cfg = TactileConfig::gelsight();
+    let (w, h) = (cfg.width, cfg.height);
+    let mut rng = Rng::stream(9, &[]);
+    let scene = TactileScene::new(&cfg, &spec.texture, body.surface.radii, &mut rng);
+    let noise = NoiseTable::new(&mut rng);
+    let render = |s: &State| {
+        let mut px = vec![0u8; w * h * 3];
+        scene.render(s, &mut noise.frame(1), &mut px);
+        planes(&px, w, h)
+    };
+    let grasp = traj
+        .phases
+        .iter()
+        .find(|p| p.phase == vitac_data::Phase::Grasp)
+        .unwrap();
+    let pressed = render(traj.at(grasp.end - 0.01));
+    let unpressed = render(&State::default());
+    let raw = red_asymmetry(&pressed, &unpressed, w, h);
+    assert!(raw.abs() > 1.0, "the press shades one side: {raw}");
+    // Draw until a flip comes up (about every other draw).
+    let a = Augment {
+        tactile_noise: 0.0,
+        ..Augment::default()
+    };
+    let mut draw_rng = Rng::stream(2, &[]);
+    let aug = std::iter::repeat_with(|| ClipAugment::draw(&a, &mut draw_rng))
+        .find(|c| c.flip)
+        .unwrap();
+    let augmented = |mut f: Vec<f32>| {
+        aug.tactile(&mut f, w, h);
+        f
+    };
+    let kept = red_asymmetry(
+        &augmented(pressed.clone()),
+        &augmented(unpressed.clone()),
+        w,
+        h,
+    );
+    assert!(
+        kept.signum() == raw.signum() && kept.abs() > 0.5 * raw.abs(),
+        "augmented tactile shading {kept} against the sensor's {raw}"
+    );
+    // The camera does mirror: a clip is flipped, only not its tactile frames.
+    let mut cam: Vec<f32> = (0..3 * 4 * 2).map(|k| (k % 4) as f32 / 4.0).collect();
+    aug.camera(&mut cam, 4, 2);
+    assert!(cam[0] > cam[3], "camera row mirrored: {:?}", &cam[..4]);
+    // Flipping the tactile frame too mirrors the light, which no sensor does.
+    let mut mirrored = aug;
+    mirrored.flip_tactile = true;
+    let (mut p, mut u) = (pressed, unpressed);
+    mirrored.tactile(&mut p, w, h);
+    mirrored.tactile(&mut u, w, h);
+    assert!(red_asymmetry(&p, &u, w, h).signum() != raw.signum());
 }

@@ -235,6 +235,7 @@ pub fn run(
             preset: "fruit-grasp".into(),
             episodes,
             seed,
+            online: false,
         },
         quiet,
     )?;

@@ -88,7 +88,23 @@ pub enum DataSpec {
         preset: String,
         episodes: usize,
         seed: u64,
+        /// Fresh training episodes every epoch after the first.
+        online: bool,
     },
+}
+
+/// The simulator's online mode: fresh episodes of the same objects.
+struct SimRedraw {
+    preset: vitac_sim::Preset,
+    count: usize,
+    seed: u64,
+}
+
+impl crate::train::data::Redraw for SimRedraw {
+    fn redraw(&self, epoch: u64, index: usize) -> vitac_data::Episode {
+        let i = vitac_sim::online_index(&self.preset, self.count, epoch, index);
+        vitac_sim::generate::episode(&self.preset, self.seed, i)
+    }
 }
 
 /// Loads or simulates the episodes.
@@ -99,16 +115,29 @@ pub fn load_source(spec: &DataSpec, quiet: bool) -> Result<Source, TrainError> {
             preset,
             episodes,
             seed,
+            online,
         } => {
             let p = vitac_sim::Preset::by_name(preset)
                 .map_err(|e| TrainError::Invalid(e.to_string()))?;
             let pb = crate::progress::bar(*episodes as u64, "simulate", quiet);
             let eps = vitac_sim::simulate(&p, *episodes, *seed, &|| pb.inc(1));
             pb.finish_and_clear();
+            let mode = if *online {
+                ", fresh training episodes every epoch"
+            } else {
+                ""
+            };
             Ok(Source::Memory {
-                name: format!("{preset} (simulated, {episodes} episodes, seed {seed})"),
+                name: format!("{preset} (simulated, {episodes} episodes, seed {seed}{mode})"),
                 classes: p.class_names(),
                 episodes: eps,
+                redraw: online.then(|| {
+                    std::sync::Arc::new(SimRedraw {
+                        preset: p.clone(),
+                        count: *episodes,
+                        seed: *seed,
+                    }) as std::sync::Arc<dyn crate::train::data::Redraw>
+                }),
             })
         }
     }

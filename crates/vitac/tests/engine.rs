@@ -83,6 +83,7 @@ fn recognition_set(per: usize) -> Source {
         name: "recognition (hand-made)".into(),
         classes: vec!["a".into(), "b".into(), "c".into()],
         episodes,
+        redraw: None,
     }
 }
 
@@ -120,6 +121,7 @@ fn slip_set(n: usize) -> Source {
         name: "slip (hand-made)".into(),
         classes: vec!["o".into()],
         episodes,
+        redraw: None,
     }
 }
 
@@ -276,6 +278,7 @@ fn a_dataset_folder_gives_the_samples_of_the_same_episodes_in_memory() {
         episodes,
         classes,
         name,
+        ..
     } = recognition_set(1)
     else {
         unreachable!()
@@ -292,6 +295,7 @@ fn a_dataset_folder_gives_the_samples_of_the_same_episodes_in_memory() {
         name,
         classes,
         episodes: episodes.clone(),
+        redraw: None,
     };
     let dir = tempfile::tempdir().unwrap();
     let root = dir.path().join("d");

@@ -15,6 +15,22 @@ fn source(n: usize, seed: u64) -> Source {
         name: "sim".into(),
         classes: p.class_names(),
         episodes: vitac::sim::simulate(&p, n, seed, &|| {}),
+        redraw: None,
+    }
+}
+
+/// Counts its calls and hands out fresh simulated episodes of the same object.
+struct CountingRedraw {
+    preset: Preset,
+    count: usize,
+    calls: std::sync::atomic::AtomicUsize,
+}
+
+impl train::data::Redraw for CountingRedraw {
+    fn redraw(&self, epoch: u64, index: usize) -> vitac::data::Episode {
+        self.calls.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+        let i = vitac::sim::online_index(&self.preset, self.count, epoch, index);
+        vitac::sim::generate::episode(&self.preset, 3, i)
     }
 }
 
@@ -147,4 +163,47 @@ fn resume_ends_where_the_uninterrupted_run_ends_and_eval_reproduces_it() {
         .unwrap_err()
         .to_string();
     assert!(e.contains("already holds a run"), "{e}");
+}
+
+/// Online mode: every epoch after the first trains on fresh episodes (one
+/// draw per training episode and epoch), evaluation keeps the fixed ones,
+/// and the run is the same when repeated.
+#[test]
+fn online_mode_draws_fresh_training_episodes_each_epoch() {
+    let p = Preset::by_name("fruit-grasp").unwrap();
+    let n = 30;
+    let redraw = std::sync::Arc::new(CountingRedraw {
+        preset: p.clone(),
+        count: n,
+        calls: Default::default(),
+    });
+    let online = |redraw: std::sync::Arc<CountingRedraw>| Source::Memory {
+        name: "sim online".into(),
+        classes: p.class_names(),
+        episodes: vitac::sim::simulate(&p, n, 3, &|| {}),
+        redraw: Some(redraw),
+    };
+    let cfg = micro_config(3);
+    let quiet = TrainOptions {
+        quiet: true,
+        ..Default::default()
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let a = train::train(&cfg, &online(redraw.clone()), dir.path(), &quiet).unwrap();
+    let split = train::RunDir::new(dir.path()).read_split().unwrap();
+    assert_eq!(
+        redraw.calls.load(std::sync::atomic::Ordering::SeqCst),
+        2 * split.train.len(),
+        "epochs 2 and 3 draw every training episode once"
+    );
+    let fixed_dir = tempfile::tempdir().unwrap();
+    let fixed = train::train(&cfg, &source(n, 3), fixed_dir.path(), &quiet).unwrap();
+    // Epoch 1 sees the same episodes either way; later epochs do not.
+    assert_eq!(a.history[0].train_loss, fixed.history[0].train_loss);
+    assert_ne!(a.history[2].train_loss, fixed.history[2].train_loss);
+    let again_dir = tempfile::tempdir().unwrap();
+    let again = train::train(&cfg, &online(redraw), again_dir.path(), &quiet).unwrap();
+    let losses =
+        |o: &train::TrainOutcome| o.history.iter().map(|r| r.train_loss).collect::<Vec<_>>();
+    assert_eq!(losses(&a), losses(&again));
 }

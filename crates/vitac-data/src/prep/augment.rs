@@ -1,8 +1,12 @@
 //! Training augmentations of STR-CMFNet's list (random horizontal flip,
 //! colour jitter, Gaussian blur), with physics in mind:
 //! - never a vertical flip: gravity has a direction, and slip is downward;
-//! - one draw per clip, applied to every frame (and the flip to both
-//!   modalities, so visual and tactile left / right stay consistent);
+//! - one draw per clip, applied to every frame;
+//! - the flip mirrors the camera only: a GelSight / DIGIT's lights are fixed
+//!   (red from one side, green and blue from above and below on a GelSight),
+//!   so a mirrored tactile frame shades every dent from a side no light
+//!   shines from, an image no sensor makes, and no channel swap can mend it;
+//!   `flip_tactile` flips both for comparison;
 //! - on GelSight / DIGIT images only brightness, contrast and noise: hue or
 //!   saturation changes would scramble the colour-coded surface normals.
 
@@ -39,8 +43,9 @@ pub struct Augment {
     #[serde(default = "default_series_shift")]
     pub series_shift: usize,
     /// Flip tactile frames with the camera. A GelSight's lights are fixed,
-    /// so a flipped frame shows its shading from the wrong side (false:
-    /// flip the camera only, keeping tactile frames physical).
+    /// so a flipped frame shows its shading from the wrong side (false, the
+    /// default: flip the camera only, keeping tactile frames physical).
+    /// Runs saved before the field existed flipped both, and load so.
     #[serde(default = "default_true")]
     pub flip_tactile: bool,
 }
@@ -76,7 +81,7 @@ impl Default for Augment {
             series_offset: default_series_offset(),
             series_noise: default_series_noise(),
             series_shift: default_series_shift(),
-            flip_tactile: true,
+            flip_tactile: false,
         }
     }
 }
@@ -339,12 +344,15 @@ mod tests {
         assert!((c[0] - orig[w - 1]).abs() < 1e-6 && (c[0] - orig[0]).abs() > 1e-6);
         // Drawn from the config: the flip itself is still drawn as before.
         let a = Augment {
-            flip_tactile: false,
+            flip_tactile: true,
             ..Augment::default()
         };
-        let drawn = ClipAugment::draw(&a, &mut Rng::stream(1, &[2, 3]));
-        let with = ClipAugment::draw(&Augment::default(), &mut Rng::stream(1, &[2, 3]));
-        assert!(!drawn.flip_tactile && with.flip_tactile);
+        let drawn = ClipAugment::draw(&Augment::default(), &mut Rng::stream(1, &[2, 3]));
+        let with = ClipAugment::draw(&a, &mut Rng::stream(1, &[2, 3]));
+        assert!(
+            !drawn.flip_tactile && with.flip_tactile,
+            "the default keeps tactile frames"
+        );
         assert_eq!(drawn.flip, with.flip);
     }
 

@@ -54,7 +54,10 @@
 //!   the camera frame nearest each; one head, grasp state.
 
 use burn::module::Module;
-use burn::nn::{Dropout, DropoutConfig, LayerNorm, LayerNormConfig, Linear, LinearConfig};
+use burn::nn::{
+    BatchNorm, BatchNormConfig, Dropout, DropoutConfig, LayerNorm, LayerNormConfig, Linear,
+    LinearConfig,
+};
 use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 use vitac_data::prep::Window;
@@ -67,7 +70,7 @@ use vitac_data::StreamKind;
 use crate::io::{AttentionMap, Inputs, Outputs};
 use crate::nn::cross_modal::CrossModalFusion;
 use crate::nn::frm::FeatureRectification;
-use crate::nn::patch::{merged, PatchEmbed, PatchMerge};
+use crate::nn::patch::{merged, ChangeEmbedding, PatchEmbed, PatchMerge};
 use crate::nn::space_time::SpaceTimeBlock;
 use crate::zoo::{ModelSpec, Network};
 
@@ -115,6 +118,23 @@ pub enum TimePooling {
     PerFrame,
 }
 
+/// How each stage's tokens are normalised on their way to the head.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum PoolNorm {
+    /// LayerNorm on every token, then pooling (as CMX / SegFormer stages
+    /// end): each token's channel vector is rescaled to unit spread, so how
+    /// strongly a patch changed reaches the head only as a direction.
+    #[default]
+    Token,
+    /// Pool first, then standardise each pooled feature across clips
+    /// (BatchNorm with running statistics at inference): a clip's change
+    /// magnitude survives, and every feature reaches the head on one scale.
+    Batch,
+    /// Pool the raw tokens.
+    None,
+}
+
 /// STR-CMFNet configuration; every ablation is a field.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct StrCmfNetConfig {
@@ -159,17 +179,38 @@ pub struct StrCmfNetConfig {
     /// (a signed change cancels within a patch; its magnitude does not).
     #[serde(default)]
     pub delta_magnitude: bool,
+    /// With `frame_delta`, the change's scale before embedding (4: the
+    /// frames' own scale).
+    #[serde(default = "frame_scale")]
+    pub delta_gain: f32,
     /// Initial bias of the FRM's gate outputs (None: default initialisation;
     /// about -4 starts the rectification near the identity).
     #[serde(default)]
     pub frm_gate_bias: Option<f32>,
     #[serde(default)]
     pub time_pooling: TimePooling,
+    #[serde(default)]
+    pub pool_norm: PoolNorm,
+    /// How many of the last stages the head reads: 1 is the paper's
+    /// X_final (the last stage's fused features), 4 every stage's.
+    #[serde(default = "all_stages")]
+    pub head_stages: usize,
+}
+
+fn all_stages() -> usize {
+    4
+}
+
+fn frame_scale() -> f32 {
+    4.0
 }
 
 impl StrCmfNetConfig {
-    /// The paper's numbers (see the module doc for the choices it leaves open).
-    /// On a 2-core CPU this is a benchmark, not something to train in CI.
+    /// The paper as written (see the module doc for the choices it leaves
+    /// open): frames embedded as they are, and the head reading X_final, the
+    /// last stage's fused tokens averaged over space and time, beside the
+    /// force threshold (eq. 1). On a 2-core CPU this is a benchmark, not
+    /// something to train in CI.
     pub fn paper() -> Self {
         StrCmfNetConfig {
             frames: 8,
@@ -192,10 +233,13 @@ impl StrCmfNetConfig {
             classes: 3,
             dropout: 0.1,
             head_hidden: 0,
-            frame_delta: true,
+            frame_delta: false,
             delta_magnitude: false,
+            delta_gain: frame_scale(),
             frm_gate_bias: None,
-            time_pooling: TimePooling::PerFrame,
+            time_pooling: TimePooling::Mean,
+            pool_norm: PoolNorm::Token,
+            head_stages: 1,
         }
     }
 
@@ -209,7 +253,24 @@ impl StrCmfNetConfig {
             heads: [2, 2, 4, 4],
             blocks: [1, 1, 1, 1],
             mlp_ratio: 2,
-            ..Self::paper()
+            ..Self::recipe(Self::paper())
+        }
+    }
+
+    /// The project's recipe on top of an architecture, where it differs from
+    /// the paper (measured on simulated fruit grasps; figures in the README):
+    /// - each frame's change since the clip's first frame is embedded beside
+    ///   the frame (`frame_delta`), and its magnitude (`delta_magnitude`);
+    /// - the head reads every stage (`head_stages = 4`) frame by frame
+    ///   (`TimePooling::PerFrame`), so it sees when in the exploration
+    ///   something changed, not only the last stage's average.
+    pub fn recipe(base: Self) -> Self {
+        StrCmfNetConfig {
+            frame_delta: true,
+            delta_magnitude: true,
+            time_pooling: TimePooling::PerFrame,
+            head_stages: 4,
+            ..base
         }
     }
 
@@ -226,8 +287,16 @@ impl StrCmfNetConfig {
             blocks: [1, 1, 1, 1],
             mlp_ratio: 2,
             dropout: 0.0,
-            ..Self::paper()
+            ..Self::recipe(Self::paper())
         }
+    }
+
+    /// How patch embeddings see the change since the first frame.
+    pub fn change_embedding(&self) -> Option<ChangeEmbedding> {
+        self.frame_delta.then_some(ChangeEmbedding {
+            magnitude: self.delta_magnitude,
+            gain: self.delta_gain,
+        })
     }
 
     /// (L_T, L_S) of eq. 7 for the FRM mode.
@@ -258,6 +327,7 @@ impl StrCmfNetConfig {
     /// Block indices (0-based, over all stages) preceded by a fusion layer.
     pub fn fusion_blocks(&self) -> Vec<usize> {
         let total: usize = self.blocks.iter().sum();
+        // `validate` refuses more fusion layers than blocks.
         let n = self.fusion_layers.min(total);
         let mut v: Vec<usize> = (0..n)
             .map(|i| ((i * total) as f64 / n as f64).round() as usize)
@@ -307,6 +377,20 @@ impl StrCmfNetConfig {
             if self.blocks[s] == 0 {
                 return Err(format!("stage {} has no blocks", s + 1));
             }
+        }
+        let total: usize = self.blocks.iter().sum();
+        if self.fusion_layers > total {
+            return Err(format!(
+                "fusion_layers = {} needs at least that many blocks, and blocks {:?} has {total}; \
+                 add blocks (e.g. --set blocks=[2,2,2,2]) or use fewer fusion layers",
+                self.fusion_layers, self.blocks
+            ));
+        }
+        if !(1..=4).contains(&self.head_stages) {
+            return Err(format!(
+                "head_stages must be 1 (the last stage, X_final) to 4 (every stage), found {}",
+                self.head_stages
+            ));
         }
         if !(1..=2).contains(&self.force_params) {
             return Err(format!(
@@ -447,13 +531,16 @@ impl StrCmfNetConfig {
             TimePooling::Mean => 1,
             TimePooling::PerFrame => self.frames,
         };
-        let pooled: usize = self.dims.iter().sum::<usize>() * streams * per_stage_time;
-        let stage_norms = self
-            .dims
-            .iter()
-            .flat_map(|&d| (0..streams).map(move |_| d))
-            .map(|d| LayerNormConfig::new(d).init(device))
-            .collect();
+        let read = &self.dims[4 - self.head_stages.clamp(1, 4)..];
+        let pooled: usize = read.iter().sum::<usize>() * streams * per_stage_time;
+        let stage_norms = match self.pool_norm {
+            PoolNorm::Token => read
+                .iter()
+                .flat_map(|&d| (0..streams).map(move |_| d))
+                .map(|d| LayerNormConfig::new(d).init(device))
+                .collect(),
+            PoolNorm::Batch | PoolNorm::None => vec![],
+        };
         StrCmfNet {
             vision_embed: self.modality.vision().then(|| {
                 PatchEmbed::new(
@@ -461,8 +548,7 @@ impl StrCmfNetConfig {
                     self.vision_size,
                     self.vision_patch,
                     self.dims[0],
-                    self.frame_delta,
-                    self.delta_magnitude,
+                    self.change_embedding(),
                     device,
                 )
             }),
@@ -472,8 +558,7 @@ impl StrCmfNetConfig {
                     self.tactile_size,
                     self.tactile_patch,
                     self.dims[0],
-                    self.frame_delta,
-                    self.delta_magnitude,
+                    self.change_embedding(),
                     device,
                 )
             }),
@@ -484,6 +569,8 @@ impl StrCmfNetConfig {
             frms,
             cross,
             stage_norms,
+            pooled_norm: (self.pool_norm == PoolNorm::Batch)
+                .then(|| BatchNormConfig::new(pooled).init(device)),
             head_hidden: (self.head_hidden > 0).then(|| {
                 LinearConfig::new(pooled + self.force_params, self.head_hidden).init(device)
             }),
@@ -568,8 +655,11 @@ pub struct StrCmfNet {
     pub frms: Vec<Option<FeatureRectification>>,
     /// One entry per block: the cross-attention after it.
     pub cross: Vec<Option<CrossModalFusion>>,
-    /// Token norms before pooling, per stage and stream (vision first).
+    /// Token norms before pooling, per stage read by the head and stream
+    /// (vision first), for `PoolNorm::Token`.
     pub stage_norms: Vec<LayerNorm>,
+    /// Standardises the pooled features across clips, for `PoolNorm::Batch`.
+    pub pooled_norm: Option<BatchNorm>,
     /// Optional hidden layer of the classifier.
     pub head_hidden: Option<Linear>,
     pub head: Linear,
@@ -621,14 +711,19 @@ impl Network for StrCmfNet {
                 }
                 block += 1;
             }
-            for stream in [&v, &t].into_iter().flatten() {
+            let read = s >= 4 - c.head_stages.clamp(1, 4);
+            for stream in [&v, &t].into_iter().flatten().filter(|_| read) {
                 let [b, frames, d, h, w] = stream.dims();
                 // [B, T, C, H, W] -> [B, T, HW, C] -> norm over C -> mean over HW, T -> [B, C].
                 let tokens = stream
                     .clone()
                     .reshape([b, frames, d, h * w])
                     .swap_dims(2, 3);
-                let per_frame = self.stage_norms[pooled.len()].forward(tokens).mean_dim(2);
+                let tokens = match self.stage_norms.get(pooled.len()) {
+                    Some(norm) => norm.forward(tokens),
+                    None => tokens,
+                };
+                let per_frame = tokens.mean_dim(2);
                 pooled.push(match c.time_pooling {
                     TimePooling::Mean => per_frame.mean_dim(1).reshape([b, d]),
                     TimePooling::PerFrame => per_frame.reshape([b, frames * d]),
@@ -644,7 +739,12 @@ impl Network for StrCmfNet {
         });
         // Dropout on the sensor features only: dropping the force threshold
         // would erase the one input every label is relative to.
-        let visual = self.dropout.forward(Tensor::cat(pooled, 1));
+        let pooled = Tensor::cat(pooled, 1);
+        let pooled = match &self.pooled_norm {
+            Some(norm) => norm.forward(pooled),
+            None => pooled,
+        };
+        let visual = self.dropout.forward(pooled);
         let features = Tensor::cat(vec![visual, force], 1);
         Outputs {
             logits: vec![self.head.forward(match &self.head_hidden {
@@ -767,6 +867,59 @@ mod tests {
         assert_eq!(StrCmfNetConfig::small().grid(), (5, 5));
         // The paper preset costs several times the small one.
         assert!(c.flops() > 5.0 * StrCmfNetConfig::small().flops());
+    }
+
+    /// Table 2's 6-layer variant is real where there are 6 blocks and refused
+    /// where there are not (never silently clamped).
+    #[test]
+    fn more_fusion_layers_than_blocks_are_refused() {
+        let small = StrCmfNetConfig {
+            fusion_layers: 6,
+            ..StrCmfNetConfig::small()
+        };
+        let e = small.validate().unwrap_err();
+        assert!(
+            e.contains("fusion_layers = 6") && e.contains("has 4"),
+            "{e}"
+        );
+        let deeper = StrCmfNetConfig {
+            blocks: [2, 2, 1, 1],
+            ..small
+        };
+        deeper.validate().unwrap();
+        assert_eq!(deeper.fusion_blocks().len(), 6);
+        let m = deeper.init(&Device::flex());
+        assert_eq!(m.frms.iter().filter(|f| f.is_some()).count(), 6);
+        assert_eq!(m.cross.iter().filter(|c| c.is_some()).count(), 6);
+    }
+
+    /// The paper's head reads X_final (the last stage of both streams,
+    /// averaged) beside the threshold; the recipe's reads every stage per frame.
+    #[test]
+    fn head_width_follows_the_stages_it_reads() {
+        let device = Device::flex();
+        let paper = StrCmfNetConfig::micro();
+        let as_written = StrCmfNetConfig {
+            frame_delta: false,
+            delta_magnitude: false,
+            time_pooling: TimePooling::Mean,
+            head_stages: 1,
+            ..paper.clone()
+        };
+        let [width, _] = as_written.init(&device).head.weight.dims();
+        assert_eq!(width, 2 * 24 + 1);
+        let [width, _] = paper.init(&device).head.weight.dims();
+        assert_eq!(width, 2 * (16 + 16 + 24 + 24) * 4 + 1);
+        assert!(!StrCmfNetConfig::paper().frame_delta);
+        assert_eq!(StrCmfNetConfig::paper().head_stages, 1);
+        for pool_norm in [PoolNorm::Token, PoolNorm::Batch, PoolNorm::None] {
+            let c = StrCmfNetConfig {
+                pool_norm,
+                ..as_written.clone()
+            };
+            let out = c.init(&device).forward(&inputs(&c, 3, &device));
+            assert_eq!(out.logits[0].dims(), [3, 3], "{pool_norm:?}");
+        }
     }
 
     #[test]

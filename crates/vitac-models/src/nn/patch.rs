@@ -5,6 +5,17 @@ use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::PaddingConfig2d;
 use burn::tensor::{Device, Tensor};
 
+/// How a clip's change since its first frame is embedded beside each frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ChangeEmbedding {
+    /// Also embed `|x_t - x_0|`.
+    pub magnitude: bool,
+    /// Scale of the change before embedding (frames enter at 4 (x - 0.5),
+    /// about unit spread; changes are a few grey levels, so a larger gain
+    /// lets them start at a comparable size).
+    pub gain: f32,
+}
+
 /// Non-overlapping patches of each frame, linearly embedded, plus learned
 /// spatial and temporal position embeddings; optionally also the frame's
 /// change since the clip's first frame (`delta_proj`).
@@ -22,18 +33,19 @@ pub struct PatchEmbed {
     pub pos_space: Param<Tensor<5>>,
     /// `[1, T, C, 1, 1]`.
     pub pos_time: Param<Tensor<5>>,
+    #[module(skip)]
+    pub change_gain: f32,
 }
 
 impl PatchEmbed {
     /// Frames of `(w, h)` pixels cut into `(pw, ph)` patches -> a `(w/pw, h/ph)` grid of `dim` channels.
-    /// `frame_delta`: also embed each frame's change since the clip's first frame.
+    /// `change`: also embed each frame's change since the clip's first frame.
     pub fn new(
         frames: usize,
         size: (usize, usize),
         patch: (usize, usize),
         dim: usize,
-        frame_delta: bool,
-        delta_magnitude: bool,
+        change: Option<ChangeEmbedding>,
         device: &Device,
     ) -> Self {
         let grid = (size.0 / patch.0, size.1 / patch.1);
@@ -51,10 +63,11 @@ impl PatchEmbed {
         };
         PatchEmbed {
             proj: conv(),
-            delta_proj: frame_delta.then(conv),
-            delta_magnitude_proj: (frame_delta && delta_magnitude).then(conv),
+            delta_proj: change.map(|_| conv()),
+            delta_magnitude_proj: change.filter(|c| c.magnitude).map(|_| conv()),
             pos_space: init([1, 1, dim, grid.1, grid.0]),
             pos_time: init([1, frames, dim, 1, 1]),
+            change_gain: change.map_or(4.0, |c| c.gain),
         }
     }
 
@@ -72,7 +85,9 @@ impl PatchEmbed {
             // travel in the slide) from the static gel pattern, which the
             // network would otherwise have to learn to cancel from few clips.
             let first = x.clone().narrow(1, 0, 1);
-            let delta = (x - first).mul_scalar(4.0).reshape([b * t, c, h, w]);
+            let delta = (x - first)
+                .mul_scalar(self.change_gain)
+                .reshape([b * t, c, h, w]);
             if let Some(magnitude_proj) = &self.delta_magnitude_proj {
                 y = y + magnitude_proj.forward(delta.clone().abs());
             }
@@ -128,7 +143,11 @@ mod tests {
     #[test]
     fn frame_delta_adds_only_the_change() {
         let device = Device::flex();
-        let with = PatchEmbed::new(3, (8, 6), (4, 3), 5, true, false, &device);
+        let change = ChangeEmbedding {
+            magnitude: false,
+            gain: 4.0,
+        };
+        let with = PatchEmbed::new(3, (8, 6), (4, 3), 5, Some(change), &device);
         let bias = values(
             with.delta_proj
                 .as_ref()
@@ -142,6 +161,7 @@ mod tests {
             delta_magnitude_proj: None,
             pos_space: with.pos_space.clone(),
             pos_time: with.pos_time.clone(),
+            change_gain: 4.0,
         };
         let frame = Tensor::<5>::random([2, 1, 3, 6, 8], Distribution::Uniform(0.0, 1.0), &device);
         let still = frame.clone().repeat_dim(1, 3);

@@ -11,8 +11,80 @@
 use vitac_data::rng::Rng;
 
 use super::{to_u8, NoiseCursor, Tile};
-use crate::grasp::State;
+use crate::grasp::{Hidden, State, Variation};
 use crate::objects::{ObjectSpec, Shape};
+
+/// Correlation between a specimen's ripeness score and its standardised
+/// log-softness. Ripening softens flesh and changes skin colour together
+/// (e.g. tomato firmness against colour through ripening: Batu 2004,
+/// J. Food Eng. 61, 471-475); 0.7 is a modelling choice that makes colour
+/// informative about firmness but not decisive.
+pub const RIPENESS_FIRMNESS_CORRELATION: f64 = 0.7;
+/// Correlation between a specimen's gloss score and its standardised
+/// log-slipperiness (a modelling choice: cuticular wax makes skin both
+/// glossier and more slippery against the pad; its strength is chosen
+/// weaker than the tactile slide's read-out of friction).
+pub const GLOSS_SLIPPERINESS_CORRELATION: f64 = 0.6;
+/// Log-gloss per unit gloss score: a one-sd waxier skin shines ~1.8x.
+const GLOSS_SPREAD: f64 = 0.6;
+/// Blinn-Phong exponent of the highlight (a broad sheen, several pixels at 160 x 120).
+const SHININESS: i32 = 24;
+
+/// What one specimen shows the camera beyond its shape and pose: how ripe
+/// its skin looks and how glossy it is. Each is a noisy, partial read-out of
+/// a hidden mechanical value (`RIPENESS_FIRMNESS_CORRELATION`,
+/// `GLOSS_SLIPPERINESS_CORRELATION`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Look {
+    /// 0 (least ripe) to 1 (most ripe): `colour + (ripeness - 0.5) * ripening`.
+    pub ripeness: f64,
+    /// Specular strength, the catalogue's gloss scaled by this skin's wax.
+    pub gloss: f64,
+}
+
+impl Look {
+    /// Draws the look of a specimen with `hidden` values. The scores are
+    /// standard normal; a score q = rho z + sqrt(1 - rho^2) e, with z the
+    /// hidden value's standardised log deviation from the catalogue, has
+    /// correlation rho with z.
+    pub fn sample(spec: &ObjectSpec, hidden: &Hidden, v: &Variation, rng: &mut Rng) -> Look {
+        let z = |value: f64, nominal: f64, sd: f64| {
+            if sd > 0.0 && value > 0.0 && nominal > 0.0 {
+                (value / nominal).ln() / sd
+            } else {
+                0.0
+            }
+        };
+        let score =
+            |rho: f64, z: f64, rng: &mut Rng| rho * z + (1.0 - rho * rho).sqrt() * rng.normal();
+        let softness = -z(hidden.modulus, spec.modulus, v.modulus);
+        let slipperiness = -z(hidden.friction, spec.friction, v.friction);
+        let ripe = score(RIPENESS_FIRMNESS_CORRELATION, softness, rng);
+        let waxy = score(GLOSS_SLIPPERINESS_CORRELATION, slipperiness, rng);
+        Look {
+            // Logistic of 1.6 q: about the normal CDF of q.
+            ripeness: 1.0 / (1.0 + (-1.6 * ripe).exp()),
+            gloss: (spec.appearance.gloss * (GLOSS_SPREAD * waxy).exp()).min(1.5),
+        }
+    }
+
+    /// A median specimen.
+    pub fn nominal(spec: &ObjectSpec) -> Look {
+        Look {
+            ripeness: 0.5,
+            gloss: spec.appearance.gloss,
+        }
+    }
+
+    /// The skin colour of this specimen (linear RGB in [0, 1]).
+    pub fn colour(&self, spec: &ObjectSpec) -> [f64; 3] {
+        let a = &spec.appearance;
+        std::array::from_fn(|c| {
+            let shift = a.ripening.map_or(0.0, |r| (self.ripeness - 0.5) * r[c]);
+            (a.colour[c] + shift).clamp(0.0, 1.0)
+        })
+    }
+}
 
 #[derive(Debug, Clone, PartialEq)]
 pub struct CameraConfig {
@@ -59,6 +131,18 @@ impl Occlusion {
     }
 }
 
+/// One object pixel before colouring.
+struct ObjectPixel {
+    /// Fraction of the pixel the object covers.
+    cover: f32,
+    /// Diffuse shading factor.
+    shade: f32,
+    /// Pattern value in [-1, 1] (second colour's weight).
+    pattern: f32,
+    /// Specular factor in [0, 1], times the skin's gloss.
+    highlight: f32,
+}
+
 /// Finger geometry in the camera view, m.
 const FINGER_WIDTH: f64 = 0.018;
 const FINGER_HEIGHT: f64 = 0.05;
@@ -70,6 +154,8 @@ pub struct CameraScene {
     shape: Shape,
     colour: [f32; 3],
     colour2: [f32; 3],
+    /// Highlight strength (`Look::gloss`), grey levels at full alignment.
+    gloss: f32,
     pattern: Tile,
     fill: Option<f64>,
     light: [f32; 3],
@@ -86,6 +172,7 @@ impl CameraScene {
     pub fn new(
         cfg: &CameraConfig,
         spec: &ObjectSpec,
+        look: &Look,
         shape: Shape,
         occlusion: Occlusion,
         three_finger: bool,
@@ -126,15 +213,17 @@ impl CameraScene {
         let n = (lx * lx + ly * ly + lz * lz).sqrt();
         let jitter =
             |c: f64, rng: &mut Rng| ((c * rng.range(0.92, 1.08)).clamp(0.0, 1.0) * 255.0) as f32;
+        let skin = look.colour(spec);
         let colour = [
-            jitter(spec.colour[0], rng),
-            jitter(spec.colour[1], rng),
-            jitter(spec.colour[2], rng),
+            jitter(skin[0], rng),
+            jitter(skin[1], rng),
+            jitter(skin[2], rng),
         ];
+        let second = spec.appearance.colour2;
         let colour2 = [
-            jitter(spec.colour2[0], rng),
-            jitter(spec.colour2[1], rng),
-            jitter(spec.colour2[2], rng),
+            jitter(second[0], rng),
+            jitter(second[1], rng),
+            jitter(second[2], rng),
         ];
         CameraScene {
             cfg: cfg.clone(),
@@ -142,6 +231,7 @@ impl CameraScene {
             shape,
             colour,
             colour2,
+            gloss: (look.gloss * 255.0) as f32,
             pattern: Tile::waves(
                 rng,
                 64,
@@ -196,7 +286,8 @@ impl CameraScene {
         // Once it has fallen out, the object stands on the table again.
         let rotation = if s.dropped { 0.0 } else { s.rotation };
         let (sin_r, cos_r) = (rotation.sin(), rotation.cos());
-        let finger_zc = self.shape.height() / 2.0 + s.finger_z;
+        // The fingers sit where the exploratory slide left them on the object.
+        let finger_zc = self.shape.height() / 2.0 + s.finger_z + s.explore_slid;
         let pad_x = s.finger_gap / 2.0;
         let outer = pad_x + PAD_THICK + FINGER_WIDTH;
         let top = finger_zc + FINGER_HEIGHT / 2.0;
@@ -227,15 +318,19 @@ impl CameraScene {
             for i in i0..i1 {
                 let (dx, dz) = (x_of(i) - ox, z - oz);
                 let (u, v) = (dx * cos_r + dz * sin_r, -dx * sin_r + dz * cos_r);
-                let Some((cover, shade, pat)) =
-                    self.object_pixel(u, v, half_w, half_h, squeeze, px)
+                let Some(ObjectPixel {
+                    cover,
+                    shade,
+                    pattern,
+                    highlight,
+                }) = self.object_pixel(u, v, half_w, half_h, squeeze, px)
                 else {
                     continue;
                 };
-                let mix = (0.5 + 0.5 * pat).clamp(0.0, 1.0);
+                let mix = (0.5 + 0.5 * pattern).clamp(0.0, 1.0);
                 let mut col: [f32; 3] = std::array::from_fn(|c| {
-                    (self.colour[c] * (1.0 - 0.35 * mix) + self.colour2[c] * 0.35 * mix)
-                        * shade
+                    ((self.colour[c] * (1.0 - 0.35 * mix) + self.colour2[c] * 0.35 * mix) * shade
+                        + self.gloss * highlight)
                         * self.gain
                 });
                 let mut alpha = cover;
@@ -315,7 +410,17 @@ impl CameraScene {
         }
     }
 
-    /// Coverage, shading and pattern value of the object at object-frame (u, v), m.
+    /// The Blinn-Phong highlight for a unit normal (x right, z up, y towards
+    /// the camera): the half vector of the light and the view direction.
+    fn highlight(&self, n: [f32; 3]) -> f32 {
+        let l = self.light;
+        let h = [l[0], l[1], l[2] + 1.0];
+        let norm = (h[0] * h[0] + h[1] * h[1] + h[2] * h[2]).sqrt().max(1e-6);
+        let cos = (n[0] * h[0] + n[1] * h[1] + n[2] * h[2]) / norm;
+        cos.max(0.0).powi(SHININESS)
+    }
+
+    /// Coverage, shading, pattern value and highlight of the object at object-frame (u, v), m.
     fn object_pixel(
         &self,
         u: f64,
@@ -324,7 +429,7 @@ impl CameraScene {
         half_h: f64,
         squeeze: f64,
         px: f64,
-    ) -> Option<(f32, f32, f32)> {
+    ) -> Option<ObjectPixel> {
         let l = self.light;
         // Flattening at the two pads, sub-pixel: limits |u| to half_w - squeeze.
         let flat = ((half_w - squeeze - u.abs()) / px + 0.5).clamp(0.0, 1.0);
@@ -338,11 +443,12 @@ impl CameraScene {
                 let (nx, nz) = ((u / radius) as f32, (v / radius) as f32);
                 let ny = (1.0 - nx * nx - nz * nz).max(0.0).sqrt();
                 let lambert = (nx * l[0] + nz * l[1] + ny * l[2]).max(0.0);
-                Some((
-                    cover as f32,
-                    0.35 + 0.65 * lambert,
-                    self.pattern.sample(u, v),
-                ))
+                Some(ObjectPixel {
+                    cover: cover as f32,
+                    shade: 0.35 + 0.65 * lambert,
+                    pattern: self.pattern.sample(u, v),
+                    highlight: self.highlight([nx, nz, ny]),
+                })
             }
             Shape::Cylinder { radius, height } => {
                 let cover = ((radius - u.abs()) / px + 0.5).clamp(0.0, 1.0)
@@ -360,7 +466,12 @@ impl CameraScene {
                 } else {
                     self.pattern.sample(u, v) * 0.5
                 };
-                Some((cover as f32, 0.4 + 0.6 * lambert, band))
+                Some(ObjectPixel {
+                    cover: cover as f32,
+                    shade: 0.4 + 0.6 * lambert,
+                    pattern: band,
+                    highlight: self.highlight([nx, 0.0, ny]),
+                })
             }
             Shape::Box { .. } => {
                 let cover = ((half_w - u.abs()) / px + 0.5).clamp(0.0, 1.0)
@@ -374,7 +485,12 @@ impl CameraScene {
                 } else {
                     -1.0
                 };
-                Some((cover as f32, 0.55 + 0.45 * l[2].max(0.0), logo))
+                Some(ObjectPixel {
+                    cover: cover as f32,
+                    shade: 0.55 + 0.45 * l[2].max(0.0),
+                    pattern: logo,
+                    highlight: self.highlight([0.0, 0.0, 1.0]),
+                })
             }
         }
     }

@@ -174,6 +174,10 @@ struct TrainArgs {
     episodes: usize,
     #[arg(long, default_value_t = 0)]
     sim_seed: u64,
+    /// With --sim: fresh training episodes every epoch after the first
+    /// (validation and test keep the fixed ones)
+    #[arg(long)]
+    online: bool,
     /// Run folder.
     #[arg(long)]
     out: PathBuf,
@@ -220,8 +224,8 @@ struct TrainArgs {
     with_width: bool,
     #[arg(long)]
     no_augment: bool,
-    /// Flip tactile frames with the camera in augmentation (off: camera only,
-    /// keeping GelSight shading physical).
+    /// Flip tactile frames with the camera in augmentation (off, the default:
+    /// camera only, keeping GelSight shading physical).
     #[arg(long, value_enum)]
     tactile_flip: Option<OnOff>,
     /// Stop after this many epochs without a better validation figure (0: never).
@@ -539,9 +543,13 @@ fn train(a: TrainArgs, quiet: bool) -> Result<()> {
             preset: p.clone(),
             episodes: a.episodes,
             seed: a.sim_seed,
+            online: a.online,
         },
         _ => bail!("pass --data DIR or --sim PRESET"),
     };
+    if a.online && a.sim.is_none() {
+        bail!("--online draws fresh simulated episodes; it needs --sim PRESET");
+    }
     let cfg = a.config()?;
     let source = vitac::runs::load_source(&data, quiet)?;
     let opts = vitac::train::TrainOptions {

@@ -2,7 +2,7 @@
 //! prepares batches on other threads while the model trains.
 
 use std::borrow::Cow;
-use std::sync::mpsc;
+use std::sync::{mpsc, Arc};
 
 use rayon::prelude::*;
 use vitac_data::prep::{Augment, ClipAugment, SeriesAugment};
@@ -15,12 +15,25 @@ use crate::batch::{
 };
 use crate::train::TrainError;
 
+/// Fresh training episodes for later epochs (the simulator's online mode):
+/// whatever a network memorises of one epoch's clips is no help in the next,
+/// so only what generalises is learned. Validation and test episodes stay
+/// the fixed ones.
+pub trait Redraw: Send + Sync {
+    /// The episode standing in for training episode `index` in `epoch`
+    /// (>= 1): the same object (so object-based splits hold), a new draw of
+    /// everything else, determined by (epoch, index) alone.
+    fn redraw(&self, epoch: u64, index: usize) -> Episode;
+}
+
 /// Episodes for training and evaluation.
 pub enum Source {
     Memory {
         name: String,
         classes: Vec<String>,
         episodes: Vec<Episode>,
+        /// Some: training episodes are drawn afresh every epoch after the first.
+        redraw: Option<Arc<dyn Redraw>>,
     },
     Disk(Dataset),
 }
@@ -59,6 +72,30 @@ impl Source {
                 Ok(Cow::Owned(d.timeline(id)?))
             }
         }
+    }
+
+    /// The training episodes of `epoch` in place of `train` (indices into
+    /// this source), where the source draws fresh ones; None where it keeps
+    /// its episodes (every folder, and the first epoch).
+    pub fn redrawn(&self, epoch: u64, train: &[usize]) -> Option<Source> {
+        let Source::Memory {
+            name,
+            classes,
+            redraw: Some(redraw),
+            ..
+        } = self
+        else {
+            return None;
+        };
+        if epoch == 0 {
+            return None;
+        }
+        Some(Source::Memory {
+            name: format!("{name}, epoch {epoch}"),
+            classes: classes.clone(),
+            episodes: train.par_iter().map(|&i| redraw.redraw(epoch, i)).collect(),
+            redraw: None,
+        })
     }
 
     pub fn get(&self, i: usize) -> Result<Cow<'_, Episode>, TrainError> {
