@@ -9,6 +9,7 @@
 pub mod baselines;
 pub mod batch;
 pub mod bench;
+pub mod compare;
 pub mod eval;
 pub mod figure;
 pub mod inspect;

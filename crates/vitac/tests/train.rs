@@ -207,3 +207,45 @@ fn online_mode_draws_fresh_training_episodes_each_epoch() {
         |o: &train::TrainOutcome| o.history.iter().map(|r| r.train_loss).collect::<Vec<_>>();
     assert_eq!(losses(&a), losses(&again));
 }
+
+/// Runs of two seeds on one split (`split_seed`) pair sample by sample in
+/// `compare`; a run on another split is refused, not compared unpaired.
+#[test]
+fn compare_pairs_runs_on_one_split_and_refuses_others() {
+    use vitac::compare::{compare, Row};
+    let src = source(40, 6);
+    let quiet = TrainOptions {
+        quiet: true,
+        ..Default::default()
+    };
+    let dirs: Vec<_> = (0..3).map(|_| tempfile::tempdir().unwrap()).collect();
+    for (k, dir) in dirs.iter().enumerate() {
+        let mut cfg = micro_config(1);
+        cfg.seed = k as u64;
+        // The third run keeps its own split.
+        cfg.split_seed = (k < 2).then_some(7);
+        train::train(&cfg, &src, dir.path(), &quiet).unwrap();
+    }
+    let row = |name: &str, k: usize| Row {
+        name: name.into(),
+        runs: vec![dirs[k].path().to_path_buf()],
+    };
+    let table = compare(&[row("a", 0), row("b", 1)], "a", None).unwrap();
+    let saved: train::SamplePredictions =
+        train::read_json(&train::RunDir::new(dirs[0].path()).test_predictions()).unwrap();
+    assert_eq!(table.samples, saved.samples.len());
+    let b = &table.rows[1];
+    let d = b.against_reference.as_ref().unwrap();
+    // The difference is the accuracies' difference, from discordant counts.
+    let diff = b.accuracy.0 - table.rows[0].accuracy.0;
+    assert!(
+        (d.difference - diff).abs() < 1e-9,
+        "{} vs {diff}",
+        d.difference
+    );
+    assert!(
+        ((d.row_only as f64 - d.reference_only as f64) / table.samples as f64 - diff).abs() < 1e-9
+    );
+    let e = compare(&[row("a", 0), row("c", 2)], "a", None).unwrap_err();
+    assert!(e.to_string().contains("other samples"), "{e}");
+}

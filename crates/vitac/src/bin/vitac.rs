@@ -83,6 +83,24 @@ enum Command {
         #[arg(long, value_enum, default_value_t = DeviceName::Cpu)]
         device: DeviceName,
     },
+    /// Paired comparison of runs on one split: accuracy per row (mean and sd
+    /// over seeds), the difference from a reference row with its 95 % interval,
+    /// and McNemar's exact test.
+    Compare {
+        /// NAME=DIR[,DIR...]: a row and its runs, one per seed (a folder of
+        /// `seed-N` runs counts as all of them); repeatable.
+        #[arg(long = "row", required = true)]
+        rows: Vec<String>,
+        /// The row the others are compared with (default: the first).
+        #[arg(long)]
+        reference: Option<String>,
+        /// The head to compare (default: each run's first).
+        #[arg(long)]
+        head: Option<String>,
+        /// Also write the table as FILE.md and FILE.csv.
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
     /// The models of the registry, their presets and tasks.
     Models,
     /// Benchmarks: `vitac bench --model NAME --preset P`, or `vitac bench simulate`.
@@ -192,6 +210,10 @@ struct TrainArgs {
     /// Train K runs with seeds seed..seed+K and report mean and standard deviation.
     #[arg(long, default_value_t = 1)]
     seeds: usize,
+    /// Seed of the train / val / test split (default: --seed). Fix it to
+    /// compare seeds or models on one split (`vitac compare`).
+    #[arg(long)]
+    split_seed: Option<u64>,
     /// Continue the run in --out from its last checkpoint.
     #[arg(long)]
     resume: bool,
@@ -352,6 +374,12 @@ fn run(cli: Cli) -> Result<()> {
             runs,
             device,
         } => bench(what, model, preset, runs, device)?,
+        Command::Compare {
+            rows,
+            reference,
+            head,
+            out,
+        } => compare(&rows, reference, head, out)?,
         Command::Models => list_models()?,
         Command::Train(a) => train(*a, cli.quiet)?,
         Command::Eval {
@@ -492,6 +520,7 @@ impl TrainArgs {
         vitac::runs::apply_settings(&mut model, &a.settings())?;
         let mut cfg = vitac::train::TrainConfig::new(model);
         cfg.seed = a.seed;
+        cfg.split_seed = a.split_seed;
         if let Some(v) = a.epochs {
             cfg.epochs = v;
         }
@@ -533,6 +562,29 @@ impl TrainArgs {
         cfg.validate().map_err(anyhow::Error::msg)?;
         Ok(cfg)
     }
+}
+
+fn compare(
+    rows: &[String],
+    reference: Option<String>,
+    head: Option<String>,
+    out: Option<PathBuf>,
+) -> Result<()> {
+    let rows = rows
+        .iter()
+        .map(|r| vitac::compare::Row::parse(r))
+        .collect::<Result<Vec<_>, _>>()?;
+    let reference = reference.unwrap_or_else(|| rows[0].name.clone());
+    let table = vitac::compare::compare(&rows, &reference, head.as_deref())?;
+    let md = table.markdown();
+    print!("{md}");
+    if let Some(out) = out {
+        for (ext, text) in [("md", md), ("csv", table.csv())] {
+            let path = out.with_extension(ext);
+            std::fs::write(&path, text).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+        }
+    }
+    Ok(())
 }
 
 fn train(a: TrainArgs, quiet: bool) -> Result<()> {

@@ -91,6 +91,11 @@ pub struct TrainConfig {
     pub grad_clip: Option<f32>,
     #[serde(default)]
     pub split: SplitKind,
+    /// Seed of the split (None: `seed`). Fixing it lets runs of several
+    /// training seeds, and of several models, share one split, so their test
+    /// predictions pair episode by episode.
+    #[serde(default)]
+    pub split_seed: Option<u64>,
     #[serde(default)]
     pub selection: Selection,
     /// The head whose figures select the best checkpoint (None: the total
@@ -119,6 +124,7 @@ impl TrainConfig {
             augment: Some(Augment::default()),
             grad_clip: Some(1.0),
             split: SplitKind::default(),
+            split_seed: None,
             selection: Selection::ValLoss,
             select_head: None,
             norm: Normalisation::new(),

@@ -45,7 +45,7 @@ use crate::progress;
 pub use config::{Selection, SplitKind, TrainConfig};
 pub use data::Source;
 pub use error::TrainError;
-pub use predict::{host_logits, predict, to_inputs, HeadMetrics, Predictions};
+pub use predict::{host_logits, predict, to_inputs, HeadMetrics, Predictions, SamplePredictions};
 pub use run_dir::{read_json, RunDir};
 pub use split::{make_split, samples, RunSplit};
 
@@ -500,6 +500,8 @@ pub fn train(
         let p = predict(&best, source, &parts.test, &s.cfg.norm, eval_batch, &device)?;
         let m = p.metrics(&task, &classes);
         run_dir::write_json(&dir.test_metrics(), &m)?;
+        let per_sample = predict::SamplePredictions::new(source, &parts.test, &task, &p)?;
+        run_dir::write_json(&dir.test_predictions(), &per_sample)?;
         Some(m)
     } else {
         None

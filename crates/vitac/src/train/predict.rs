@@ -113,6 +113,48 @@ pub struct HeadPredictions {
     pub loss: f64,
 }
 
+/// A run's predictions sample by sample, with what identifies each sample
+/// (`test_predictions.json`): runs on one split pair up episode by episode.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SamplePredictions {
+    /// (episode id, end of the sample's span in seconds) of each sample, in order.
+    pub samples: Vec<(String, f64)>,
+    pub heads: Vec<HeadRecord>,
+}
+
+/// One head's labels and predictions, in the order of `SamplePredictions::samples`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct HeadRecord {
+    pub head: String,
+    pub labels: Vec<usize>,
+    pub predicted: Vec<usize>,
+}
+
+impl SamplePredictions {
+    pub fn new(
+        source: &Source,
+        samples: &[SampleRef],
+        task: &TaskSpec,
+        p: &Predictions,
+    ) -> Result<Self, TrainError> {
+        let samples = samples
+            .iter()
+            .map(|r| Ok((source.meta(r.episode)?.id.clone(), r.span.1)))
+            .collect::<Result<Vec<_>, TrainError>>()?;
+        let heads = task
+            .heads
+            .iter()
+            .zip(&p.heads)
+            .map(|(h, hp)| HeadRecord {
+                head: h.name.clone(),
+                labels: hp.labels.clone(),
+                predicted: hp.predicted.clone(),
+            })
+            .collect();
+        Ok(SamplePredictions { samples, heads })
+    }
+}
+
 /// Predictions of every head, and the loss-weighted total.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct Predictions {

@@ -49,6 +49,11 @@ impl RunDir {
     pub fn test_metrics(&self) -> PathBuf {
         self.root.join("test_metrics.json")
     }
+    /// `test_predictions.json`: the best checkpoint's prediction of every
+    /// test sample ([`SamplePredictions`](super::predict::SamplePredictions)).
+    pub fn test_predictions(&self) -> PathBuf {
+        self.root.join("test_predictions.json")
+    }
     pub fn report(&self) -> PathBuf {
         self.root.join("report.md")
     }

@@ -20,6 +20,7 @@ pub struct RunSplit {
 pub fn make_split(cfg: &TrainConfig, source: &Source) -> Result<RunSplit, TrainError> {
     let task = cfg.model.task();
     let n = source.len();
+    let seed = cfg.split_seed.unwrap_or(cfg.seed);
     let s =
         match &cfg.split {
             SplitKind::Stratified { head, val, test } => {
@@ -46,14 +47,14 @@ pub fn make_split(cfg: &TrainConfig, source: &Source) -> Result<RunSplit, TrainE
                         }
                     })?);
                 }
-                split::stratified(&y, *val, *test, cfg.seed)
+                split::stratified(&y, *val, *test, seed)
             }
             SplitKind::HeldOutObjects {
                 val_objects,
                 test_objects,
-            } => split::held_out_objects(&objects(source)?, *val_objects, *test_objects, cfg.seed),
+            } => split::held_out_objects(&objects(source)?, *val_objects, *test_objects, seed),
             SplitKind::WithinObject { val, test } => {
-                split::within_object(&objects(source)?, *val, *test, cfg.seed)
+                split::within_object(&objects(source)?, *val, *test, seed)
             }
         };
     if s.train.is_empty() || s.val.is_empty() || s.test.is_empty() {

@@ -1,0 +1,377 @@
+//! Paired comparison of runs tested on one split (`vitac compare`): per row
+//! (a model or ablation, one run per training seed), test accuracy and macro
+//! F1 as mean (sd) over seeds; against a reference row, the paired
+//! difference with a 95 % interval and McNemar's exact test.
+//!
+//! Rows pair run by run (the k-th run of a row with the k-th of the
+//! reference: the same seed) and sample by sample, which needs the runs to
+//! share their test samples (`--split-seed`); a mismatch is an error, never a
+//! silent unpaired comparison. The interval and the test pool the discordant
+//! samples of every pair: with several seeds the same test episode counts
+//! once per seed, so they speak for these test episodes, and the seeds' sd
+//! beside them says how much training noise adds.
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use crate::eval::metrics::{mean_std, Metrics};
+use crate::train::{read_json, RunDir, SamplePredictions, TrainError};
+
+/// One row of a comparison: a name and its runs, one per seed.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Row {
+    pub name: String,
+    pub runs: Vec<PathBuf>,
+}
+
+impl Row {
+    /// `NAME=DIR[,DIR...]`; a DIR holding `seed-*` folders (`train --seeds K`)
+    /// stands for them, in seed order.
+    pub fn parse(text: &str) -> Result<Row, TrainError> {
+        let (name, dirs) = text.split_once('=').ok_or_else(|| {
+            TrainError::Invalid(format!("--row {text:?}: expected NAME=DIR[,DIR...]"))
+        })?;
+        let mut runs = Vec::new();
+        for d in dirs.split(',').filter(|d| !d.is_empty()) {
+            runs.extend(seed_folders(Path::new(d))?);
+        }
+        if name.is_empty() || runs.is_empty() {
+            return Err(TrainError::Invalid(format!(
+                "--row {text:?}: expected NAME=DIR[,DIR...]"
+            )));
+        }
+        Ok(Row {
+            name: name.to_string(),
+            runs,
+        })
+    }
+}
+
+/// A run folder, or the `seed-N` run folders inside it ordered by N.
+fn seed_folders(dir: &Path) -> Result<Vec<PathBuf>, TrainError> {
+    if RunDir::new(dir).holds_run() {
+        return Ok(vec![dir.to_path_buf()]);
+    }
+    let entries = std::fs::read_dir(dir).map_err(|e| TrainError::file(dir, e))?;
+    let mut seeds: Vec<(u64, PathBuf)> = entries
+        .filter_map(|e| e.ok())
+        .filter_map(|e| {
+            let name = e.file_name().to_string_lossy().to_string();
+            let n = name.strip_prefix("seed-")?.parse().ok()?;
+            Some((n, e.path()))
+        })
+        .collect();
+    seeds.sort();
+    if seeds.is_empty() {
+        return Err(TrainError::file(
+            dir,
+            "is neither a run folder nor a folder of seed-N runs",
+        ));
+    }
+    Ok(seeds.into_iter().map(|(_, p)| p).collect())
+}
+
+/// A row's paired difference from the reference, pooled over its pairs.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PairedDifference {
+    /// Accuracy of the row minus the reference's, over all paired samples.
+    pub difference: f64,
+    /// 95 % Wald interval of the paired difference of proportions.
+    pub interval: (f64, f64),
+    /// Samples only the reference got right, and only this row.
+    pub reference_only: usize,
+    pub row_only: usize,
+    /// Two-sided exact McNemar p-value (binomial test on the discordant samples).
+    pub p_value: f64,
+}
+
+/// One row's figures.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RowResult {
+    pub name: String,
+    pub accuracies: Vec<f64>,
+    /// (mean, sd) over the row's runs.
+    pub accuracy: (f64, f64),
+    pub macro_f1: (f64, f64),
+    /// None for the reference row.
+    pub against_reference: Option<PairedDifference>,
+}
+
+/// A comparison table.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Comparison {
+    pub head: String,
+    pub reference: String,
+    pub samples: usize,
+    pub rows: Vec<RowResult>,
+}
+
+/// One run's test predictions for `head` (None: the first head).
+fn load(run: &Path, head: Option<&str>) -> Result<(SamplePredictions, usize), TrainError> {
+    let path = RunDir::new(run).test_predictions();
+    if !path.exists() {
+        return Err(TrainError::file(
+            &path,
+            "is missing (the run did not finish, or was trained by an older vitac)",
+        ));
+    }
+    let p: SamplePredictions = read_json(&path)?;
+    let h = match head {
+        Some(name) => p
+            .heads
+            .iter()
+            .position(|h| h.head == name)
+            .ok_or_else(|| TrainError::file(&path, format!("has no head {name:?}")))?,
+        None => 0,
+    };
+    if p.heads.is_empty() {
+        return Err(TrainError::file(&path, "holds no head"));
+    }
+    Ok((p, h))
+}
+
+/// Compares `rows` against the row named `reference` on `head`.
+pub fn compare(
+    rows: &[Row],
+    reference: &str,
+    head: Option<&str>,
+) -> Result<Comparison, TrainError> {
+    let r = rows
+        .iter()
+        .position(|row| row.name == reference)
+        .ok_or_else(|| {
+            TrainError::Invalid(format!(
+                "the reference {reference:?} is none of the rows ({})",
+                rows.iter()
+                    .map(|r| r.name.as_str())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ))
+        })?;
+    let loaded = rows
+        .iter()
+        .map(|row| {
+            row.runs
+                .iter()
+                .map(|run| load(run, head))
+                .collect::<Result<Vec<_>, _>>()
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    let (first, h0) = &loaded[r][0];
+    let head_name = first.heads[*h0].head.clone();
+    for (row, runs) in rows.iter().zip(&loaded) {
+        if runs.len() != rows[r].runs.len() {
+            return Err(TrainError::Invalid(format!(
+                "row {:?} has {} runs and the reference {}: rows pair run by run (seed by seed)",
+                row.name,
+                runs.len(),
+                rows[r].runs.len()
+            )));
+        }
+        for (run, (p, _)) in row.runs.iter().zip(runs) {
+            if p.samples != first.samples {
+                return Err(TrainError::Invalid(format!(
+                    "{} was tested on other samples than {}: train them on one split (--split-seed)",
+                    run.display(),
+                    rows[r].runs[0].display()
+                )));
+            }
+        }
+    }
+    let correct = |(p, h): &(SamplePredictions, usize)| -> Vec<bool> {
+        let hr = &p.heads[*h];
+        hr.labels
+            .iter()
+            .zip(&hr.predicted)
+            .map(|(a, b)| a == b)
+            .collect()
+    };
+    let results = rows
+        .iter()
+        .zip(&loaded)
+        .enumerate()
+        .map(|(i, (row, runs))| {
+            let accuracies: Vec<f64> = runs
+                .iter()
+                .map(|run| {
+                    let c = correct(run);
+                    c.iter().filter(|&&x| x).count() as f64 / c.len().max(1) as f64
+                })
+                .collect();
+            let f1s: Vec<f64> = runs
+                .iter()
+                .map(|(p, h)| {
+                    let hr = &p.heads[*h];
+                    let k = hr
+                        .labels
+                        .iter()
+                        .chain(&hr.predicted)
+                        .max()
+                        .map_or(1, |m| m + 1);
+                    let names: Vec<String> = (0..k).map(|c| c.to_string()).collect();
+                    Metrics::from_predictions(&hr.labels, &hr.predicted, &names).macro_f1
+                })
+                .collect();
+            let against_reference = (i != r).then(|| {
+                let pairs = runs
+                    .iter()
+                    .zip(&loaded[r])
+                    .map(|(a, b)| (correct(a), correct(b)));
+                paired(pairs)
+            });
+            RowResult {
+                name: row.name.clone(),
+                accuracy: mean_std(&accuracies),
+                macro_f1: mean_std(&f1s),
+                accuracies,
+                against_reference,
+            }
+        })
+        .collect();
+    Ok(Comparison {
+        head: head_name,
+        reference: reference.to_string(),
+        samples: first.samples.len(),
+        rows: results,
+    })
+}
+
+/// Pooled paired difference of (row, reference) correctness vectors.
+fn paired(pairs: impl Iterator<Item = (Vec<bool>, Vec<bool>)>) -> PairedDifference {
+    let (mut row_only, mut reference_only, mut n) = (0usize, 0usize, 0usize);
+    for (row, reference) in pairs {
+        for (a, b) in row.iter().zip(&reference) {
+            row_only += (*a && !*b) as usize;
+            reference_only += (!*a && *b) as usize;
+            n += 1;
+        }
+    }
+    let nf = n.max(1) as f64;
+    let (c, b) = (row_only as f64, reference_only as f64);
+    let difference = (c - b) / nf;
+    let se = ((b + c) - (c - b).powi(2) / nf).max(0.0).sqrt() / nf;
+    PairedDifference {
+        difference,
+        interval: (difference - 1.96 * se, difference + 1.96 * se),
+        reference_only,
+        row_only,
+        p_value: mcnemar_exact(reference_only, row_only),
+    }
+}
+
+/// Two-sided exact McNemar test: twice the binomial(b + c, 1/2) tail at
+/// min(b, c), capped at 1.
+pub fn mcnemar_exact(b: usize, c: usize) -> f64 {
+    let n = b + c;
+    if n == 0 {
+        return 1.0;
+    }
+    let k = b.min(c);
+    // ln pmf(0) = n ln(1/2); pmf(i + 1) = pmf(i) (n - i) / (i + 1).
+    let mut ln_pmf = n as f64 * 0.5f64.ln();
+    let mut tail = 0.0;
+    for i in 0..=k {
+        tail += ln_pmf.exp();
+        ln_pmf += ((n - i) as f64 / (i + 1) as f64).ln();
+    }
+    (2.0 * tail).min(1.0)
+}
+
+impl Comparison {
+    /// The table as Markdown.
+    pub fn markdown(&self) -> String {
+        let mut md = String::new();
+        let _ = writeln!(
+            md,
+            "head {}, {} test samples per run, reference: {}\n",
+            self.head, self.samples, self.reference
+        );
+        let _ = writeln!(
+            md,
+            "| row | runs | accuracy mean (sd) | macro F1 mean (sd) | difference vs reference [95 % CI] | only reference right / only row right | McNemar p |"
+        );
+        let _ = writeln!(md, "|---|---|---|---|---|---|---|");
+        for r in &self.rows {
+            let pct = |(m, s): (f64, f64)| format!("{:.1} % ({:.1})", 100.0 * m, 100.0 * s);
+            let (diff, disc, p) = match &r.against_reference {
+                Some(d) => (
+                    format!(
+                        "{:+.1} [{:+.1}, {:+.1}]",
+                        100.0 * d.difference,
+                        100.0 * d.interval.0,
+                        100.0 * d.interval.1
+                    ),
+                    format!("{} / {}", d.reference_only, d.row_only),
+                    format!("{:.3}", d.p_value),
+                ),
+                None => ("reference".into(), "".into(), "".into()),
+            };
+            let _ = writeln!(
+                md,
+                "| {} | {} | {} | {} | {diff} | {disc} | {p} |",
+                r.name,
+                r.accuracies.len(),
+                pct(r.accuracy),
+                pct(r.macro_f1)
+            );
+        }
+        md
+    }
+
+    /// The table as CSV (fractions, not percentages).
+    pub fn csv(&self) -> String {
+        let mut out = String::from(
+            "row,runs,accuracy_mean,accuracy_sd,macro_f1_mean,macro_f1_sd,difference,ci_low,ci_high,reference_only,row_only,mcnemar_p\n",
+        );
+        for r in &self.rows {
+            let d = r.against_reference.as_ref();
+            let _ = writeln!(
+                out,
+                "{},{},{:.4},{:.4},{:.4},{:.4},{},{},{},{},{},{}",
+                r.name,
+                r.accuracies.len(),
+                r.accuracy.0,
+                r.accuracy.1,
+                r.macro_f1.0,
+                r.macro_f1.1,
+                d.map_or(String::new(), |d| format!("{:.4}", d.difference)),
+                d.map_or(String::new(), |d| format!("{:.4}", d.interval.0)),
+                d.map_or(String::new(), |d| format!("{:.4}", d.interval.1)),
+                d.map_or(String::new(), |d| d.reference_only.to_string()),
+                d.map_or(String::new(), |d| d.row_only.to_string()),
+                d.map_or(String::new(), |d| format!("{:.4}", d.p_value)),
+            );
+        }
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Hand-computed: b = 2, c = 8, n = 10: P(X <= 2) = (1 + 10 + 45) / 1024,
+    /// p = 112 / 1024 = 0.109375.
+    #[test]
+    fn mcnemar_matches_the_binomial_tail() {
+        assert!((mcnemar_exact(2, 8) - 112.0 / 1024.0).abs() < 1e-12);
+        assert!((mcnemar_exact(8, 2) - 112.0 / 1024.0).abs() < 1e-12);
+        assert_eq!(mcnemar_exact(5, 5), 1.0);
+        assert_eq!(mcnemar_exact(0, 0), 1.0);
+        // b = 0, c = 20: 2 / 2^20.
+        assert!((mcnemar_exact(0, 20) - 2.0 / 1048576.0).abs() < 1e-15);
+        // Large n stays finite (no underflow of 2^-n in the first term).
+        let p = mcnemar_exact(500, 600);
+        assert!(p > 0.0 && p < 0.01, "{p}");
+    }
+
+    #[test]
+    fn paired_difference_counts_discordant_samples() {
+        let row = vec![true, true, true, false, true];
+        let reference = vec![true, false, false, false, true];
+        let d = paired(std::iter::once((row, reference)));
+        assert_eq!((d.reference_only, d.row_only), (0, 2));
+        assert!((d.difference - 0.4).abs() < 1e-12);
+        assert!(d.interval.0 < 0.4 && d.interval.1 > 0.4);
+    }
+}
