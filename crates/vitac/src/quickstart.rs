@@ -200,6 +200,11 @@ impl std::fmt::Display for QuickstartReport {
                 b.test,
                 100.0 * (m.accuracy * (1.0 - m.accuracy) / n).sqrt()
             )?;
+            writeln!(
+                f,
+                "model minus the tactile-statistics reference: {:+.1} points (what a linear model reads from two numbers per tactile frame)",
+                100.0 * (m.accuracy - b.tactile_statistics)
+            )?;
         }
         for (g, id, p) in &self.sheets {
             writeln!(f, "sheet ({}): {} -> {}", g.name(), id, p.display())?;

@@ -183,6 +183,10 @@ pub struct StrCmfNetConfig {
     /// frames' own scale).
     #[serde(default = "frame_scale")]
     pub delta_gain: f32,
+    /// With `frame_delta`, hidden channels of a per-pixel MLP on the change
+    /// before its patch embedding (0: none; see `ChangeEmbedding::stem`).
+    #[serde(default)]
+    pub change_stem: usize,
     /// Initial bias of the FRM's gate outputs (None: default initialisation;
     /// about -4 starts the rectification near the identity).
     #[serde(default)]
@@ -236,6 +240,7 @@ impl StrCmfNetConfig {
             frame_delta: false,
             delta_magnitude: false,
             delta_gain: frame_scale(),
+            change_stem: 0,
             frm_gate_bias: None,
             time_pooling: TimePooling::Mean,
             pool_norm: PoolNorm::Token,
@@ -296,6 +301,7 @@ impl StrCmfNetConfig {
         self.frame_delta.then_some(ChangeEmbedding {
             magnitude: self.delta_magnitude,
             gain: self.delta_gain,
+            stem: self.change_stem,
         })
     }
 
@@ -605,6 +611,11 @@ impl StrCmfNetConfig {
             (true, true) => 3.0,
         };
         flops += embeds * 2.0 * t * px * 3.0 * self.dims[0] as f64;
+        if self.frame_delta && self.change_stem > 0 {
+            let k = self.change_stem as f64;
+            let input = if self.delta_magnitude { 6.0 } else { 3.0 };
+            flops += 2.0 * t * px * (input * k + k * k + k * self.dims[0] as f64);
+        }
         let mut grid = (gw, gh);
         let fusion = self.fusion_blocks();
         let mut block = 0;

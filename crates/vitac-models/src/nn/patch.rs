@@ -14,6 +14,21 @@ pub struct ChangeEmbedding {
     /// about unit spread; changes are a few grey levels, so a larger gain
     /// lets them start at a comparable size).
     pub gain: f32,
+    /// Hidden channels of a per-pixel MLP (two 1x1 convolutions with GELU)
+    /// on the change before the patch embedding (0: none). A patch embedding
+    /// is linear, so it can sum a patch's change but not count its changed
+    /// pixels; after a per-pixel nonlinearity it can (how much of the pad
+    /// touches, how many pixels the texture moved through).
+    pub stem: usize,
+}
+
+/// The per-pixel MLP of [`ChangeEmbedding::stem`] and its patch embedding.
+#[derive(Module, Debug)]
+pub struct ChangeStem {
+    pub hidden: Conv2d,
+    pub out: Conv2d,
+    /// Patch embedding of the stem's channels.
+    pub proj: Conv2d,
 }
 
 /// Non-overlapping patches of each frame, linearly embedded, plus learned
@@ -29,6 +44,8 @@ pub struct PatchEmbed {
     /// other, and a marker moving inside a patch keeps its sum, so the signed
     /// change cancels within a patch where its magnitude does not.
     pub delta_magnitude_proj: Option<Conv2d>,
+    /// Per-pixel MLP on the change (and its magnitude), then embedded.
+    pub change_stem: Option<ChangeStem>,
     /// `[1, 1, C, Gh, Gw]`.
     pub pos_space: Param<Tensor<5>>,
     /// `[1, T, C, 1, 1]`.
@@ -61,10 +78,19 @@ impl PatchEmbed {
                 .with_stride([patch.1, patch.0])
                 .init(device)
         };
+        let pixelwise = |i: usize, o: usize| Conv2dConfig::new([i, o], [1, 1]).init(device);
+        let change_stem = change.filter(|c| c.stem > 0).map(|c| ChangeStem {
+            hidden: pixelwise(if c.magnitude { 6 } else { 3 }, c.stem),
+            out: pixelwise(c.stem, c.stem),
+            proj: Conv2dConfig::new([c.stem, dim], [patch.1, patch.0])
+                .with_stride([patch.1, patch.0])
+                .init(device),
+        });
         PatchEmbed {
             proj: conv(),
             delta_proj: change.map(|_| conv()),
             delta_magnitude_proj: change.filter(|c| c.magnitude).map(|_| conv()),
+            change_stem,
             pos_space: init([1, 1, dim, grid.1, grid.0]),
             pos_time: init([1, frames, dim, 1, 1]),
             change_gain: change.map_or(4.0, |c| c.gain),
@@ -88,6 +114,15 @@ impl PatchEmbed {
             let delta = (x - first)
                 .mul_scalar(self.change_gain)
                 .reshape([b * t, c, h, w]);
+            if let Some(stem) = &self.change_stem {
+                use burn::tensor::activation::gelu;
+                let input = match &self.delta_magnitude_proj {
+                    Some(_) => Tensor::cat(vec![delta.clone(), delta.clone().abs()], 1),
+                    None => delta.clone(),
+                };
+                let pixels = gelu(stem.out.forward(gelu(stem.hidden.forward(input))));
+                y = y + stem.proj.forward(pixels);
+            }
             if let Some(magnitude_proj) = &self.delta_magnitude_proj {
                 y = y + magnitude_proj.forward(delta.clone().abs());
             }
@@ -146,6 +181,7 @@ mod tests {
         let change = ChangeEmbedding {
             magnitude: false,
             gain: 4.0,
+            stem: 0,
         };
         let with = PatchEmbed::new(3, (8, 6), (4, 3), 5, Some(change), &device);
         let bias = values(
@@ -159,6 +195,7 @@ mod tests {
             proj: with.proj.clone(),
             delta_proj: None,
             delta_magnitude_proj: None,
+            change_stem: None,
             pos_space: with.pos_space.clone(),
             pos_time: with.pos_time.clone(),
             change_gain: 4.0,
@@ -194,5 +231,64 @@ mod tests {
             last_off > 1e-2,
             "the changed frame left no trace: {last_off}"
         );
+    }
+}
+
+#[cfg(test)]
+mod stem_tests {
+    use super::*;
+    use burn::tensor::Distribution;
+
+    /// The change stem sees only change: on a still clip it adds the same
+    /// vector to every token of every frame; where one pixel changes, only
+    /// that pixel's patch and frame move.
+    #[test]
+    fn change_stem_responds_only_where_pixels_changed() {
+        let device = Device::flex();
+        let change = ChangeEmbedding {
+            magnitude: true,
+            gain: 4.0,
+            stem: 4,
+        };
+        let with = PatchEmbed::new(3, (8, 6), (4, 3), 5, Some(change), &device);
+        let without = PatchEmbed {
+            change_stem: None,
+            ..with.clone()
+        };
+        let frame = Tensor::<5>::random([1, 1, 3, 6, 8], Distribution::Uniform(0.0, 1.0), &device);
+        let still = frame.clone().repeat_dim(1, 3);
+        let d: Vec<f32> = (with.forward(still.clone()) - without.forward(still.clone()))
+            .into_data()
+            .try_to_vec()
+            .unwrap();
+        // [1, 3, 5, 2, 2]: every token of a channel gets the same offset.
+        for (i, v) in d.iter().enumerate() {
+            let c = (i / 4) % 5;
+            assert!(
+                (v - d[c * 4]).abs() < 1e-5,
+                "token {i}: {v} vs {}",
+                d[c * 4]
+            );
+        }
+        // Change one pixel of the last frame (row 0, column 0: patch (0, 0)).
+        let mut values: Vec<f32> = still.clone().into_data().try_to_vec().unwrap();
+        let last = 2 * 3 * 6 * 8;
+        values[last] = 1.0 - values[last];
+        let moved = Tensor::<5>::from_data(
+            burn::tensor::TensorData::new(values, [1, 3, 3, 6, 8]),
+            &device,
+        );
+        let e: Vec<f32> = (with.forward(moved.clone()) - without.forward(moved))
+            .into_data()
+            .try_to_vec()
+            .unwrap();
+        for (i, (a, b)) in d.iter().zip(&e).enumerate() {
+            let (frame, token) = (i / 20, i % 4);
+            if frame < 2 || token != 0 {
+                assert!((a - b).abs() < 1e-5, "value {i} moved");
+            }
+        }
+        let patch0: f32 = (0..5).map(|c| (d[40 + c * 4] - e[40 + c * 4]).abs()).sum();
+        assert!(patch0 > 1e-4, "the changed pixel left no trace");
     }
 }
