@@ -4,7 +4,8 @@
 //! difference with a 95 % interval and McNemar's exact test.
 //!
 //! Rows pair run by run (the k-th run of a row with the k-th of the
-//! reference: the same seed) and sample by sample, which needs the runs to
+//! reference: the same seed; a row of one run, such as a baseline, with
+//! every run) and sample by sample, which needs the runs to
 //! share their test samples (`--split-seed`); a mismatch is an error, never a
 //! silent unpaired comparison. The interval and the test pool the discordant
 //! samples of every pair: with several seeds the same test episode counts
@@ -47,9 +48,11 @@ impl Row {
     }
 }
 
-/// A run folder, or the `seed-N` run folders inside it ordered by N.
+/// A run folder (or a baseline's, `vitac baseline`), or the `seed-N` run
+/// folders inside it ordered by N.
 fn seed_folders(dir: &Path) -> Result<Vec<PathBuf>, TrainError> {
-    if RunDir::new(dir).holds_run() {
+    let run = RunDir::new(dir);
+    if run.holds_run() || run.test_predictions().exists() {
         return Ok(vec![dir.to_path_buf()]);
     }
     let entries = std::fs::read_dir(dir).map_err(|e| TrainError::file(dir, e))?;
@@ -89,6 +92,8 @@ pub struct PairedDifference {
 #[derive(Debug, Clone, PartialEq)]
 pub struct RowResult {
     pub name: String,
+    /// Distinct runs of the row (1 for a baseline paired with every seed).
+    pub runs: usize,
     pub accuracies: Vec<f64>,
     /// (mean, sd) over the row's runs.
     pub accuracy: (f64, f64),
@@ -148,6 +153,20 @@ pub fn compare(
                     .join(", ")
             ))
         })?;
+    let seeds = rows[r].runs.len();
+    // A row of one run (a baseline, which seeds do not change) pairs with
+    // every run of the reference.
+    let rows: Vec<Row> = rows
+        .iter()
+        .map(|row| match row.runs.as_slice() {
+            [one] if seeds > 1 => Row {
+                name: row.name.clone(),
+                runs: vec![one.clone(); seeds],
+            },
+            _ => row.clone(),
+        })
+        .collect();
+    let rows = rows.as_slice();
     let loaded = rows
         .iter()
         .map(|row| {
@@ -221,6 +240,11 @@ pub fn compare(
             });
             RowResult {
                 name: row.name.clone(),
+                runs: row
+                    .runs
+                    .iter()
+                    .collect::<std::collections::BTreeSet<_>>()
+                    .len(),
                 accuracy: mean_std(&accuracies),
                 macro_f1: mean_std(&f1s),
                 accuracies,
@@ -292,7 +316,11 @@ impl Comparison {
         );
         let _ = writeln!(md, "|---|---|---|---|---|---|---|");
         for r in &self.rows {
-            let pct = |(m, s): (f64, f64)| format!("{:.1} % ({:.1})", 100.0 * m, 100.0 * s);
+            let distinct = r.runs > 1;
+            let pct = |(m, s): (f64, f64)| match distinct {
+                true => format!("{:.1} % ({:.1})", 100.0 * m, 100.0 * s),
+                false => format!("{:.1} %", 100.0 * m),
+            };
             let (diff, disc, p) = match &r.against_reference {
                 Some(d) => (
                     format!(
@@ -310,7 +338,7 @@ impl Comparison {
                 md,
                 "| {} | {} | {} | {} | {diff} | {disc} | {p} |",
                 r.name,
-                r.accuracies.len(),
+                r.runs,
                 pct(r.accuracy),
                 pct(r.macro_f1)
             );
@@ -329,7 +357,7 @@ impl Comparison {
                 out,
                 "{},{},{:.4},{:.4},{:.4},{:.4},{},{},{},{},{},{}",
                 r.name,
-                r.accuracies.len(),
+                r.runs,
                 r.accuracy.0,
                 r.accuracy.1,
                 r.macro_f1.0,

@@ -306,3 +306,81 @@ mod tests {
         assert_eq!(json["dims"][3], 32);
     }
 }
+
+/// A logistic-regression baseline as a run: fitted on the training part of
+/// the split `cfg` defines (its model's task gives the labels, its
+/// `split_seed` the split), scored on the test part, its predictions written
+/// to `out/test_predictions.json` as a trained run's are, so `vitac compare`
+/// pairs it with networks trained on that split. Returns the test accuracy.
+pub fn baseline_run(
+    cfg: &TrainConfig,
+    source: &Source,
+    features: crate::baselines::BaselineFeatures,
+    out: &Path,
+) -> Result<f64, TrainError> {
+    let task = cfg.model.task();
+    if !matches!(task.sampling, vitac_data::task::Sampling::PerEpisode { .. }) {
+        return Err(TrainError::Invalid(
+            "baselines predict one label per episode; this task samples windows".into(),
+        ));
+    }
+    let head = task
+        .heads
+        .first()
+        .ok_or_else(|| TrainError::Invalid("the task has no head".into()))?;
+    let split = train::make_split(cfg, source)?;
+    let classes = source.classes();
+    let n_classes = head.label.class_names(&classes).len();
+    let labelled = |idx: &[usize]| -> Result<(Vec<vitac_data::Episode>, Vec<usize>), TrainError> {
+        let mut eps = Vec::with_capacity(idx.len());
+        let mut labels = Vec::with_capacity(idx.len());
+        for &i in idx {
+            let ep = source.get(i)?.into_owned();
+            let span = task
+                .sampling
+                .episode_span(&ep)
+                .unwrap_or((0.0, f64::INFINITY));
+            labels.push(head.label.episode_label(&ep, span).ok_or_else(|| {
+                TrainError::Invalid(format!(
+                    "episode {} has no {} label",
+                    ep.id,
+                    head.label.name()
+                ))
+            })?);
+            eps.push(ep);
+        }
+        Ok((eps, labels))
+    };
+    let (train_eps, train_labels) = labelled(&split.train)?;
+    let (test_eps, test_labels) = labelled(&split.test)?;
+    let refs: Vec<&vitac_data::Episode> = train_eps.iter().collect();
+    let model = crate::baselines::LogisticRegression::fit(
+        &refs,
+        &train_labels,
+        n_classes,
+        classes.len(),
+        features,
+    );
+    let predicted: Vec<usize> = test_eps.iter().map(|e| model.predict(e)).collect();
+    let test_samples = train::samples(source, &task, &split.test)?;
+    let per_sample = train::SamplePredictions {
+        samples: test_samples
+            .iter()
+            .zip(&test_eps)
+            .map(|(r, e)| (e.id.clone(), r.span.1))
+            .collect(),
+        heads: vec![train::predict::HeadRecord {
+            head: head.name.clone(),
+            labels: test_labels.clone(),
+            predicted: predicted.clone(),
+        }],
+    };
+    std::fs::create_dir_all(out).map_err(|e| TrainError::file(out, e))?;
+    train::run_dir::write_json(&RunDir::new(out).test_predictions(), &per_sample)?;
+    let hits = predicted
+        .iter()
+        .zip(&test_labels)
+        .filter(|(a, b)| a == b)
+        .count();
+    Ok(hits as f64 / test_labels.len().max(1) as f64)
+}

@@ -101,6 +101,15 @@ enum Command {
         #[arg(long)]
         out: Option<PathBuf>,
     },
+    /// A logistic-regression baseline on the split a training run with the
+    /// same flags would use (same --model for the labels, same --split-seed):
+    /// writes its test predictions for `vitac compare`.
+    Baseline {
+        #[arg(long, value_enum)]
+        features: BaselineName,
+        #[command(flatten)]
+        args: Box<TrainArgs>,
+    },
     /// The models of the registry, their presets and tasks.
     Models,
     /// Benchmarks: `vitac bench --model NAME --preset P`, or `vitac bench simulate`.
@@ -380,6 +389,7 @@ fn run(cli: Cli) -> Result<()> {
             head,
             out,
         } => compare(&rows, reference, head, out)?,
+        Command::Baseline { features, args } => baseline(features, *args, cli.quiet)?,
         Command::Models => list_models()?,
         Command::Train(a) => train(*a, cli.quiet)?,
         Command::Eval {
@@ -587,21 +597,64 @@ fn compare(
     Ok(())
 }
 
+impl TrainArgs {
+    /// Where the episodes come from.
+    fn data(&self) -> Result<vitac::runs::DataSpec> {
+        let a = self;
+        if a.online && a.sim.is_none() {
+            bail!("--online draws fresh simulated episodes; it needs --sim PRESET");
+        }
+        Ok(match (&a.data, &a.sim) {
+            (Some(d), None) => vitac::runs::DataSpec::Folder(d.clone()),
+            (None, Some(p)) => vitac::runs::DataSpec::Sim {
+                preset: p.clone(),
+                episodes: a.episodes,
+                seed: a.sim_seed,
+                online: a.online,
+            },
+            _ => bail!("pass --data DIR or --sim PRESET"),
+        })
+    }
+}
+
+/// The logistic-regression baselines, by what they read.
+#[derive(Clone, Copy, Debug, ValueEnum)]
+enum BaselineName {
+    /// Force threshold and gripper width.
+    Force,
+    /// Force parameters and object id.
+    ForceObject,
+    /// + hand-made tactile statistics per frame (a reference).
+    TactileStatistics,
+    /// + the hidden friction, size and stiffness (an upper reference).
+    HiddenTruth,
+}
+
+fn baseline(features: BaselineName, a: TrainArgs, quiet: bool) -> Result<()> {
+    use vitac::baselines::BaselineFeatures as F;
+    let features = match features {
+        BaselineName::Force => F::Force,
+        BaselineName::ForceObject => F::ForceAndObject,
+        BaselineName::TactileStatistics => F::ForceObjectAndTactile,
+        BaselineName::HiddenTruth => F::ForceObjectAndRevealed,
+    };
+    let cfg = a.config()?;
+    let source = vitac::runs::load_source(&a.data()?, quiet)?;
+    let acc = vitac::runs::baseline_run(&cfg, &source, features, &a.out)?;
+    println!(
+        "{}: baseline {features:?}, test accuracy {:.1} %; predictions in {}",
+        a.out.display(),
+        100.0 * acc,
+        vitac::train::RunDir::new(&a.out)
+            .test_predictions()
+            .display()
+    );
+    Ok(())
+}
+
 fn train(a: TrainArgs, quiet: bool) -> Result<()> {
     let device = a.device.device()?;
-    let data = match (&a.data, &a.sim) {
-        (Some(d), None) => vitac::runs::DataSpec::Folder(d.clone()),
-        (None, Some(p)) => vitac::runs::DataSpec::Sim {
-            preset: p.clone(),
-            episodes: a.episodes,
-            seed: a.sim_seed,
-            online: a.online,
-        },
-        _ => bail!("pass --data DIR or --sim PRESET"),
-    };
-    if a.online && a.sim.is_none() {
-        bail!("--online draws fresh simulated episodes; it needs --sim PRESET");
-    }
+    let data = a.data()?;
     let cfg = a.config()?;
     let source = vitac::runs::load_source(&data, quiet)?;
     let opts = vitac::train::TrainOptions {
