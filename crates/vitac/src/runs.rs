@@ -252,61 +252,6 @@ pub fn train_seeds(
     Ok(outcomes)
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn settings_reach_nested_fields_and_name_what_is_wrong() {
-        let mut m = ModelConfig::preset("probe", "slip-window").unwrap();
-        apply_settings(
-            &mut m,
-            &[
-                "task.sampling.windows.stride_s=0.05".into(),
-                "task.heads.0.loss_weight=2".into(),
-                "attention=false".into(),
-            ],
-        )
-        .unwrap();
-        let json = serde_json::to_value(&m).unwrap();
-        assert_eq!(json["task"]["sampling"]["windows"]["stride_s"], 0.05);
-        assert_eq!(json["task"]["heads"][0]["loss_weight"], 2.0);
-        assert_eq!(json["attention"], false);
-        let err = |s: &str| {
-            let mut m = ModelConfig::preset("str-cmfnet", "micro").unwrap();
-            apply_settings(&mut m, &[s.to_string()])
-                .unwrap_err()
-                .to_string()
-        };
-        let e = err("frame=4");
-        assert!(
-            e.contains("no field \"frame\"") && e.contains("frames"),
-            "{e}"
-        );
-        let e = err("frames=-1");
-        assert!(
-            e.contains("frames=-1") && e.contains("invalid value"),
-            "{e}"
-        );
-        let e = err("modality=touch");
-        assert!(e.contains("both") && e.contains("tactile"), "{e}");
-        let e = err("frames");
-        assert!(e.contains("key=value"), "{e}");
-        let e = err("dims.7=3");
-        assert!(e.contains("below 4"), "{e}");
-        // Strings need no quotes; JSON values parse as JSON.
-        let mut m = ModelConfig::preset("str-cmfnet", "micro").unwrap();
-        apply_settings(
-            &mut m,
-            &["window=through-lift".into(), "dims=[16,16,24,32]".into()],
-        )
-        .unwrap();
-        let json = serde_json::to_value(&m).unwrap();
-        assert_eq!(json["window"], "through-lift");
-        assert_eq!(json["dims"][3], 32);
-    }
-}
-
 /// A logistic-regression baseline as a run: fitted on the training part of
 /// the split `cfg` defines (its model's task gives the labels, its
 /// `split_seed` the split), scored on the test part, its predictions written
@@ -383,4 +328,59 @@ pub fn baseline_run(
         .filter(|(a, b)| a == b)
         .count();
     Ok(hits as f64 / test_labels.len().max(1) as f64)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn settings_reach_nested_fields_and_name_what_is_wrong() {
+        let mut m = ModelConfig::preset("probe", "slip-window").unwrap();
+        apply_settings(
+            &mut m,
+            &[
+                "task.sampling.windows.stride_s=0.05".into(),
+                "task.heads.0.loss_weight=2".into(),
+                "attention=false".into(),
+            ],
+        )
+        .unwrap();
+        let json = serde_json::to_value(&m).unwrap();
+        assert_eq!(json["task"]["sampling"]["windows"]["stride_s"], 0.05);
+        assert_eq!(json["task"]["heads"][0]["loss_weight"], 2.0);
+        assert_eq!(json["attention"], false);
+        let err = |s: &str| {
+            let mut m = ModelConfig::preset("str-cmfnet", "micro").unwrap();
+            apply_settings(&mut m, &[s.to_string()])
+                .unwrap_err()
+                .to_string()
+        };
+        let e = err("frame=4");
+        assert!(
+            e.contains("no field \"frame\"") && e.contains("frames"),
+            "{e}"
+        );
+        let e = err("frames=-1");
+        assert!(
+            e.contains("frames=-1") && e.contains("invalid value"),
+            "{e}"
+        );
+        let e = err("modality=touch");
+        assert!(e.contains("both") && e.contains("tactile"), "{e}");
+        let e = err("frames");
+        assert!(e.contains("key=value"), "{e}");
+        let e = err("dims.7=3");
+        assert!(e.contains("below 4"), "{e}");
+        // Strings need no quotes; JSON values parse as JSON.
+        let mut m = ModelConfig::preset("str-cmfnet", "micro").unwrap();
+        apply_settings(
+            &mut m,
+            &["window=through-lift".into(), "dims=[16,16,24,32]".into()],
+        )
+        .unwrap();
+        let json = serde_json::to_value(&m).unwrap();
+        assert_eq!(json["window"], "through-lift");
+        assert_eq!(json["dims"][3], 32);
+    }
 }
