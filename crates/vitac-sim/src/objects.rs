@@ -15,6 +15,13 @@
 //! - Foams and rubbers of the recognition set: soft polyurethane foam
 //!   ~0.05-0.2 MPa, rubber ~1-5 MPa, hard plastics and wood >= 1 GPa.
 //! - Water bottle: 500 ml PET bottle, ~20 g empty, 65 mm diameter.
+//! - Appearance: albedo from typical skin colours; `ripening` from the
+//!   colour change of ripening (green to red for tomato, green to yellow for
+//!   lemon and pear, a deepening red or orange for the others); `gloss` from
+//!   how shiny the surface is (waxy apple and persimmon, glossy tomato, a
+//!   matte bloom on plum; glazed ceramic and glass high, paper and foam near
+//!   zero). Magnitudes are judgement, not measurement: the camera cues they
+//!   make are checked for their documented strength, not for a colour value.
 
 use vitac_data::Hardness;
 

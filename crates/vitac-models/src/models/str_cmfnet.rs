@@ -19,24 +19,31 @@
 //!   stage has the paper's 16.
 //! - Fusion layers (FRM before a block, cross-attention after it): 4 by
 //!   default, one per stage (the first block of each); the 2- and 6-layer
-//!   variants of Table 2 spread them evenly over the 8 blocks.
+//!   variants of Table 2 spread them evenly over the 8 blocks. A preset with
+//!   fewer blocks than fusion layers (`small` has 4) refuses the request
+//!   rather than clamping it; add blocks for the 6-layer variant.
 //! - Cross-attention is per frame (a frame's visual tokens attend the same
 //!   frame's tactile tokens), since the time grid is shared.
-//! - Each stage's output tokens are layer-normalised (one norm per stage and
-//!   stream, as the CMX / SegFormer stages end) and average-pooled over
-//!   space and time; the stages are concatenated with the normalised force
-//!   parameters (standardised by the engine with training-set statistics
-//!   stored in the run) -> FC.
+//! - The head (eq. 1) reads X_final, the last stage's tokens of both
+//!   streams, layer-normalised (as the CMX / SegFormer stages end) and
+//!   averaged over space and time, beside the force parameters
+//!   (standardised by the engine with training-set statistics stored in the
+//!   run) -> FC; that is the `paper` preset. The project's recipe
+//!   (`recipe`, used by `small`) reads every stage (`head_stages`) frame by
+//!   frame; `pool_norm` moves the norm after pooling or drops it.
 //!   Normalising tokens before pooling, rather than the pooled vector, keeps
 //!   how many tokens changed (contact area, texture travel) in the pooled
 //!   features, where a norm over the pooled vector would divide a clip's
 //!   overall change out; it also keeps their scale, which grows with depth,
 //!   from swamping the force parameters.
-//! - Each frame's change since the clip's first frame is embedded beside the
-//!   frame (`frame_delta`), as GelSight processing subtracts a reference
-//!   frame: the contact's growth in the pinch and the texture's travel in
-//!   the slide stand out from the static gel pattern.
-//! - The head keeps each frame's pooled features in order
+//! - The recipe embeds each frame's change since the clip's first frame
+//!   beside the frame (`frame_delta`), as GelSight processing subtracts a
+//!   reference frame: the contact's growth in the pinch and the texture's
+//!   travel in the slide stand out from the static gel pattern; and its
+//!   magnitude (`delta_magnitude`), since a signed change cancels within a
+//!   patch. `change_stem` adds a per-pixel MLP before the change's patch
+//!   embedding, `delta_gain` scales the change.
+//! - The recipe's head keeps each frame's pooled features in order
 //!   (`TimePooling::PerFrame`) rather than averaging over time: the cues sit
 //!   in particular phases (stiffness in how fast the pinch contact grows,
 //!   friction in when the slide slips). Measured on 1500 simulated fruit
