@@ -334,6 +334,10 @@ pub struct HeadSpec {
     pub label: LabelSource,
     /// Weight of this head's cross-entropy in the total loss.
     pub loss_weight: f64,
+    /// Per-class weights of the cross-entropy (None: equal), for rare
+    /// classes such as slip steps; the loss is the weighted mean.
+    #[serde(default)]
+    pub class_weights: Option<Vec<f32>>,
 }
 
 impl HeadSpec {
@@ -342,6 +346,7 @@ impl HeadSpec {
             name: name.to_string(),
             label,
             loss_weight: 1.0,
+            class_weights: None,
         }
     }
 }
@@ -547,6 +552,14 @@ impl TaskSpec {
                     "head {:?}: loss weight {} must be >= 0",
                     h.name, h.loss_weight
                 ));
+            }
+            if let Some(w) = &h.class_weights {
+                if w.is_empty() || w.iter().any(|v| !(v.is_finite() && *v > 0.0)) {
+                    return Err(format!(
+                        "head {:?}: class weights {w:?} must be positive",
+                        h.name
+                    ));
+                }
             }
         }
         Ok(())

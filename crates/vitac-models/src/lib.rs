@@ -14,4 +14,4 @@ pub mod zoo;
 pub use burn;
 pub use io::{AttentionMap, InputError, Inputs, Outputs, Values};
 pub use vitac_data::task;
-pub use zoo::{DataFacts, Model, ModelConfig, ModelSpec, Network, ZooError, MODELS};
+pub use zoo::{DataFacts, Model, ModelConfig, ModelSpec, Network, TrainDefaults, ZooError, MODELS};

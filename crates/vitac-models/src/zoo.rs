@@ -35,6 +35,17 @@ pub struct DataFacts {
     pub head_classes: Vec<usize>,
 }
 
+/// Training settings a preset recommends (its paper's): the engine's
+/// defaults start from them, and command-line flags override them.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct TrainDefaults {
+    pub lr: Option<f64>,
+    pub batch_size: Option<usize>,
+    pub weight_decay: Option<f64>,
+    /// Select the best checkpoint by validation macro F1 (a rare class).
+    pub select_macro_f1: bool,
+}
+
 /// A model's configuration: its presets, its task, its constructor.
 pub trait ModelSpec: Clone + PartialEq + std::fmt::Debug + Serialize + DeserializeOwned {
     type Network: Network;
@@ -50,6 +61,10 @@ pub trait ModelSpec: Clone + PartialEq + std::fmt::Debug + Serialize + Deseriali
     /// Takes the sizes the data decides (channels of a series, classes of an
     /// object head) before the model is built. The default takes none.
     fn fit_to_data(&mut self, _facts: &DataFacts) {}
+    /// Training settings this configuration recommends (default: the engine's).
+    fn train_defaults(&self) -> TrainDefaults {
+        TrainDefaults::default()
+    }
 }
 
 /// A built model.
@@ -109,6 +124,9 @@ macro_rules! registry {
             pub fn fit_to_data(&mut self, facts: &DataFacts) {
                 match self { $(ModelConfig::$variant(c) => c.fit_to_data(facts)),+ }
             }
+            pub fn train_defaults(&self) -> TrainDefaults {
+                match self { $(ModelConfig::$variant(c) => c.train_defaults()),+ }
+            }
             /// Builds the model with fresh parameters.
             pub fn init(&self, device: &Device) -> Result<Model, ZooError> {
                 self.validate()?;
@@ -163,12 +181,14 @@ impl ModelConfig {
     }
 }
 
+use crate::models::gvt::{Gvt, GvtConfig};
 use crate::models::probe::{Probe, ProbeConfig};
 use crate::models::str_cmfnet::{StrCmfNet, StrCmfNetConfig};
 
 registry! {
     "str-cmfnet" => StrCmfnet(StrCmfNetConfig, StrCmfNet),
     "probe" => Probe(ProbeConfig, Probe),
+    "gvt" => Gvt(GvtConfig, Gvt),
 }
 
 #[cfg(test)]

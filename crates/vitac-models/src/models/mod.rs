@@ -1,4 +1,5 @@
 //! One file per model.
 
+pub mod gvt;
 pub mod probe;
 pub mod str_cmfnet;

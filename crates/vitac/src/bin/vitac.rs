@@ -167,6 +167,7 @@ impl OnOff {
 enum SelectBy {
     ValLoss,
     ValAccuracy,
+    ValMacroF1,
 }
 
 #[derive(Clone, Copy, Debug, ValueEnum)]
@@ -262,9 +263,10 @@ struct TrainArgs {
     /// Stop after this many epochs without a better validation figure (0: never).
     #[arg(long)]
     patience: Option<usize>,
-    /// What picks the best checkpoint.
-    #[arg(long, value_enum, default_value_t = SelectBy::ValLoss)]
-    select: SelectBy,
+    /// What picks the best checkpoint (default: the model's recommendation,
+    /// else val-loss).
+    #[arg(long, value_enum)]
+    select: Option<SelectBy>,
     /// The head whose figures select the checkpoint (default: the total loss, or the first head's accuracy).
     #[arg(long)]
     select_head: Option<String>,
@@ -543,10 +545,13 @@ impl TrainArgs {
         if let Some(v) = a.patience {
             cfg.patience = v;
         }
-        cfg.selection = match a.select {
-            SelectBy::ValLoss => Selection::ValLoss,
-            SelectBy::ValAccuracy => Selection::ValAccuracy,
-        };
+        if let Some(select) = a.select {
+            cfg.selection = match select {
+                SelectBy::ValLoss => Selection::ValLoss,
+                SelectBy::ValAccuracy => Selection::ValAccuracy,
+                SelectBy::ValMacroF1 => Selection::ValMacroF1,
+            };
+        }
         cfg.select_head = a.select_head.clone();
         cfg.split = match a.split {
             SplitBy::Stratified => SplitKind::Stratified {

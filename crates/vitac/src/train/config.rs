@@ -18,10 +18,14 @@ pub enum Selection {
     ValLoss,
     /// Highest validation accuracy (ties: lower loss).
     ValAccuracy,
+    /// Highest validation macro F1 (ties: lower loss): for rare classes
+    /// (slip steps), where accuracy rewards never predicting them.
+    ValMacroF1,
 }
 
 impl Selection {
-    /// Whether (accuracy, loss) of an epoch beats the best so far.
+    /// Whether (score, loss) of an epoch beats the best so far; the score is
+    /// the accuracy, or the macro F1 for `ValMacroF1`.
     pub fn improves(
         self,
         (accuracy, loss): (f64, f64),
@@ -30,7 +34,7 @@ impl Selection {
     ) -> bool {
         match self {
             Selection::ValLoss => loss < best_loss,
-            Selection::ValAccuracy => {
+            Selection::ValAccuracy | Selection::ValMacroF1 => {
                 accuracy > best_accuracy + 1e-12
                     || ((accuracy - best_accuracy).abs() <= 1e-12 && loss < best_loss)
             }
@@ -111,6 +115,18 @@ pub struct TrainConfig {
 impl TrainConfig {
     /// Defaults of the STR-CMFNet paper's recipe around a model config.
     pub fn new(model: ModelConfig) -> Self {
+        let d = model.train_defaults();
+        let mut c = Self::engine_defaults(model);
+        c.lr = d.lr.unwrap_or(c.lr);
+        c.batch_size = d.batch_size.unwrap_or(c.batch_size);
+        c.weight_decay = d.weight_decay.unwrap_or(c.weight_decay);
+        if d.select_macro_f1 {
+            c.selection = Selection::ValMacroF1;
+        }
+        c
+    }
+
+    fn engine_defaults(model: ModelConfig) -> Self {
         TrainConfig {
             model,
             epochs: 30,

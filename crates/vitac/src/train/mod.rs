@@ -265,7 +265,15 @@ fn step(
     let x = to_inputs(b, ad)?;
     s.model.check_inputs(&x)?;
     let task = s.cfg.model.task();
-    let ce = CrossEntropyLossConfig::new().init(ad);
+    let losses: Vec<_> = task
+        .heads
+        .iter()
+        .map(|h| {
+            CrossEntropyLossConfig::new()
+                .with_weights(h.class_weights.clone())
+                .init(ad)
+        })
+        .collect();
     let labels: Vec<Tensor<1, Int>> = b
         .labels
         .iter()
@@ -280,7 +288,8 @@ fn step(
         let out = s.model.forward(&x);
         predict::check_outputs(&out.logits, &task, &s.head_classes)?;
         let mut loss: Option<Tensor<1>> = None;
-        for ((logits, y), head) in out.logits.iter().zip(labels).zip(&task.heads) {
+        for (((logits, y), head), ce) in out.logits.iter().zip(labels).zip(&task.heads).zip(&losses)
+        {
             let l = ce.forward(logits.clone(), y);
             let l = if head.loss_weight == 1.0 {
                 l
@@ -419,12 +428,21 @@ fn selection_head(cfg: &TrainConfig, heads: &[HeadEpoch]) -> usize {
 /// (accuracy, loss) that selection compares: the named head's, or the
 /// first head's accuracy with the total loss.
 fn selection_figures(cfg: &TrainConfig, rec: &EpochRecord) -> (f64, f64) {
+    let f1 = cfg.selection == Selection::ValMacroF1;
     match cfg.select_head.as_ref() {
         Some(_) => {
             let h = &rec.heads[selection_head(cfg, &rec.heads)];
-            (h.val_accuracy, h.val_loss)
+            let score = if f1 { h.val_macro_f1 } else { h.val_accuracy };
+            (score, h.val_loss)
         }
-        None => (rec.val_accuracy, rec.val_loss),
+        None => {
+            let score = if f1 {
+                rec.val_macro_f1
+            } else {
+                rec.val_accuracy
+            };
+            (score, rec.val_loss)
+        }
     }
 }
 

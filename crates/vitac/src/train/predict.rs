@@ -92,6 +92,13 @@ pub fn check_outputs(
                 h.label.name()
             )));
         }
+        if let Some(w) = h.class_weights.as_ref().filter(|w| w.len() != k) {
+            return Err(TrainError::Invalid(format!(
+                "head {:?}: {} class weights for {k} classes",
+                h.name,
+                w.len()
+            )));
+        }
     }
     Ok(())
 }
