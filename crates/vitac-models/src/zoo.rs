@@ -182,6 +182,7 @@ impl ModelConfig {
 }
 
 use crate::models::gvt::{Gvt, GvtConfig};
+use crate::models::mult::{Mult, MultConfig};
 use crate::models::probe::{Probe, ProbeConfig};
 use crate::models::str_cmfnet::{StrCmfNet, StrCmfNetConfig};
 
@@ -189,6 +190,7 @@ registry! {
     "str-cmfnet" => StrCmfnet(StrCmfNetConfig, StrCmfNet),
     "probe" => Probe(ProbeConfig, Probe),
     "gvt" => Gvt(GvtConfig, Gvt),
+    "mult" => Mult(MultConfig, Mult),
 }
 
 #[cfg(test)]

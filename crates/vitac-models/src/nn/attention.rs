@@ -59,6 +59,21 @@ impl MultiHeadAttention {
         key_mask: Option<Tensor<2>>,
         causal: bool,
     ) -> Attended {
+        let lag = causal.then(|| vec![kv.dims()[1] as i64 - q.dims()[1] as i64]);
+        self.forward_banded(q, kv, key_mask, lag.as_deref())
+    }
+
+    /// As [`forward_masked`](Self::forward_masked), with query i attending
+    /// only keys j <= i + lag where `lag` is given: one lag for the batch, or
+    /// one per sample (MulT's mask uses lag = |Lk - Lq| of each sample's
+    /// real lengths).
+    pub fn forward_banded(
+        &self,
+        q: Tensor<3>,
+        kv: Tensor<3>,
+        key_mask: Option<Tensor<2>>,
+        lag: Option<&[i64]>,
+    ) -> Attended {
         let [n, lq, c] = q.dims();
         let lk = kv.dims()[1];
         let h = self.heads;
@@ -74,15 +89,20 @@ impl MultiHeadAttention {
             let penalty = mask.sub_scalar(1.0).mul_scalar(1e9).reshape([n, 1, 1, lk]);
             scores = scores + penalty;
         }
-        if causal {
-            let offset = lk as i64 - lq as i64;
-            let allowed: Vec<f32> = (0..lq)
-                .flat_map(|i| (0..lk).map(move |j| (j as i64 <= i as i64 + offset) as u8 as f32))
+        if let Some(lags) = lag.filter(|l| !l.is_empty()) {
+            let allowed: Vec<f32> = lags
+                .iter()
+                .flat_map(|&offset| {
+                    (0..lq).flat_map(move |i| {
+                        (0..lk).map(move |j| (j as i64 <= i as i64 + offset) as u8 as f32)
+                    })
+                })
                 .collect();
             let penalty = Tensor::<1>::from_floats(allowed.as_slice(), &device)
                 .sub_scalar(1.0)
                 .mul_scalar(1e9)
-                .reshape([1, 1, lq, lk]);
+                .reshape([lags.len(), 1, lq, lk]);
+            // One lag broadcasts over the batch.
             scores = scores + penalty;
         }
         let weights = softmax(scores, 3);

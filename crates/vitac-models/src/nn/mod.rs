@@ -5,4 +5,5 @@ pub mod cross_modal;
 pub mod frm;
 pub mod mlp;
 pub mod patch;
+pub mod sequence;
 pub mod space_time;
