@@ -1035,4 +1035,67 @@ mod tests {
             assert!(norm.unwrap_or(0.0) > 0.0, "{name}: no gradient");
         }
     }
+
+    /// Real gradient flow end to end: the small model fits 32 windows with
+    /// arbitrary labels (lengths 3-5 frames and 7-11 taxel steps, masked).
+    #[test]
+    fn small_model_overfits_32_windows() {
+        use burn::nn::loss::CrossEntropyLossConfig;
+        use burn::optim::{AdamConfig, GradientsParams};
+        use burn::tensor::Int;
+        let device = Device::flex().autodiff();
+        let c = GvtConfig {
+            dropout: 0.0,
+            ..fitted(GvtConfig::small(), 12)
+        };
+        let mut m = c.init(&device);
+        let n = 32;
+        let mask = |all: usize, short: usize| {
+            let v: Vec<f32> = (0..n * all)
+                .map(|k| (k % all < all - (k / all) % (short + 1)) as u8 as f32)
+                .collect();
+            Tensor::<2>::from_data(TensorData::new(v, [n, all]), &device)
+        };
+        let x = Inputs::new()
+            .with(
+                "vision",
+                Values::R5(Tensor::random(
+                    [n, 5, 3, 24, 32],
+                    Distribution::Uniform(0.0, 1.0),
+                    &device,
+                )),
+                Some(mask(5, 2)),
+            )
+            .with(
+                "tactile",
+                Values::R3(Tensor::random(
+                    [n, 11, 12],
+                    Distribution::Normal(0.0, 1.0),
+                    &device,
+                )),
+                Some(mask(11, 4)),
+            );
+        let labels: Vec<i64> = (0..n as i64).map(|i| (i * 7 / 3) % 2).collect();
+        let y = Tensor::<1, Int>::from_data(TensorData::new(labels.clone(), [n]), &device);
+        let ce = CrossEntropyLossConfig::new().init(&device);
+        let mut optim = AdamConfig::new().init();
+        let mut last = f32::MAX;
+        for _ in 0..200 {
+            let loss = ce.forward(m.forward(&x).logits[0].clone(), y.clone());
+            last = loss.clone().into_scalar::<f32>();
+            let grads = GradientsParams::from_grads(loss.backward(), &m);
+            m = optim.step(3e-3, m, grads);
+        }
+        let logits: Vec<f32> = m.forward(&x).logits[0]
+            .clone()
+            .into_data()
+            .try_to_vec()
+            .unwrap();
+        let correct = logits
+            .chunks(2)
+            .zip(&labels)
+            .filter(|(l, &y)| ((l[1] > l[0]) as i64) == y)
+            .count();
+        assert_eq!(correct, n, "fits {correct} of {n} (loss {last})");
+    }
 }
