@@ -371,6 +371,7 @@ impl ModelSpec for GvtConfig {
         }
     }
 
+    /// The paper trains with Adam: the engine's AdamW without weight decay.
     fn train_defaults(&self) -> TrainDefaults {
         TrainDefaults {
             lr: Some(self.lr),
