@@ -614,6 +614,10 @@ pub struct Branch {
     /// To the other modality's width (X_VT or X_TV).
     pub to_other: Option<TemporalConv>,
     pub specific: Vec<SelfBlock>,
+    /// Whether the specific sequence (X_VV or X_TT through `specific`) is
+    /// fused: off only in the no-modal-specific ablation.
+    #[module(skip)]
+    pub fuse_specific: bool,
     /// CMA_{other -> this}.
     pub cross: Option<CrossTransformer>,
     pub fusion: Vec<SelfBlock>,
@@ -690,6 +694,7 @@ impl Gvt {
                 } else {
                     vec![]
                 },
+                fuse_specific: c.modal_specific || !cross,
                 // CMA_{other -> this}: query width own, keys X_{other->this} (own), values other's.
                 cross: cross.then(|| {
                     CrossTransformer::new(
@@ -775,7 +780,7 @@ impl Network for Gvt {
                 specific = block.forward(specific, mine.mask.clone());
             }
             let mut parts = Vec::new();
-            if !branch.specific.is_empty() {
+            if branch.fuse_specific {
                 parts.push(specific);
             }
             // CMA_{other -> this}: Q this modality, K X_{other->this}, V X_{other,other}.
@@ -887,6 +892,13 @@ mod tests {
                 assert_eq!(out.attention.len(), maps);
             }
         }
+        // No specific layers: X_VV and X_TT (with positions) go to fusion as they are.
+        let bare = GvtConfig {
+            specific_layers: 0,
+            ..small.clone()
+        };
+        let out = bare.init(&device).forward(&inputs(&bare, 2, &device));
+        assert_eq!(out.logits[0].dims(), [2, 2]);
         for c in [fitted(GvtConfig::d1(), 96), GvtConfig::d0()] {
             let out = c.init(&device).forward(&inputs(&c, 1, &device));
             assert_eq!(out.logits[0].dims(), [1, 2]);
