@@ -2,6 +2,8 @@
 //! relative to the fingers in the camera, the markers and texture moving in
 //! the tactile image. Checked from rendered pixels, not from internal state.
 
+mod common;
+
 use vitac_data::rng::Rng;
 use vitac_sim::contact::Pad;
 use vitac_sim::grasp::{simulate, Body, GraspPlan, Hidden, State, Trajectory};
@@ -12,17 +14,7 @@ use vitac_sim::sensors::NoiseTable;
 
 fn apple(friction: f64, force: f64) -> (Body, Hidden, GraspPlan, Trajectory) {
     let spec = fruits().into_iter().find(|o| o.name == "apple").unwrap();
-    let hidden = Hidden {
-        friction,
-        size_scale: 1.0,
-        density_scale: 1.0,
-        mass: spec.mass,
-        modulus: spec.modulus,
-        lift_accel: 4.0,
-        shake_accel: 0.0,
-        com_offset: 0.0,
-        damage_pressure: 1e9,
-    };
+    let hidden = common::nominal_hidden(&spec, friction);
     let body = Body::new(&spec, &hidden);
     let plan = GraspPlan::fruit(force);
     let traj = simulate(&body, &hidden, &plan, &Pad::gelsight(), 2e-3);
@@ -34,19 +26,6 @@ fn red_centroid_row(px: &[u8], w: usize) -> f64 {
     let (mut sum, mut n) = (0.0f64, 0.0f64);
     for (k, p) in px.chunks(3).enumerate() {
         if p[0] as f64 > 1.6 * p[1] as f64 && p[0] > 60 {
-            sum += (k / w) as f64;
-            n += 1.0;
-        }
-    }
-    sum / n.max(1.0)
-}
-
-/// Mean row of the finger pads (the darkest grey pixels in the finger columns).
-fn finger_row(px: &[u8], w: usize) -> f64 {
-    let (mut sum, mut n) = (0.0f64, 0.0f64);
-    for (k, p) in px.chunks(3).enumerate() {
-        let grey = (p[0] as i32 - p[2] as i32).abs() < 12 && (p[1] as i32 - p[2] as i32).abs() < 12;
-        if grey && p[0] < 60 {
             sum += (k / w) as f64;
             n += 1.0;
         }
@@ -87,7 +66,7 @@ fn slip_moves_the_object_down_relative_to_the_fingers_in_the_camera() {
     // Object row minus finger row, before the lift and at the end.
     let gap = |t: &Trajectory, time: f64| {
         let px = render(t.at(time));
-        red_centroid_row(&px, cfg.width) - finger_row(&px, cfg.width)
+        red_centroid_row(&px, cfg.width) - common::pad_row(&px, cfg.width)
     };
     let lift_start = held
         .phases

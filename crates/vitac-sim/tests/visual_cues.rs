@@ -4,6 +4,8 @@
 //! in how far the fingers travel up the object. Each is checked from its
 //! documented strength or from rendered pixels.
 
+mod common;
+
 use vitac_data::rng::Rng;
 use vitac_data::Episode;
 use vitac_sim::contact::Pad;
@@ -177,19 +179,6 @@ fn waxier_skin_shines_brighter() {
     }
 }
 
-/// Mean row of the dark pad pixels in the camera.
-fn pad_row(px: &[u8], w: usize) -> f64 {
-    let (mut sum, mut n) = (0.0f64, 0.0f64);
-    for (k, p) in px.chunks(3).enumerate() {
-        let grey = (p[0] as i32 - p[2] as i32).abs() < 12 && (p[1] as i32 - p[2] as i32).abs() < 12;
-        if grey && p[0] < 60 {
-            sum += (k / w) as f64;
-            n += 1.0;
-        }
-    }
-    sum / n.max(1.0)
-}
-
 /// A slippery apple slips early in the exploratory slide and the fingers
 /// travel up it; the camera shows them higher by that distance, where a
 /// grippy apple's fingers stay put.
@@ -197,17 +186,7 @@ fn pad_row(px: &[u8], w: usize) -> f64 {
 fn an_early_slip_in_the_slide_shows_as_finger_travel() {
     let spec = fruits().into_iter().find(|o| o.name == "apple").unwrap();
     let run = |friction: f64| {
-        let hidden = Hidden {
-            friction,
-            size_scale: 1.0,
-            density_scale: 1.0,
-            mass: spec.mass,
-            modulus: spec.modulus,
-            lift_accel: 4.0,
-            shake_accel: 0.0,
-            com_offset: 0.0,
-            damage_pressure: 1e9,
-        };
+        let hidden = common::nominal_hidden(&spec, friction);
         let body = Body::new(&spec, &hidden);
         let traj = simulate(
             &body,
@@ -240,7 +219,7 @@ fn an_early_slip_in_the_slide_shows_as_finger_travel() {
         let row = |s: &State| {
             let mut px = vec![0u8; cfg.width * cfg.height * 3];
             scene.render(s, &mut noise.frame(0), &mut px);
-            pad_row(&px, cfg.width)
+            common::pad_row(&px, cfg.width)
         };
         let (before, after) = (traj.at(slide.start + 0.01), traj.at(slide.end - 0.01));
         // Rows grow downwards: travelling up lowers the row.

@@ -222,7 +222,7 @@ impl GvtConfig {
     }
 
     /// Features per step out of a modality's extractor.
-    fn extracted(&self, vision: bool) -> usize {
+    pub(crate) fn extracted(&self, vision: bool) -> usize {
         match (vision, self.tactile_format) {
             (true, _) | (false, TactileFormat::Images) => 4 * self.cnn_channels,
             (false, TactileFormat::Taxels) if self.taxel_hidden > 0 => self.taxel_hidden,

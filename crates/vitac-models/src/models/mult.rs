@@ -85,12 +85,10 @@ impl MultConfig {
         }
     }
 
+    /// Features per step out of a modality's extractor (GVT's, without
+    /// its optional taxel MLP: MulT's projection is the only map).
     fn features(&self, vision: bool) -> usize {
-        let g = &self.inputs;
-        match (vision, g.tactile_format) {
-            (true, _) | (false, TactileFormat::Images) => 4 * g.cnn_channels,
-            (false, TactileFormat::Taxels) => g.tactile_width.max(1),
-        }
+        self.inputs.extracted(vision)
     }
 }
 
@@ -117,6 +115,11 @@ impl ModelSpec for MultConfig {
         }
         if self.cross_layers == 0 {
             return Err("MulT needs at least one cross-modal layer".into());
+        }
+        if self.inputs.taxel_hidden > 0 {
+            return Err(
+                "MulT maps taxels with its own projection: inputs.taxel_hidden must be 0".into(),
+            );
         }
         ModelSpec::validate(&self.inputs)
     }
