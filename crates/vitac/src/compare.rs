@@ -98,6 +98,8 @@ pub struct RowResult {
     /// (mean, sd) over the row's runs.
     pub accuracy: (f64, f64),
     pub macro_f1: (f64, f64),
+    /// Precision, recall and F1 of the class asked for, means over runs.
+    pub class: Option<(f64, f64, f64)>,
     /// None for the reference row.
     pub against_reference: Option<PairedDifference>,
 }
@@ -106,6 +108,8 @@ pub struct RowResult {
 #[derive(Debug, Clone, PartialEq)]
 pub struct Comparison {
     pub head: String,
+    /// The class whose precision, recall and F1 rows carry (`--class`).
+    pub class: Option<String>,
     pub reference: String,
     pub samples: usize,
     pub rows: Vec<RowResult>,
@@ -135,11 +139,13 @@ fn load(run: &Path, head: Option<&str>) -> Result<(SamplePredictions, usize), Tr
     Ok((p, h))
 }
 
-/// Compares `rows` against the row named `reference` on `head`.
+/// Compares `rows` against the row named `reference` on `head`, with the
+/// precision, recall and F1 of the class named `class` where given.
 pub fn compare(
     rows: &[Row],
     reference: &str,
     head: Option<&str>,
+    class: Option<&str>,
 ) -> Result<Comparison, TrainError> {
     let r = rows
         .iter()
@@ -205,7 +211,7 @@ pub fn compare(
             .map(|(a, b)| a == b)
             .collect()
     };
-    let results = rows
+    let results: Vec<RowResult> = rows
         .iter()
         .zip(&loaded)
         .enumerate()
@@ -217,20 +223,12 @@ pub fn compare(
                     c.iter().filter(|&&x| x).count() as f64 / c.len().max(1) as f64
                 })
                 .collect();
-            let f1s: Vec<f64> = runs
+            let metrics: Vec<Metrics> = runs
                 .iter()
-                .map(|(p, h)| {
-                    let hr = &p.heads[*h];
-                    let k = hr
-                        .labels
-                        .iter()
-                        .chain(&hr.predicted)
-                        .max()
-                        .map_or(1, |m| m + 1);
-                    let names: Vec<String> = (0..k).map(|c| c.to_string()).collect();
-                    Metrics::from_predictions(&hr.labels, &hr.predicted, &names).macro_f1
-                })
+                .map(|(p, h)| head_metrics(&p.heads[*h]))
                 .collect();
+            let f1s: Vec<f64> = metrics.iter().map(|m| m.macro_f1).collect();
+            let class = class.and_then(|name| class_means(&metrics, name));
             let against_reference = (i != r).then(|| {
                 let pairs = runs
                     .iter()
@@ -247,16 +245,56 @@ pub fn compare(
                     .len(),
                 accuracy: mean_std(&accuracies),
                 macro_f1: mean_std(&f1s),
+                class,
                 accuracies,
                 against_reference,
             }
         })
         .collect();
+    if let Some(name) = class {
+        if results.iter().all(|r| r.class.is_none()) {
+            return Err(TrainError::Invalid(format!(
+                "no run of the comparison has a class {name:?} in head {head_name:?}"
+            )));
+        }
+    }
     Ok(Comparison {
         head: head_name,
+        class: class.map(str::to_string),
         reference: reference.to_string(),
         samples: first.samples.len(),
         rows: results,
+    })
+}
+
+/// Metrics of one run's head, with its class names where the file has them.
+fn head_metrics(hr: &crate::train::predict::HeadRecord) -> Metrics {
+    let k = hr
+        .labels
+        .iter()
+        .chain(&hr.predicted)
+        .max()
+        .map_or(1, |m| m + 1)
+        .max(hr.classes.len());
+    let names: Vec<String> = (0..k)
+        .map(|c| hr.classes.get(c).cloned().unwrap_or_else(|| c.to_string()))
+        .collect();
+    Metrics::from_predictions(&hr.labels, &hr.predicted, &names)
+}
+
+/// Mean precision, recall and F1 of class `name` over runs that have it.
+fn class_means(metrics: &[Metrics], name: &str) -> Option<(f64, f64, f64)> {
+    let per: Vec<_> = metrics
+        .iter()
+        .filter_map(|m| m.per_class.iter().find(|c| c.name == name))
+        .collect();
+    let n = per.len() as f64;
+    (n > 0.0).then(|| {
+        (
+            per.iter().map(|c| c.precision).sum::<f64>() / n,
+            per.iter().map(|c| c.recall).sum::<f64>() / n,
+            per.iter().map(|c| c.f1).sum::<f64>() / n,
+        )
     })
 }
 
@@ -310,11 +348,16 @@ impl Comparison {
             "head {}, {} test samples per run, reference: {}\n",
             self.head, self.samples, self.reference
         );
+        let class_header = self
+            .class
+            .as_ref()
+            .map_or(String::new(), |c| format!(" {c} precision / recall / F1 |"));
         let _ = writeln!(
             md,
-            "| row | runs | accuracy mean (sd) | macro F1 mean (sd) | difference vs reference [95 % CI] | only reference right / only row right | McNemar p |"
+            "| row | runs | accuracy mean (sd) | macro F1 mean (sd) |{class_header} difference vs reference [95 % CI] | only reference right / only row right | McNemar p |"
         );
-        let _ = writeln!(md, "|---|---|---|---|---|---|---|");
+        let rule = if self.class.is_some() { "---|" } else { "" };
+        let _ = writeln!(md, "|---|---|---|---|{rule}---|---|---|");
         for r in &self.rows {
             let distinct = r.runs > 1;
             let pct = |(m, s): (f64, f64)| match distinct {
@@ -334,9 +377,19 @@ impl Comparison {
                 ),
                 None => ("reference".into(), "".into(), "".into()),
             };
+            let class = match (&self.class, r.class) {
+                (Some(_), Some((p, rc, f))) => format!(
+                    " {:.1} / {:.1} / {:.1} % |",
+                    100.0 * p,
+                    100.0 * rc,
+                    100.0 * f
+                ),
+                (Some(_), None) => " - |".into(),
+                (None, _) => String::new(),
+            };
             let _ = writeln!(
                 md,
-                "| {} | {} | {} | {} | {diff} | {disc} | {p} |",
+                "| {} | {} | {} | {} |{class} {diff} | {disc} | {p} |",
                 r.name,
                 r.runs,
                 pct(r.accuracy),
@@ -349,19 +402,22 @@ impl Comparison {
     /// The table as CSV (fractions, not percentages).
     pub fn csv(&self) -> String {
         let mut out = String::from(
-            "row,runs,accuracy_mean,accuracy_sd,macro_f1_mean,macro_f1_sd,difference,ci_low,ci_high,reference_only,row_only,mcnemar_p\n",
+            "row,runs,accuracy_mean,accuracy_sd,macro_f1_mean,macro_f1_sd,class_precision,class_recall,class_f1,difference,ci_low,ci_high,reference_only,row_only,mcnemar_p\n",
         );
         for r in &self.rows {
             let d = r.against_reference.as_ref();
             let _ = writeln!(
                 out,
-                "{},{},{:.4},{:.4},{:.4},{:.4},{},{},{},{},{},{}",
+                "{},{},{:.4},{:.4},{:.4},{:.4},{},{},{},{},{},{},{},{},{}",
                 r.name,
                 r.runs,
                 r.accuracy.0,
                 r.accuracy.1,
                 r.macro_f1.0,
                 r.macro_f1.1,
+                r.class.map_or(String::new(), |c| format!("{:.4}", c.0)),
+                r.class.map_or(String::new(), |c| format!("{:.4}", c.1)),
+                r.class.map_or(String::new(), |c| format!("{:.4}", c.2)),
                 d.map_or(String::new(), |d| format!("{:.4}", d.difference)),
                 d.map_or(String::new(), |d| format!("{:.4}", d.interval.0)),
                 d.map_or(String::new(), |d| format!("{:.4}", d.interval.1)),

@@ -316,6 +316,7 @@ pub fn baseline_run(
             .collect(),
         heads: vec![train::predict::HeadRecord {
             head: head.name.clone(),
+            classes: head.label.class_names(&classes),
             labels: test_labels.clone(),
             predicted: predicted.clone(),
         }],

@@ -230,7 +230,7 @@ fn compare_pairs_runs_on_one_split_and_refuses_others() {
         name: name.into(),
         runs: vec![dirs[k].path().to_path_buf()],
     };
-    let table = compare(&[row("a", 0), row("b", 1)], "a", None).unwrap();
+    let table = compare(&[row("a", 0), row("b", 1)], "a", None, Some("safe")).unwrap();
     let saved: train::SamplePredictions =
         train::read_json(&train::RunDir::new(dirs[0].path()).test_predictions()).unwrap();
     assert_eq!(table.samples, saved.samples.len());
@@ -246,6 +246,6 @@ fn compare_pairs_runs_on_one_split_and_refuses_others() {
     assert!(
         ((d.row_only as f64 - d.reference_only as f64) / table.samples as f64 - diff).abs() < 1e-9
     );
-    let e = compare(&[row("a", 0), row("c", 2)], "a", None).unwrap_err();
+    let e = compare(&[row("a", 0), row("c", 2)], "a", None, None).unwrap_err();
     assert!(e.to_string().contains("other samples"), "{e}");
 }

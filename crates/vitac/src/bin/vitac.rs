@@ -97,6 +97,9 @@ enum Command {
         /// The head to compare (default: each run's first).
         #[arg(long)]
         head: Option<String>,
+        /// Also report this class's precision, recall and F1 (e.g. slip).
+        #[arg(long)]
+        class: Option<String>,
         /// Also write the table as FILE.md and FILE.csv.
         #[arg(long)]
         out: Option<PathBuf>,
@@ -389,8 +392,9 @@ fn run(cli: Cli) -> Result<()> {
             rows,
             reference,
             head,
+            class,
             out,
-        } => compare(&rows, reference, head, out)?,
+        } => compare(&rows, reference, head.as_deref(), class.as_deref(), out)?,
         Command::Baseline { features, args } => baseline(features, *args, cli.quiet)?,
         Command::Models => list_models()?,
         Command::Train(a) => train(*a, cli.quiet)?,
@@ -582,7 +586,8 @@ impl TrainArgs {
 fn compare(
     rows: &[String],
     reference: Option<String>,
-    head: Option<String>,
+    head: Option<&str>,
+    class: Option<&str>,
     out: Option<PathBuf>,
 ) -> Result<()> {
     let rows = rows
@@ -590,7 +595,7 @@ fn compare(
         .map(|r| vitac::compare::Row::parse(r))
         .collect::<Result<Vec<_>, _>>()?;
     let reference = reference.unwrap_or_else(|| rows[0].name.clone());
-    let table = vitac::compare::compare(&rows, &reference, head.as_deref())?;
+    let table = vitac::compare::compare(&rows, &reference, head, class)?;
     let md = table.markdown();
     print!("{md}");
     if let Some(out) = out {

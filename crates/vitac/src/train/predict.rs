@@ -133,6 +133,9 @@ pub struct SamplePredictions {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct HeadRecord {
     pub head: String,
+    /// Class names by index (empty in files written before they were kept).
+    #[serde(default)]
+    pub classes: Vec<String>,
     pub labels: Vec<usize>,
     pub predicted: Vec<usize>,
 }
@@ -154,6 +157,7 @@ impl SamplePredictions {
             .zip(&p.heads)
             .map(|(h, hp)| HeadRecord {
                 head: h.name.clone(),
+                classes: h.label.class_names(&source.classes()),
                 labels: hp.labels.clone(),
                 predicted: hp.predicted.clone(),
             })
