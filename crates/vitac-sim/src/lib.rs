@@ -32,7 +32,6 @@ pub enum SimError {
     Data(#[from] DataError),
 }
 
-/// Simulates `count` episodes in memory, in parallel; `progress` is called once per episode.
 /// The episode index that stands in for episode `index` of a `count`-episode
 /// set in `epoch` of online training: past every index of the set and of
 /// the earlier epochs, of the same object (episode `i` grasps object
@@ -44,6 +43,7 @@ pub fn online_index(preset: &Preset, count: usize, epoch: u64, index: usize) -> 
     index + epoch as usize * stride
 }
 
+/// Simulates `count` episodes in memory, in parallel; `progress` is called once per episode.
 pub fn simulate(
     preset: &Preset,
     count: usize,

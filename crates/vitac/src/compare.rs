@@ -348,6 +348,12 @@ impl Comparison {
             "head {}, {} test samples per run, reference: {}\n",
             self.head, self.samples, self.reference
         );
+        if self.rows.iter().any(|r| r.accuracies.len() > 1) {
+            let _ = writeln!(
+                md,
+                "(several seeds: the interval and p pool every seed's pass over the same test episodes, so they are optimistic; the sd over seeds shows the training noise)\n"
+            );
+        }
         let class_header = self
             .class
             .as_ref()

@@ -206,14 +206,19 @@ impl GvtConfig {
 
     /// The fused width: each modality's [specific || cross-modal] at its last step.
     fn fused_width(&self) -> usize {
+        self.modality.vision() as usize * self.fused(true)
+            + self.modality.tactile() as usize * self.fused(false)
+    }
+
+    /// Width of a modality's fusion transformer: [specific || cross-modal].
+    fn fused(&self, vision: bool) -> usize {
         let (dv, dt) = self.conv_channels;
-        let two = self.modality == Modality::Both;
-        let side = |own: usize, other: usize| {
-            (self.modal_specific || !two || !self.cross_modal) as usize * own
-                + (two && self.cross_modal) as usize * other
-        };
-        self.modality.vision() as usize * side(dv, dt)
-            + self.modality.tactile() as usize * side(dt, dv)
+        let (own, other) = if vision { (dv, dt) } else { (dt, dv) };
+        if self.modality == Modality::Both && self.cross_modal {
+            self.modal_specific as usize * own + other
+        } else {
+            own
+        }
     }
 
     /// Steps out of the Conv1D for `n` steps in.
@@ -244,14 +249,17 @@ impl ModelSpec for GvtConfig {
 
     fn validate(&self) -> Result<(), String> {
         let (dv, dt) = self.conv_channels;
-        for (what, width, heads) in [
-            ("visual", dv, self.heads),
-            ("tactile", dt, self.heads),
-            ("fused visual", dv + dt, self.fusion_heads),
-        ] {
+        let mut widths = Vec::new();
+        for (vision, name, own) in [(true, "visual", dv), (false, "tactile", dt)] {
+            if (vision && self.modality.vision()) || (!vision && self.modality.tactile()) {
+                widths.push((name, own, self.heads, "heads"));
+                widths.push((name, self.fused(vision), self.fusion_heads, "fusion_heads"));
+            }
+        }
+        for (what, width, heads, field) in widths {
             if heads == 0 || !width.is_multiple_of(heads) {
                 return Err(format!(
-                    "{what} width {width} does not split into {heads} heads"
+                    "the {what} width {width} does not split into {field} = {heads}"
                 ));
             }
         }
@@ -675,11 +683,7 @@ impl Gvt {
             let images = vision || c.tactile_format == TactileFormat::Images;
             let conv =
                 |o: usize| TemporalConv::new(input, o, c.conv_kernel, c.conv_padding, device);
-            let fused = if cross {
-                c.modal_specific as usize * own + other
-            } else {
-                own
-            };
+            let fused = c.fused(vision);
             Branch {
                 cnn: images.then(|| FrameCnn::new(c.cnn_channels, device)),
                 taxel_mlp: (!images && c.taxel_hidden > 0)
@@ -735,9 +739,37 @@ impl Network for Gvt {
         self.config.task()
     }
 
-    /// Taxel widths must be the data's the model was fitted to.
+    /// Every sample must have at least one Conv1D output step (a sample
+    /// shorter than the kernel would attend only padding), and taxel widths
+    /// must be the data's the model was fitted to.
     fn check(&self, x: &Inputs) -> Result<(), InputError> {
         let c = &self.config;
+        for name in ["vision", "tactile"] {
+            let Some(input) = x.get(name) else { continue };
+            let full = input.values.dims().get(1).copied().unwrap_or(0);
+            let shortest = match &input.mask {
+                Some(m) => m
+                    .clone()
+                    .sum_dim(1)
+                    .into_data()
+                    .iter::<f32>()
+                    .fold(f32::MAX, f32::min)
+                    .round() as usize,
+                None => full,
+            };
+            if c.conv_len(shortest) == 0 {
+                return Err(InputError::Shape {
+                    input: name.into(),
+                    expected: format!(
+                        "at least {} steps a sample (the Conv1D kernel {} with padding {})",
+                        c.conv_kernel.saturating_sub(2 * c.conv_padding),
+                        c.conv_kernel,
+                        c.conv_padding
+                    ),
+                    found: format!("a sample of {shortest}"),
+                });
+            }
+        }
         if c.tactile_format != TactileFormat::Taxels || !c.modality.tactile() {
             return Ok(());
         }
@@ -892,6 +924,13 @@ mod tests {
                 assert_eq!(out.attention.len(), maps);
             }
         }
+        // Heads are checked against the widths built: vision-only fuses 32 channels.
+        let odd = GvtConfig {
+            modality: Modality::Vision,
+            fusion_heads: 3,
+            ..small.clone()
+        };
+        assert!(odd.validate().unwrap_err().contains("fusion_heads = 3"));
         // No specific layers: X_VV and X_TT (with positions) go to fusion as they are.
         let bare = GvtConfig {
             specific_layers: 0,
@@ -986,6 +1025,31 @@ mod tests {
             let u = values(m.forward(&unmasked).logits[0].clone());
             assert!(a.iter().zip(&u).any(|(p, q)| (p - q).abs() > 1e-3));
         }
+    }
+
+    /// A sample shorter than the Conv1D kernel would attend only padding:
+    /// refused with the reason, where a full-length batch passes.
+    #[test]
+    fn samples_shorter_than_the_kernel_are_refused() {
+        let device = Device::flex();
+        let c = GvtConfig {
+            conv_kernel: 2,
+            ..fitted(GvtConfig::small(), 12)
+        };
+        let m = c.init(&device);
+        let mut x = inputs(&c, 2, &device);
+        m.check(&x).unwrap();
+        let one_frame = Tensor::<2>::from_data(
+            TensorData::new(
+                vec![1.0f32, 1.0, 1.0, 1.0, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0],
+                [2, 5],
+            ),
+            &device,
+        );
+        let vision = x.get("vision").unwrap().values.clone();
+        x.insert("vision", vision, Some(one_frame));
+        let e = m.check(&x).unwrap_err().to_string();
+        assert!(e.contains("a sample of 1"), "{e}");
     }
 
     /// Forward and backward on unequal, padded lengths reach every branch.

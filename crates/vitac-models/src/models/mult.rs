@@ -343,8 +343,11 @@ impl Network for Mult {
                     weights: w,
                 });
             }
+            // MulT's memory transformers take the same mask: causal (lag 0) here.
+            let causal = vec![0i64; lags.len()];
+            let memory_lag = c.attention_mask.then_some(causal.as_slice());
             for layer in &branch.memory {
-                h = layer.forward(h, None, m_target.clone(), None).0;
+                h = layer.forward(h, None, m_target.clone(), memory_lag).0;
             }
             last.push(last_step(h, m_target.clone()));
         }

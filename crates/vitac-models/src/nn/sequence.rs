@@ -69,6 +69,8 @@ pub fn positions(l: usize, d: usize, device: &Device) -> Tensor<3> {
 pub fn last_step(x: Tensor<3>, mask: Option<Tensor<2>>) -> Tensor<2> {
     let [b, l, d] = x.dims();
     match mask {
+        // One step, or no mask: the last position.
+        _ if l == 1 => x.reshape([b, d]),
         None => x.narrow(1, l - 1, 1).reshape([b, d]),
         Some(m) => {
             // 1 where the mask steps down from 1 to 0 (or ends): the last real step.

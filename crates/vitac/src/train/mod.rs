@@ -331,13 +331,15 @@ fn train_epoch(
 ) -> Result<TrainTally, TrainError> {
     let epoch = s.state.epochs_done;
     let task = s.cfg.model.task();
+    // The schedule counts the fixed training set's steps, so fresh episodes
+    // with another number of windows do not move it.
+    let steps_per_epoch = train.len().div_ceil(s.cfg.batch_size.max(1));
     // Online mode: this epoch's own episodes, with their own samples.
     let fresh = source.redrawn(epoch as u64, &s.split.train);
     let (source, train) = match &fresh {
         Some(f) => (f, samples(f, &task, &(0..f.len()).collect::<Vec<_>>())?),
         None => (source, train.to_vec()),
     };
-    let steps_per_epoch = train.len().div_ceil(s.cfg.batch_size.max(1));
     let mut order = train;
     Rng::stream(s.cfg.seed, &[0x5A0F, epoch as u64]).shuffle(&mut order);
     let norm = s.cfg.norm.clone();
