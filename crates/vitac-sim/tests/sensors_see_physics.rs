@@ -8,7 +8,7 @@ use vitac_data::rng::Rng;
 use vitac_sim::contact::Pad;
 use vitac_sim::grasp::{simulate, Body, GraspPlan, Hidden, State, Trajectory};
 use vitac_sim::objects::fruits;
-use vitac_sim::sensors::camera::{CameraConfig, CameraScene, Look, Occlusion};
+use vitac_sim::sensors::camera::{CameraConfig, Look};
 use vitac_sim::sensors::tactile::{TactileConfig, TactileScene};
 use vitac_sim::sensors::NoiseTable;
 
@@ -46,17 +46,7 @@ fn slip_moves_the_object_down_relative_to_the_fingers_in_the_camera() {
     assert!(held.max_drop < 1e-4);
     let cfg = CameraConfig::default_160();
     let spec = fruits().into_iter().find(|o| o.name == "apple").unwrap();
-    let mut rng = Rng::stream(5, &[]);
-    let scene = CameraScene::new(
-        &cfg,
-        &spec,
-        &Look::nominal(&spec),
-        body.shape,
-        Occlusion::None,
-        false,
-        &mut rng,
-    );
-    let noise = NoiseTable::new(&mut rng);
+    let (scene, noise) = common::camera_scene(&cfg, &spec, &Look::nominal(&spec), body.shape, 5);
     let n = cfg.width * cfg.height * 3;
     let render = |s: &State| {
         let mut px = vec![0u8; n];

@@ -12,10 +12,8 @@ use vitac_sim::contact::Pad;
 use vitac_sim::grasp::{simulate, Body, GraspPlan, Hidden, State};
 use vitac_sim::objects::fruits;
 use vitac_sim::sensors::camera::{
-    CameraConfig, CameraScene, Look, Occlusion, GLOSS_SLIPPERINESS_CORRELATION,
-    RIPENESS_FIRMNESS_CORRELATION,
+    CameraConfig, Look, GLOSS_SLIPPERINESS_CORRELATION, RIPENESS_FIRMNESS_CORRELATION,
 };
-use vitac_sim::sensors::NoiseTable;
 use vitac_sim::Preset;
 
 fn correlation(x: &[f64], y: &[f64]) -> f64 {
@@ -133,17 +131,7 @@ fn waxier_skin_shines_brighter() {
             ripeness: 0.5,
             gloss,
         };
-        let mut rng = Rng::stream(8, &[]);
-        let scene = CameraScene::new(
-            &cfg,
-            &spec,
-            &look,
-            spec.shape,
-            Occlusion::None,
-            false,
-            &mut rng,
-        );
-        let noise = NoiseTable::new(&mut rng);
+        let (scene, noise) = common::camera_scene(&cfg, &spec, &look, spec.shape, 8);
         let mut px = vec![0u8; cfg.width * cfg.height * 3];
         let open = State {
             finger_gap: spec.shape.grasp_width() + 0.04,
@@ -205,17 +193,8 @@ fn an_early_slip_in_the_slide_shows_as_finger_travel() {
             .iter()
             .find(|p| p.phase == vitac_data::Phase::Slide)
             .unwrap();
-        let mut rng = Rng::stream(3, &[]);
-        let scene = CameraScene::new(
-            &cfg,
-            &spec,
-            &Look::nominal(&spec),
-            body.shape,
-            Occlusion::None,
-            false,
-            &mut rng,
-        );
-        let noise = NoiseTable::new(&mut rng);
+        let (scene, noise) =
+            common::camera_scene(&cfg, &spec, &Look::nominal(&spec), body.shape, 3);
         let row = |s: &State| {
             let mut px = vec![0u8; cfg.width * cfg.height * 3];
             scene.render(s, &mut noise.frame(0), &mut px);

@@ -31,3 +31,29 @@ pub fn pad_row(px: &[u8], w: usize) -> f64 {
     }
     sum / n.max(1.0)
 }
+
+/// A parallel-jaw camera scene of `spec` drawn as `shape` with `look`, and
+/// its noise table, from the random stream `seed` (scene first, then noise).
+pub fn camera_scene(
+    cfg: &vitac_sim::sensors::camera::CameraConfig,
+    spec: &ObjectSpec,
+    look: &vitac_sim::sensors::camera::Look,
+    shape: vitac_sim::objects::Shape,
+    seed: u64,
+) -> (
+    vitac_sim::sensors::camera::CameraScene,
+    vitac_sim::sensors::NoiseTable,
+) {
+    let mut rng = vitac_data::rng::Rng::stream(seed, &[]);
+    let scene = vitac_sim::sensors::camera::CameraScene::new(
+        cfg,
+        spec,
+        look,
+        shape,
+        vitac_sim::sensors::camera::Occlusion::None,
+        false,
+        &mut rng,
+    );
+    let noise = vitac_sim::sensors::NoiseTable::new(&mut rng);
+    (scene, noise)
+}
