@@ -121,6 +121,16 @@ pub fn bench_model(
     train_steps: usize,
     device: &Device,
 ) -> Result<ModelBench, TrainError> {
+    crate::threads::on_pool(|| bench_on_pool(model, preset, runs, train_steps, device))
+}
+
+fn bench_on_pool(
+    model: &str,
+    preset: &str,
+    runs: usize,
+    train_steps: usize,
+    device: &Device,
+) -> Result<ModelBench, TrainError> {
     let mut cfg = ModelConfig::preset(model, preset)?;
     let task = cfg.task();
     let facts = synthetic_facts(&task);

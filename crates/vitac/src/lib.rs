@@ -19,6 +19,7 @@ pub mod report;
 pub mod runs;
 pub mod sheet;
 pub mod simulate;
+pub mod threads;
 pub mod train;
 
 pub use vitac_data as data;

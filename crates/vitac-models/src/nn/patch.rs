@@ -3,6 +3,7 @@
 use burn::module::{Module, Param};
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::PaddingConfig2d;
+use burn::tensor::ops::PadMode;
 use burn::tensor::{Device, Tensor};
 
 /// How a clip's change since its first frame is embedded beside each frame.
@@ -103,7 +104,9 @@ impl PatchEmbed {
         // Centre and scale pixels to about unit variance (sensor frames sit near
         // mid-grey with small contrasts; unscaled, the embedding learns slowly).
         let scaled = (x.clone() - 0.5).mul_scalar(4.0);
-        let mut y = self.proj.forward(scaled.reshape([b * t, c, h, w]));
+        let mut inputs = vec![scaled.reshape([b * t, c, h, w])];
+        let mut convs = vec![&self.proj];
+        let mut stem_out = None;
         if let Some(delta_proj) = &self.delta_proj {
             // The change since the first frame, at the same scale as the frame:
             // what GelSight processing gets by subtracting a reference frame.
@@ -121,16 +124,84 @@ impl PatchEmbed {
                     None => delta.clone(),
                 };
                 let pixels = gelu(stem.out.forward(gelu(stem.hidden.forward(input))));
-                y = y + stem.proj.forward(pixels);
+                stem_out = Some(patch_linear(vec![pixels], &[&stem.proj]));
             }
             if let Some(magnitude_proj) = &self.delta_magnitude_proj {
-                y = y + magnitude_proj.forward(delta.clone().abs());
+                inputs.push(delta.clone().abs());
+                convs.push(magnitude_proj);
             }
-            y = y + delta_proj.forward(delta);
+            inputs.push(delta);
+            convs.push(delta_proj);
+        }
+        // One matmul for frame, change and magnitude: the three patch
+        // embeddings are one linear map of the stacked channels.
+        let mut y = patch_linear(inputs, &convs);
+        if let Some(s) = stem_out {
+            y = y + s;
         }
         let [_, d, gh, gw] = y.dims();
         y.reshape([b, t, d, gh, gw]) + self.pos_space.val() + self.pos_time.val()
     }
+}
+
+/// `x` `[N, C, H, W]` cut into non-overlapping `(kh, kw)` patches, one row
+/// each: `[N * Gh * Gw, C * kh * kw]`, rows in grid order (row-major), each
+/// row ordered (channel, patch row, patch column) as a Conv2d weight
+/// `[O, C, kh, kw]` is. Pixels beyond the last whole patch are dropped, as a
+/// convolution with stride = kernel drops them.
+pub fn patch_rows(x: Tensor<4>, kh: usize, kw: usize) -> (Tensor<2>, [usize; 2]) {
+    let [n, c, h, w] = x.dims();
+    let (gh, gw) = (h / kh, w / kw);
+    let x = if (gh * kh, gw * kw) == (h, w) {
+        x
+    } else {
+        x.narrow(2, 0, gh * kh).narrow(3, 0, gw * kw)
+    };
+    let rows = x
+        .reshape([n, c, gh, kh, gw, kw])
+        .permute([0, 2, 4, 1, 3, 5])
+        .reshape([n * gh * gw, c * kh * kw]);
+    (rows, [gh, gw])
+}
+
+/// `sum_i convs[i](inputs[i])` for unpadded convolutions whose stride equals
+/// their kernel (patch embeddings), as one matmul of patch rows: the same
+/// numbers as the convolutions, without their im2col and without a
+/// convolution's weight-gradient pass, which on the CPU backend costs a
+/// direct convolution with a kernel the size of the output. Inputs `[N, C_i,
+/// H, W]`, all convs of one kernel and output width -> `[N, O, Gh, Gw]`.
+pub fn patch_linear(inputs: Vec<Tensor<4>>, convs: &[&Conv2d]) -> Tensor<4> {
+    let n = inputs[0].dims()[0];
+    let [out, _, kh, kw] = convs[0].weight.val().dims();
+    let mut rows = Vec::with_capacity(inputs.len());
+    let mut grid = [0, 0];
+    for x in inputs {
+        let (r, g) = patch_rows(x, kh, kw);
+        rows.push(r);
+        grid = g;
+    }
+    let rows = if rows.len() == 1 {
+        rows.remove(0)
+    } else {
+        Tensor::cat(rows, 1)
+    };
+    let weights: Vec<Tensor<2>> = convs
+        .iter()
+        .map(|conv| {
+            let [o, c, a, b] = conv.weight.val().dims();
+            conv.weight.val().reshape([o, c * a * b])
+        })
+        .collect();
+    // [N*G, K] x [K, O] -> [N*G, O].
+    let mut y = rows.matmul(Tensor::cat(weights, 1).transpose());
+    for bias in convs.iter().filter_map(|conv| conv.bias.as_ref()) {
+        y = y + bias.val().reshape([1, out]);
+    }
+    let [gh, gw] = grid;
+    // [N, G, O] -> [N, O, Gh, Gw].
+    y.reshape([n, gh * gw, out])
+        .swap_dims(1, 2)
+        .reshape([n, out, gh, gw])
 }
 
 /// Halves the grid (rounding up) and maps channels: a 2x2, stride-2 convolution
@@ -153,7 +224,11 @@ impl PatchMerge {
     /// x: `[B, T, C, H, W]` -> `[B, T, C', ceil(H/2), ceil(W/2)]`.
     pub fn forward(&self, x: Tensor<5>) -> Tensor<5> {
         let [b, t, c, h, w] = x.dims();
-        let y = self.conv.forward(x.reshape([b * t, c, h, w]));
+        // Zero padding at the bottom / right, then 2x2 patches as one matmul.
+        let x = x
+            .reshape([b * t, c, h, w])
+            .pad((0, w % 2, 0, h % 2), PadMode::Constant(0.0));
+        let y = patch_linear(vec![x], &[&self.conv]);
         let [_, d, nh, nw] = y.dims();
         y.reshape([b, t, d, nh, nw])
     }
@@ -290,5 +365,84 @@ mod stem_tests {
         }
         let patch0: f32 = (0..5).map(|c| (d[40 + c * 4] - e[40 + c * 4]).abs()).sum();
         assert!(patch0 > 1e-4, "the changed pixel left no trace");
+    }
+}
+
+#[cfg(test)]
+mod matmul_tests {
+    use super::*;
+    use burn::optim::GradientsParams;
+    use burn::tensor::Distribution;
+
+    fn max_diff<const D: usize>(a: Tensor<D>, b: Tensor<D>) -> f32 {
+        (a - b).abs().max().into_scalar::<f32>()
+    }
+
+    /// The patch embedding as one matmul gives the convolutions' values and
+    /// the same gradients for input and every weight, on a frame whose size
+    /// is not a whole number of patches.
+    #[test]
+    fn patch_embedding_matmul_equals_its_convolutions() {
+        let device = Device::flex().autodiff();
+        let change = ChangeEmbedding {
+            magnitude: true,
+            gain: 4.0,
+            stem: 0,
+        };
+        let m = PatchEmbed::new(3, (10, 7), (4, 3), 5, Some(change), &device);
+        let x = Tensor::<5>::random([2, 3, 3, 7, 10], Distribution::Uniform(0.0, 1.0), &device)
+            .require_grad();
+        let fused = m.forward(x.clone());
+        // The convolution path, written out.
+        let [b, t, c, h, w] = x.dims();
+        let scaled = (x.clone() - 0.5).mul_scalar(4.0).reshape([b * t, c, h, w]);
+        let delta = (x.clone() - x.clone().narrow(1, 0, 1))
+            .mul_scalar(4.0)
+            .reshape([b * t, c, h, w]);
+        let dm = m.delta_magnitude_proj.as_ref().unwrap();
+        let dp = m.delta_proj.as_ref().unwrap();
+        let conv = m.proj.forward(scaled) + dm.forward(delta.clone().abs()) + dp.forward(delta);
+        let conv = conv.reshape([b, t, 5, 2, 2]) + m.pos_space.val() + m.pos_time.val();
+        assert_eq!(fused.dims(), [2, 3, 5, 2, 2]);
+        assert!(max_diff(fused.clone(), conv.clone()) < 1e-4);
+        let weights = Tensor::<5>::random(fused.dims(), Distribution::Normal(0.0, 1.0), &device);
+        let gf = (fused * weights.clone()).sum().backward();
+        let gc = (conv * weights).sum().backward();
+        let (pf, pc) = (
+            GradientsParams::from_grads(gf, &m),
+            GradientsParams::from_grads(gc, &m),
+        );
+        for conv in [&m.proj, dm, dp] {
+            let (a, b) = (
+                pf.get::<4>(conv.weight.id).unwrap(),
+                pc.get::<4>(conv.weight.id).unwrap(),
+            );
+            let scale = b.clone().abs().max().into_scalar::<f32>();
+            assert!(scale > 0.0);
+            assert!(max_diff(a, b) < 1e-4 * scale.max(1.0));
+            let id = conv.bias.as_ref().unwrap().id;
+            assert!(max_diff(pf.get::<1>(id).unwrap(), pc.get::<1>(id).unwrap()) < 1e-3);
+        }
+    }
+
+    /// Merging an odd grid pads at the bottom / right exactly as the padded
+    /// 2x2 convolution does, in value and in the input's gradient.
+    #[test]
+    fn patch_merge_matmul_equals_the_padded_convolution() {
+        let device = Device::flex().autodiff();
+        let merge = PatchMerge::new(4, 6, (5, 3), &device);
+        let x = Tensor::<5>::random([2, 2, 4, 3, 5], Distribution::Normal(0.0, 1.0), &device)
+            .require_grad();
+        let fused = merge.forward(x.clone());
+        assert_eq!(fused.dims(), [2, 2, 6, 2, 3]);
+        let conv = merge
+            .conv
+            .forward(x.clone().reshape([4, 4, 3, 5]))
+            .reshape([2, 2, 6, 2, 3]);
+        assert!(max_diff(fused.clone(), conv.clone()) < 1e-5);
+        let gf = fused.sum().backward();
+        let gc = conv.sum().backward();
+        let (a, b) = (x.grad(&gf).unwrap(), x.grad(&gc).unwrap());
+        assert!(max_diff(a, b) < 1e-5);
     }
 }

@@ -719,7 +719,9 @@ fn train(a: TrainArgs, quiet: bool) -> Result<()> {
 }
 
 fn main() -> ExitCode {
-    match run(Cli::parse()) {
+    let cli = Cli::parse();
+    // Every command runs on a worker of the pool the CPU backend uses (see `vitac::threads`).
+    match vitac::threads::on_pool(|| run(cli)) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             // One line: the chain of causes joined, no backtrace.

@@ -165,19 +165,28 @@ fn load_chunk(
     let mut ids: Vec<usize> = chunk.iter().map(|r| r.episode).collect();
     ids.sort_unstable();
     ids.dedup();
-    let episodes = ids
-        .par_iter()
-        .map(|&i| source.get(i))
-        .collect::<Result<Vec<_>, TrainError>>()?;
-    chunk
-        .par_iter()
-        .map(|r| {
-            let k = ids
-                .binary_search(&r.episode)
-                .map_err(|_| TrainError::Index(r.episode))?;
-            prepare(&episodes[k], how, r)
-        })
-        .collect()
+    let sample = |episodes: &[Cow<Episode>], r: &SampleRef| {
+        let k = ids
+            .binary_search(&r.episode)
+            .map_err(|_| TrainError::Index(r.episode))?;
+        prepare(&episodes[k], how, r)
+    };
+    // The consumer of these batches may be a worker of the global pool,
+    // blocked until this batch arrives: with one worker, parallel work sent
+    // to the pool from here would wait for it forever.
+    if rayon::current_num_threads() > 1 {
+        let episodes = ids
+            .par_iter()
+            .map(|&i| source.get(i))
+            .collect::<Result<Vec<_>, TrainError>>()?;
+        chunk.par_iter().map(|r| sample(&episodes, r)).collect()
+    } else {
+        let episodes = ids
+            .iter()
+            .map(|&i| source.get(i))
+            .collect::<Result<Vec<_>, TrainError>>()?;
+        chunk.iter().map(|r| sample(&episodes, r)).collect()
+    }
 }
 
 /// Prepares the batches of `order` (chunks of `how.batch`) on a background

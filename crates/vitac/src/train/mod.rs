@@ -455,6 +455,15 @@ pub fn train(
     run_dir: &Path,
     opts: &TrainOptions,
 ) -> Result<TrainOutcome, TrainError> {
+    crate::threads::on_pool(|| train_on_pool(cfg, source, run_dir, opts))
+}
+
+fn train_on_pool(
+    cfg: &TrainConfig,
+    source: &Source,
+    run_dir: &Path,
+    opts: &TrainOptions,
+) -> Result<TrainOutcome, TrainError> {
     let start = Instant::now();
     cfg.model.validate()?;
     let device = opts.device.clone().unwrap_or_else(Device::flex);
