@@ -59,7 +59,7 @@ impl std::fmt::Display for ModelBench {
 
 /// Sizes the data would decide, for random inputs: 8 channels where the
 /// spec leaves them to the data, 10 classes for an object head.
-fn synthetic_facts(task: &TaskSpec) -> DataFacts {
+pub(crate) fn synthetic_facts(task: &TaskSpec) -> DataFacts {
     let mut facts = DataFacts::default();
     for input in &task.inputs {
         let shape = expected_shape(&input.kind)
@@ -84,7 +84,7 @@ fn synthetic_facts(task: &TaskSpec) -> DataFacts {
 
 /// A batch of `b` random samples of the task's shapes (uniform in [0, 1]),
 /// labels cycling through each head's classes.
-fn random_batch(task: &TaskSpec, facts: &DataFacts, b: usize) -> HostBatch {
+pub(crate) fn random_batch(task: &TaskSpec, facts: &DataFacts, b: usize) -> HostBatch {
     let mut rng = Rng::stream(0, &[0xBE4C]);
     let inputs = task
         .inputs

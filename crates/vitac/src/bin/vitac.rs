@@ -115,6 +115,16 @@ enum Command {
     },
     /// The models of the registry, their presets and tasks.
     Models,
+    /// Writes a run's best weights as safetensors, in PyTorch's names and
+    /// layouts (see `vitac::export`), and optionally a probe: two random
+    /// inputs and the logits the model gives them.
+    Export {
+        run: PathBuf,
+        #[arg(long)]
+        safetensors: PathBuf,
+        #[arg(long)]
+        probe: Option<PathBuf>,
+    },
     /// Benchmarks: `vitac bench --model NAME --preset P`, or `vitac bench simulate`.
     Bench {
         #[command(subcommand)]
@@ -397,6 +407,23 @@ fn run(cli: Cli) -> Result<()> {
         } => compare(&rows, reference, head.as_deref(), class.as_deref(), out)?,
         Command::Baseline { features, args } => baseline(features, *args, cli.quiet)?,
         Command::Models => list_models()?,
+        Command::Export {
+            run,
+            safetensors,
+            probe,
+        } => {
+            let e = vitac::export::export_safetensors(&run, &safetensors, probe.as_deref())?;
+            println!(
+                "{}: {} ({} tensors, {} parameters){}",
+                safetensors.display(),
+                e.model,
+                e.tensors,
+                e.parameters,
+                probe
+                    .map(|p| format!("; probe {}", p.display()))
+                    .unwrap_or_default()
+            );
+        }
         Command::Train(a) => train(*a, cli.quiet)?,
         Command::Eval {
             run,
