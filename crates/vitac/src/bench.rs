@@ -5,17 +5,20 @@
 
 use std::time::Instant;
 
+use vitac_data::prep::augment::Augment;
 use vitac_data::rng::Rng;
 use vitac_data::task::TaskSpec;
 use vitac_models::burn::module::Module;
 use vitac_models::burn::nn::loss::CrossEntropyLossConfig;
 use vitac_models::burn::optim::{AdamWConfig, GradientsParams};
-use vitac_models::burn::tensor::{Device, Int, Tensor, TensorData};
+use vitac_models::burn::tensor::{Device, Distribution, Int, Tensor, TensorData};
 use vitac_models::io::{expected_shape, Dim};
 use vitac_models::{DataFacts, Inputs, ModelConfig};
 
 use crate::batch::{BatchInput, HostBatch};
-use crate::train::{host_logits, init_model, to_inputs, TrainError};
+use crate::train::data::{for_each_batch, Loading};
+use crate::train::norm::statistics;
+use crate::train::{host_logits, init_model, samples, to_inputs, Source, TrainError};
 
 #[derive(Debug, Clone)]
 pub struct ModelBench {
@@ -30,6 +33,24 @@ pub struct ModelBench {
     pub train_samples_per_s: f64,
     pub threads: usize,
     pub backend: String,
+    /// GFLOP/s of the backend's best 1024^3 matmul on this machine ([`sgemm_peak`]).
+    pub sgemm_peak: f64,
+    /// Samples per second the host prepares for the task, and the simulator
+    /// preset it read them from (None: no preset serves the task).
+    pub host_preparation: Option<(String, f64)>,
+}
+
+impl ModelBench {
+    /// GFLOP/s reached at batch 1.
+    pub fn inference_gflops(&self) -> f64 {
+        self.gflops / self.latency_p50
+    }
+
+    /// GFLOP/s reached in training, counting a step as three forward passes
+    /// per sample (the backward pass costs about twice the forward).
+    pub fn training_gflops(&self) -> f64 {
+        3.0 * self.gflops * self.train_samples_per_s
+    }
 }
 
 impl std::fmt::Display for ModelBench {
@@ -48,12 +69,26 @@ impl std::fmt::Display for ModelBench {
             1e3 * self.latency_p99,
             self.runs
         )?;
-        write!(
+        writeln!(
             f,
             "train step b=8    {:.1} ms ({:.1} samples/s)",
             1e3 * self.train_step,
             self.train_samples_per_s
-        )
+        )?;
+        writeln!(
+            f,
+            "achieved          inference {:.1} GFLOP/s, training {:.1} GFLOP/s (3 forward passes a sample); sgemm peak {:.0} GFLOP/s",
+            self.inference_gflops(),
+            self.training_gflops(),
+            self.sgemm_peak
+        )?;
+        match &self.host_preparation {
+            Some((preset, rate)) => write!(
+                f,
+                "host preparation  {rate:.0} samples/s ({preset} episodes, default augmentation)"
+            ),
+            None => write!(f, "host preparation  no simulator preset serves this task"),
+        }
     }
 }
 
@@ -205,5 +240,69 @@ fn bench_on_pool(
         train_samples_per_s: 8.0 / step,
         threads: rayon::current_num_threads(),
         backend: format!("{device:?}"),
+        sgemm_peak: sgemm_peak(device),
+        host_preparation: host_preparation(&task),
     })
+}
+
+/// GFLOP/s of the best of five 1024 x 1024 x 1024 f32 matmuls on `device`
+/// (2 n^3 FLOPs each): the ceiling a model's achieved figures are read against.
+pub fn sgemm_peak(device: &Device) -> f64 {
+    let n = 1024;
+    let a = Tensor::<2>::random([n, n], Distribution::Default, device);
+    let b = Tensor::<2>::random([n, n], Distribution::Default, device);
+    let mut best = f64::INFINITY;
+    for _ in 0..6 {
+        let s = Instant::now();
+        let c = a.clone().matmul(b.clone());
+        let _ = c.into_data();
+        best = best.min(s.elapsed().as_secs_f64());
+    }
+    2.0 * (n as f64).powi(3) / best / 1e9
+}
+
+/// Samples per second the engine's loader prepares for `task` (read, window,
+/// resize, augment, normalise, collate; in parallel, as in training) from
+/// 24 simulated episodes of the first preset whose episodes serve the task.
+fn host_preparation(task: &TaskSpec) -> Option<(String, f64)> {
+    let augment = Augment::default();
+    for name in vitac_sim::presets::NAMES {
+        let Ok(preset) = vitac_sim::Preset::by_name(name) else {
+            continue;
+        };
+        let source = Source::Memory {
+            name: name.into(),
+            classes: preset.class_names(),
+            episodes: vitac_sim::simulate(&preset, 24, 0, &|| {}),
+            redraw: None,
+        };
+        let all: Vec<usize> = (0..24).collect();
+        let Ok(refs) = samples(&source, task, &all) else {
+            continue;
+        };
+        let Ok(norm) = statistics(&source, task, &refs) else {
+            continue;
+        };
+        let how = Loading {
+            task,
+            norm: &norm,
+            augment: Some(&augment),
+            seed: 0,
+            epoch: 0,
+            batch: 8,
+        };
+        let start = Instant::now();
+        let mut prepared = 0;
+        let read = for_each_batch(&source, &how, &refs, |b| {
+            prepared += b.size;
+            Ok(())
+        });
+        if read.is_ok() && prepared > 0 {
+            return Some((
+                name.to_string(),
+                prepared as f64 / start.elapsed().as_secs_f64(),
+            ));
+        }
+    }
+    None
 }

@@ -17,6 +17,9 @@ use crate::sheet::contact_sheet;
 /// The run folder inside the quick start's output.
 const RUN: &str = "run";
 
+/// `delta_gain` of the quick start's STR-CMFNet (the `small` preset's is 4).
+pub const QUICKSTART_DELTA_GAIN: f32 = 16.0;
+
 #[derive(Debug, thiserror::Error)]
 pub enum QuickstartError {
     #[error(transparent)]
@@ -175,7 +178,7 @@ impl std::fmt::Display for QuickstartReport {
         if let Some(m) = &self.model {
             writeln!(
                 f,
-                "  | STR-CMFNet (small), {:>2} epochs, {:>5.0} s training      | {:>7.1}% |",
+                "  | STR-CMFNet (small), {:>2} online epochs, {:>4.0} s training | {:>7.1}% |",
                 self.epochs,
                 self.train_seconds,
                 100.0 * m.accuracy
@@ -240,7 +243,9 @@ pub fn run(
             preset: "fruit-grasp".into(),
             episodes,
             seed,
-            online: false,
+            // Fresh training episodes every epoch: the small model memorises
+            // a fixed set of 975 clips within 10 epochs (README).
+            online: true,
         },
         quiet,
     )?;
@@ -260,8 +265,14 @@ pub fn run(
             sheets.push((g, ep.id.clone(), p));
         }
     }
-    let model_cfg = vitac_models::ModelConfig::preset("str-cmfnet", "small")
+    let mut model_cfg = vitac_models::ModelConfig::preset("str-cmfnet", "small")
         .map_err(crate::train::TrainError::from)?;
+    // On fresh episodes a larger change gain learns faster (README's
+    // diagnosis table); on a fixed set it overfits, so `small` keeps 4.
+    crate::runs::apply_settings(
+        &mut model_cfg,
+        &[format!("delta_gain={QUICKSTART_DELTA_GAIN}")],
+    )?;
     let mut cfg = crate::train::TrainConfig::new(model_cfg);
     cfg.seed = seed;
     cfg.epochs = epochs.max(1);
