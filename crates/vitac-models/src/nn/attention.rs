@@ -47,6 +47,36 @@ impl MultiHeadAttention {
         self.forward_masked(q, kv, None, false)
     }
 
+    /// The context of [`forward`](Self::forward) without the weights. At
+    /// inference it runs the backend's fused attention kernel (on the CPU
+    /// backend: softmax and both products per head in one pass, no score
+    /// tensor of the whole batch); while training, the explicit path, whose
+    /// backward pass Burn derives op by op.
+    pub fn forward_context(&self, q: Tensor<3>, kv: Tensor<3>) -> Tensor<3> {
+        if q.is_require_grad() || kv.is_require_grad() {
+            return self.forward(q, kv).context;
+        }
+        let [n, lq, c] = q.dims();
+        let lk = kv.dims()[1];
+        let h = self.heads;
+        let d = c / h;
+        let split = |x: Tensor<3>, l: usize| x.reshape([n, l, h, d]).swap_dims(1, 2);
+        let query = split(self.query.forward(q), lq);
+        let key = split(self.key.forward(kv.clone()), lk);
+        let value = split(self.value.forward(kv), lk);
+        // Scale 1 / sqrt(d_head), no mask: the same function as `forward`.
+        let context = burn::tensor::module::attention(
+            query,
+            key,
+            value,
+            None,
+            None,
+            burn::tensor::ops::AttentionModuleOptions::default(),
+        );
+        self.output
+            .forward(context.swap_dims(1, 2).reshape([n, lq, c]))
+    }
+
     /// As [`forward`](Self::forward), with `key_mask` `[N, Lk]` (1: a real
     /// position, 0: padding) and, if `causal`, query i attending only keys
     /// j <= i + (Lk - Lq) (the sequences' ends aligned). Masked keys get a
@@ -173,5 +203,32 @@ mod tests {
         }
         // The first query attends only to itself.
         assert!((w[0] - 1.0).abs() < 1e-6);
+    }
+
+    /// The fused inference path computes the explicit path's context, for
+    /// sequences short (naive kernel) and long (tiled kernel) and for cross
+    /// attention; under autodiff the context and its gradients are the
+    /// explicit path's.
+    #[test]
+    fn fused_context_equals_the_explicit_path() {
+        let device = Device::flex();
+        let attn = MultiHeadAttention::new(16, 4, &device);
+        for (lq, lk) in [(5, 5), (7, 3), (40, 600)] {
+            let q = Tensor::<3>::random([3, lq, 16], Distribution::Normal(0.0, 1.0), &device);
+            let kv = Tensor::<3>::random([3, lk, 16], Distribution::Normal(0.0, 1.0), &device);
+            let fused = attn.forward_context(q.clone(), kv.clone());
+            let explicit = attn.forward(q, kv).context;
+            let diff = (fused - explicit).abs().max().into_scalar::<f32>();
+            assert!(diff < 1e-5, "({lq}, {lk}): {diff}");
+        }
+        let ad = device.autodiff();
+        let attn = MultiHeadAttention::new(8, 2, &ad);
+        let x = Tensor::<3>::random([2, 6, 8], Distribution::Normal(0.0, 1.0), &ad).require_grad();
+        let a = attn.forward_context(x.clone(), x.clone());
+        let b = attn.forward(x.clone(), x.clone()).context;
+        assert!((a.clone() - b.clone()).abs().max().into_scalar::<f32>() < 1e-6);
+        let (ga, gb) = (a.sum().backward(), b.sum().backward());
+        let (ga, gb) = (x.grad(&ga).unwrap(), x.grad(&gb).unwrap());
+        assert!((ga - gb).abs().max().into_scalar::<f32>() < 1e-6);
     }
 }

@@ -37,14 +37,14 @@ impl SpaceTimeBlock {
         // Tokens per frame: [B*T, H*W, C].
         let tokens = x.reshape([b * t, c, h * w]).swap_dims(1, 2);
         let n = self.norm_space.forward(tokens.clone());
-        let tokens = tokens + self.space.forward(n.clone(), n).context;
+        let tokens = tokens + self.space.forward_context(n.clone(), n);
         // Tokens per position over time: [B*H*W, T, C].
         let per_time = tokens
             .reshape([b, t, h * w, c])
             .swap_dims(1, 2)
             .reshape([b * h * w, t, c]);
         let n = self.norm_time.forward(per_time.clone());
-        let per_time = per_time + self.time.forward(n.clone(), n).context;
+        let per_time = per_time + self.time.forward_context(n.clone(), n);
         let per_time = per_time.clone() + self.mlp.forward(self.norm_mlp.forward(per_time));
         // Back to [B, T, C, H, W].
         per_time

@@ -32,8 +32,8 @@ enum Command {
         episodes: usize,
         #[arg(long, default_value_t = 0)]
         seed: u64,
-        /// Training epochs of the small STR-CMFNet (0: baselines only).
-        #[arg(long, default_value_t = 10)]
+        /// Training epochs of the small STR-CMFNet, on fresh episodes each (0: baselines only).
+        #[arg(long, default_value_t = 20)]
         epochs: usize,
     },
     /// Simulate a preset into a dataset folder.
