@@ -14,6 +14,7 @@ pub mod eval;
 pub mod export;
 pub mod figure;
 pub mod inspect;
+pub mod memory;
 pub mod progress;
 pub mod quickstart;
 pub mod report;

@@ -747,6 +747,7 @@ fn train(a: TrainArgs, quiet: bool) -> Result<()> {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    vitac::memory::keep_freed_memory();
     // Every command runs on a worker of the pool the CPU backend uses (see `vitac::threads`).
     match vitac::threads::on_pool(|| run(cli)) {
         Ok(()) => ExitCode::SUCCESS,
