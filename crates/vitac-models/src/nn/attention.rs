@@ -47,6 +47,20 @@ impl MultiHeadAttention {
         self.forward_masked(q, kv, None, false)
     }
 
+    /// Queries of `q` `[N, Lq, C]`, keys and values of `kv` `[N, Lk, C]`,
+    /// split into heads: `[N, h, L, C / h]` each.
+    fn project_heads(&self, q: Tensor<3>, kv: Tensor<3>) -> (Tensor<4>, Tensor<4>, Tensor<4>) {
+        let [n, lq, c] = q.dims();
+        let lk = kv.dims()[1];
+        let (h, d) = (self.heads, c / self.heads);
+        let split = |x: Tensor<3>, l: usize| x.reshape([n, l, h, d]).swap_dims(1, 2);
+        (
+            split(self.query.forward(q), lq),
+            split(self.key.forward(kv.clone()), lk),
+            split(self.value.forward(kv), lk),
+        )
+    }
+
     /// The context of [`forward`](Self::forward) without the weights. At
     /// inference it runs the backend's fused attention kernel (on the CPU
     /// backend: softmax and both products per head in one pass, no score
@@ -57,13 +71,7 @@ impl MultiHeadAttention {
             return self.forward(q, kv).context;
         }
         let [n, lq, c] = q.dims();
-        let lk = kv.dims()[1];
-        let h = self.heads;
-        let d = c / h;
-        let split = |x: Tensor<3>, l: usize| x.reshape([n, l, h, d]).swap_dims(1, 2);
-        let query = split(self.query.forward(q), lq);
-        let key = split(self.key.forward(kv.clone()), lk);
-        let value = split(self.value.forward(kv), lk);
+        let (query, key, value) = self.project_heads(q, kv);
         // Scale 1 / sqrt(d_head), no mask: the same function as `forward`.
         let context = burn::tensor::module::attention(
             query,
@@ -106,12 +114,8 @@ impl MultiHeadAttention {
     ) -> Attended {
         let [n, lq, c] = q.dims();
         let lk = kv.dims()[1];
-        let h = self.heads;
-        let d = c / h;
-        let split = |x: Tensor<3>, l: usize| x.reshape([n, l, h, d]).swap_dims(1, 2);
-        let q = split(self.query.forward(q), lq);
-        let k = split(self.key.forward(kv.clone()), lk);
-        let v = split(self.value.forward(kv), lk);
+        let d = c / self.heads;
+        let (q, k, v) = self.project_heads(q, kv);
         let mut scores = q.matmul(k.swap_dims(2, 3)).div_scalar((d as f32).sqrt());
         let device = scores.device();
         if let Some(mask) = key_mask {

@@ -171,22 +171,11 @@ fn load_chunk(
             .map_err(|_| TrainError::Index(r.episode))?;
         prepare(&episodes[k], how, r)
     };
-    // The consumer of these batches may be a worker of the global pool,
-    // blocked until this batch arrives: with one worker, parallel work sent
-    // to the pool from here would wait for it forever.
-    if rayon::current_num_threads() > 1 {
-        let episodes = ids
-            .par_iter()
-            .map(|&i| source.get(i))
-            .collect::<Result<Vec<_>, TrainError>>()?;
-        chunk.par_iter().map(|r| sample(&episodes, r)).collect()
-    } else {
-        let episodes = ids
-            .iter()
-            .map(|&i| source.get(i))
-            .collect::<Result<Vec<_>, TrainError>>()?;
-        chunk.iter().map(|r| sample(&episodes, r)).collect()
-    }
+    let episodes = ids
+        .par_iter()
+        .map(|&i| source.get(i))
+        .collect::<Result<Vec<_>, TrainError>>()?;
+    chunk.par_iter().map(|r| sample(&episodes, r)).collect()
 }
 
 /// Prepares the batches of `order` (chunks of `how.batch`) on a background
@@ -205,9 +194,28 @@ where
     std::thread::scope(|scope| {
         let (tx, rx) = mpsc::sync_channel::<Result<HostBatch, TrainError>>(2);
         let producer = scope.spawn(move || {
+            // Its own workers: the consumer may be a worker of the global
+            // pool, blocked until this batch arrives, and so may every other
+            // worker (several trainings at once), so work sent to that pool
+            // from here could wait forever.
+            let pool = match rayon::ThreadPoolBuilder::new()
+                .num_threads(rayon::current_num_threads())
+                .thread_name(|i| format!("vitac-loader-{i}"))
+                .build()
+            {
+                Ok(pool) => pool,
+                Err(e) => {
+                    let _ = tx.send(Err(TrainError::Invalid(format!(
+                        "starting the sample loader's threads: {e}"
+                    ))));
+                    return;
+                }
+            };
             for chunk in chunks {
-                let batch = load_chunk(source, how, chunk)
-                    .and_then(|samples| Ok(collate(how.task, samples)?));
+                let batch = pool.install(|| {
+                    load_chunk(source, how, chunk)
+                        .and_then(|samples| Ok(collate(how.task, samples)?))
+                });
                 if tx.send(batch).is_err() {
                     return;
                 }
