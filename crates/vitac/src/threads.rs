@@ -7,14 +7,26 @@
 //! more than the operations themselves. Called from a pool worker, a kernel
 //! starts at once on that worker and the other workers steal parts of it
 //! when they are free. So everything that runs a model runs on a worker.
-//! Measured figures (before / after) are in the README's performance section.
+//!
+//! Each call from outside a pool gets a pool of its own, not the global one:
+//! a worker waiting inside a kernel runs whatever jobs its pool has queued,
+//! so a second training queued on the same pool could run nested inside the
+//! first one's kernel and wait there for a lock the first one holds (the
+//! generator lock of model initialisation). Measured figures (before /
+//! after) are in the README's performance section.
 
-/// Runs `f` on a worker of rayon's global pool (at once if this thread is
-/// one already) and returns its result.
+/// Runs `f` on a worker of a rayon pool (at once if this thread is one
+/// already; on a new pool of the default size otherwise) and returns its
+/// result. If no pool can be started, `f` runs on this thread.
 pub fn on_pool<R: Send>(f: impl FnOnce() -> R + Send) -> R {
     if rayon::current_thread_index().is_some() {
-        f()
-    } else {
-        rayon::scope(|_| f())
+        return f();
+    }
+    match rayon::ThreadPoolBuilder::new()
+        .thread_name(|i| format!("vitac-worker-{i}"))
+        .build()
+    {
+        Ok(pool) => pool.install(f),
+        Err(_) => f(),
     }
 }
