@@ -24,6 +24,8 @@ pub fn on_pool<R: Send>(f: impl FnOnce() -> R + Send) -> R {
     }
     match rayon::ThreadPoolBuilder::new()
         .thread_name(|i| format!("vitac-worker-{i}"))
+        // The main thread's stack size: commands used to run there.
+        .stack_size(8 << 20)
         .build()
     {
         Ok(pool) => pool.install(f),
