@@ -198,8 +198,10 @@ where
             // pool, blocked until this batch arrives, and so may every other
             // worker (several trainings at once), so work sent to that pool
             // from here could wait forever.
+            // Half the cores: preparing a batch costs about half of training
+            // on it (README), and more threads only take turns with training's.
             let pool = match rayon::ThreadPoolBuilder::new()
-                .num_threads(rayon::current_num_threads())
+                .num_threads((rayon::current_num_threads() / 2).max(1))
                 .thread_name(|i| format!("vitac-loader-{i}"))
                 .build()
             {
