@@ -245,7 +245,7 @@ fn bench_on_pool(
     })
 }
 
-/// GFLOP/s of the best of five 1024 x 1024 x 1024 f32 matmuls on `device`
+/// GFLOP/s of the best of six 1024 x 1024 x 1024 f32 matmuls on `device`
 /// (2 n^3 FLOPs each): the ceiling a model's achieved figures are read against.
 pub fn sgemm_peak(device: &Device) -> f64 {
     let n = 1024;

@@ -56,7 +56,7 @@ pub fn export_safetensors(
     model
         .save_into(&mut store)
         .map_err(|e| TrainError::file(out, e))?;
-    let tensors = model.num_params();
+    let parameters = model.num_params();
     if let Some(probe) = probe {
         write_probe(&cfg.model, &model, probe, &device)?;
     }
@@ -66,7 +66,7 @@ pub fn export_safetensors(
         .map_err(|e| TrainError::file(out, e))?;
     Ok(Exported {
         model: cfg.model.name().to_string(),
-        parameters: tensors,
+        parameters,
         tensors: count,
     })
 }

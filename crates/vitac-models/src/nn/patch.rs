@@ -194,8 +194,13 @@ pub fn patch_linear(inputs: Vec<Tensor<4>>, convs: &[&Conv2d]) -> Tensor<4> {
         .collect();
     // [N*G, K] x [K, O] -> [N*G, O].
     let mut y = rows.matmul(Tensor::cat(weights, 1).transpose());
-    for bias in convs.iter().filter_map(|conv| conv.bias.as_ref()) {
-        y = y + bias.val().reshape([1, out]);
+    // The biases summed first: one pass over the output, not one per conv.
+    let bias = convs
+        .iter()
+        .filter_map(|conv| conv.bias.as_ref().map(|b| b.val()))
+        .reduce(|a, b| a + b);
+    if let Some(bias) = bias {
+        y = y + bias.reshape([1, out]);
     }
     let [gh, gw] = grid;
     // [N, G, O] -> [N, O, Gh, Gw].

@@ -165,17 +165,19 @@ fn load_chunk(
     let mut ids: Vec<usize> = chunk.iter().map(|r| r.episode).collect();
     ids.sort_unstable();
     ids.dedup();
-    let sample = |episodes: &[Cow<Episode>], r: &SampleRef| {
-        let k = ids
-            .binary_search(&r.episode)
-            .map_err(|_| TrainError::Index(r.episode))?;
-        prepare(&episodes[k], how, r)
-    };
     let episodes = ids
         .par_iter()
         .map(|&i| source.get(i))
         .collect::<Result<Vec<_>, TrainError>>()?;
-    chunk.par_iter().map(|r| sample(&episodes, r)).collect()
+    chunk
+        .par_iter()
+        .map(|r| {
+            let k = ids
+                .binary_search(&r.episode)
+                .map_err(|_| TrainError::Index(r.episode))?;
+            prepare(&episodes[k], how, r)
+        })
+        .collect()
 }
 
 /// Prepares the batches of `order` (chunks of `how.batch`) on a background
