@@ -65,6 +65,10 @@ pub trait ModelSpec: Clone + PartialEq + std::fmt::Debug + Serialize + Deseriali
     fn train_defaults(&self) -> TrainDefaults {
         TrainDefaults::default()
     }
+    /// Names of the parts a training stage can freeze (default: none).
+    fn parts() -> &'static [&'static str] {
+        &[]
+    }
 }
 
 /// A built model.
@@ -75,6 +79,15 @@ pub trait Network {
     /// Checks beyond the declared shapes (the default: none).
     fn check(&self, _x: &Inputs) -> Result<(), InputError> {
         Ok(())
+    }
+    /// The model with the named parts of [`ModelSpec::parts`] frozen (no
+    /// gradients, so no update and no weight decay; BatchNorm on its running
+    /// statistics) and every other part trainable. Names are checked first.
+    fn with_frozen(self, _frozen: &[&str]) -> Self
+    where
+        Self: Sized,
+    {
+        self
     }
 }
 
@@ -127,6 +140,10 @@ macro_rules! registry {
             pub fn train_defaults(&self) -> TrainDefaults {
                 match self { $(ModelConfig::$variant(c) => c.train_defaults()),+ }
             }
+            /// Parts a training stage can freeze.
+            pub fn parts(&self) -> &'static [&'static str] {
+                match self { $(ModelConfig::$variant(_) => <$config as ModelSpec>::parts()),+ }
+            }
             /// Builds the model with fresh parameters.
             pub fn init(&self, device: &Device) -> Result<Model, ZooError> {
                 self.validate()?;
@@ -140,6 +157,24 @@ macro_rules! registry {
             }
             pub fn forward(&self, x: &Inputs) -> Outputs {
                 match self { $(Model::$variant(m) => m.forward(x)),+ }
+            }
+            /// The model with `frozen` parts frozen and the rest trainable.
+            pub fn with_frozen(self, frozen: &[String]) -> Result<Model, ZooError> {
+                let known = match &self { $(Model::$variant(_) => <$config as ModelSpec>::parts()),+ };
+                if let Some(bad) = frozen.iter().find(|f| !known.contains(&f.as_str())) {
+                    return Err(ZooError::Invalid {
+                        model: self.task_name(),
+                        message: format!(
+                            "no part named {bad:?} to freeze; its parts: {}",
+                            if known.is_empty() { "none".to_string() } else { known.join(", ") }
+                        ),
+                    });
+                }
+                let names: Vec<&str> = frozen.iter().map(|s| s.as_str()).collect();
+                Ok(match self { $(Model::$variant(m) => Model::$variant(m.with_frozen(&names))),+ })
+            }
+            fn task_name(&self) -> String {
+                match self { $(Model::$variant(_) => $name.to_string()),+ }
             }
             /// Rejects inputs whose shapes the model was not made for.
             pub fn check_inputs(&self, x: &Inputs) -> Result<(), InputError> {
@@ -185,12 +220,14 @@ use crate::models::gvt::{Gvt, GvtConfig};
 use crate::models::mult::{Mult, MultConfig};
 use crate::models::probe::{Probe, ProbeConfig};
 use crate::models::str_cmfnet::{StrCmfNet, StrCmfNetConfig};
+use crate::models::vtfsa::{Vtfsa, VtfsaConfig};
 
 registry! {
     "str-cmfnet" => StrCmfnet(StrCmfNetConfig, StrCmfNet),
     "probe" => Probe(ProbeConfig, Probe),
     "gvt" => Gvt(GvtConfig, Gvt),
     "mult" => Mult(MultConfig, Mult),
+    "vtfsa" => Vtfsa(VtfsaConfig, Vtfsa),
 }
 
 #[cfg(test)]

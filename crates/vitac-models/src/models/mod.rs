@@ -4,3 +4,4 @@ pub mod gvt;
 pub mod mult;
 pub mod probe;
 pub mod str_cmfnet;
+pub mod vtfsa;

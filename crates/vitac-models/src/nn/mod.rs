@@ -5,5 +5,6 @@ pub mod cross_modal;
 pub mod frm;
 pub mod mlp;
 pub mod patch;
+pub mod resnet;
 pub mod sequence;
 pub mod space_time;

@@ -276,6 +276,12 @@ struct TrainArgs {
     /// Stop after this many epochs without a better validation figure (0: never).
     #[arg(long)]
     patience: Option<usize>,
+    /// A stage of a staged schedule, `EPOCHS,LR[,frozen=PART+PART]`,
+    /// repeatable, run in order at a constant lr each (e.g. VTFSA's
+    /// `--stage 10,1e-3,frozen=encoders --stage 10,1e-4,frozen=fusion
+    /// --stage 10,1e-5`); --epochs becomes their sum.
+    #[arg(long = "stage")]
+    stages: Vec<vitac::train::Stage>,
     /// What picks the best checkpoint (default: the model's recommendation,
     /// else val-loss).
     #[arg(long, value_enum)]
@@ -495,7 +501,15 @@ fn bench(
 fn list_models() -> Result<()> {
     for &name in vitac::models::MODELS {
         println!("{name}");
-        for (preset, cfg) in vitac::models::ModelConfig::presets_of(name)? {
+        let presets = vitac::models::ModelConfig::presets_of(name)?;
+        if let Some(parts) = presets
+            .first()
+            .map(|(_, c)| c.parts())
+            .filter(|p| !p.is_empty())
+        {
+            println!("  parts a --stage can freeze: {}", parts.join(", "));
+        }
+        for (preset, cfg) in presets {
             let task = cfg.task();
             println!(
                 "  --preset {preset:<12} inputs: {}; heads: {}",
@@ -575,6 +589,10 @@ impl TrainArgs {
         }
         if let Some(v) = a.patience {
             cfg.patience = v;
+        }
+        if !a.stages.is_empty() {
+            cfg.stages = a.stages.clone();
+            cfg.epochs = cfg.stages.iter().map(|st| st.epochs).sum();
         }
         if let Some(select) = a.select {
             cfg.selection = match select {

@@ -74,6 +74,53 @@ impl Default for SplitKind {
     }
 }
 
+/// One stage of a staged schedule (VTFSA's, for encoders with imported
+/// weights): a constant learning rate for `epochs` epochs, with the named
+/// parts of the model frozen (`vitac models` lists each model's parts).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Stage {
+    pub epochs: usize,
+    pub lr: f64,
+    #[serde(default)]
+    pub frozen: Vec<String>,
+}
+
+impl std::str::FromStr for Stage {
+    type Err = String;
+    /// `EPOCHS,LR[,frozen=PART+PART]`, e.g. `10,1e-3,frozen=encoders`.
+    fn from_str(s: &str) -> Result<Self, String> {
+        let bad = || {
+            format!(
+                "stage {s:?}: expected EPOCHS,LR[,frozen=PART+PART], e.g. 10,1e-3,frozen=encoders"
+            )
+        };
+        let mut fields = s.split(',');
+        let epochs = fields
+            .next()
+            .and_then(|f| f.trim().parse().ok())
+            .ok_or_else(bad)?;
+        let lr = fields
+            .next()
+            .and_then(|f| f.trim().parse().ok())
+            .ok_or_else(bad)?;
+        let frozen = match fields.next() {
+            None => vec![],
+            Some(f) => f
+                .trim()
+                .strip_prefix("frozen=")
+                .ok_or_else(bad)?
+                .split('+')
+                .map(|p| p.trim().to_string())
+                .filter(|p| !p.is_empty())
+                .collect(),
+        };
+        if fields.next().is_some() {
+            return Err(bad());
+        }
+        Ok(Stage { epochs, lr, frozen })
+    }
+}
+
 /// Everything that defines a training run (stored as `config.json` in the run folder).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TrainConfig {
@@ -106,6 +153,10 @@ pub struct TrainConfig {
     /// loss for `val-loss`, the first head for `val-accuracy`).
     #[serde(default)]
     pub select_head: Option<String>,
+    /// A staged schedule (empty: one stage, everything trainable, under the
+    /// warm-up and cosine schedule); `epochs` is then the stages' sum.
+    #[serde(default)]
+    pub stages: Vec<Stage>,
     /// Standardisation of the task's normalised inputs, computed on the
     /// training part when the run starts (eval and predict reuse it).
     #[serde(default)]
@@ -143,12 +194,26 @@ impl TrainConfig {
             split_seed: None,
             selection: Selection::ValLoss,
             select_head: None,
+            stages: vec![],
             norm: Normalisation::new(),
         }
     }
 
-    /// Learning rate at optimizer step `step`: linear warm-up, then cosine decay.
+    /// The stage epoch `epoch` (from 0) belongs to (None: no stages).
+    pub fn stage_at(&self, epoch: usize) -> Option<&Stage> {
+        let mut end = 0;
+        self.stages.iter().find(|st| {
+            end += st.epochs;
+            epoch < end
+        })
+    }
+
+    /// Learning rate at optimizer step `step`: the stage's, or linear
+    /// warm-up then cosine decay.
     pub fn lr_at(&self, step: usize, steps_per_epoch: usize) -> f64 {
+        if let Some(stage) = self.stage_at(step / steps_per_epoch.max(1)) {
+            return stage.lr;
+        }
         let warm = self.warmup_epochs * steps_per_epoch;
         let total = (self.epochs * steps_per_epoch).max(1);
         if step < warm {
@@ -180,6 +245,34 @@ impl TrainConfig {
         }
         if self.epochs == 0 {
             return Err("epochs must be at least 1".into());
+        }
+        if !self.stages.is_empty() {
+            let sum: usize = self.stages.iter().map(|st| st.epochs).sum();
+            if sum != self.epochs {
+                return Err(format!(
+                    "the stages last {sum} epochs but the run {}; set epochs to their sum",
+                    self.epochs
+                ));
+            }
+            let parts = self.model.parts();
+            for st in &self.stages {
+                if st.epochs == 0 || !(st.lr.is_finite() && st.lr > 0.0) {
+                    return Err(format!(
+                        "a stage needs epochs >= 1 and a positive lr, found {st:?}"
+                    ));
+                }
+                if let Some(bad) = st.frozen.iter().find(|p| !parts.contains(&p.as_str())) {
+                    return Err(format!(
+                        "{} has no part {bad:?} to freeze; its parts: {}",
+                        self.model.name(),
+                        if parts.is_empty() {
+                            "none".to_string()
+                        } else {
+                            parts.join(", ")
+                        }
+                    ));
+                }
+            }
         }
         if let SplitKind::Stratified { val, test, .. } | SplitKind::WithinObject { val, test } =
             &self.split
@@ -217,6 +310,30 @@ impl TrainConfig {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn stages_set_the_learning_rate_and_are_checked_against_the_model() {
+        let model = ModelConfig::preset("vtfsa", "micro").unwrap();
+        let mut c = TrainConfig::new(model);
+        c.stages = ["2,1e-3,frozen=encoders", "1,1e-4,frozen=fusion", "1,1e-5"]
+            .iter()
+            .map(|s| s.parse().unwrap())
+            .collect();
+        assert!(c.validate().unwrap_err().contains("last 4 epochs"));
+        c.epochs = 4;
+        c.validate().unwrap();
+        // 3 steps an epoch: steps 0-5 stage 1, 6-8 stage 2, 9-11 stage 3.
+        let lrs: Vec<f64> = [0, 5, 6, 8, 9, 11].iter().map(|&k| c.lr_at(k, 3)).collect();
+        assert_eq!(lrs, [1e-3, 1e-3, 1e-4, 1e-4, 1e-5, 1e-5]);
+        assert_eq!(c.stage_at(4), None);
+        c.stages[1].frozen = vec!["head".into()];
+        assert!(c
+            .validate()
+            .unwrap_err()
+            .contains("its parts: encoders, fusion"));
+        assert!("10,fast".parse::<Stage>().is_err());
+        assert!("10,1e-3,encoders".parse::<Stage>().is_err());
+    }
 
     #[test]
     fn selection_by_loss_and_by_accuracy_disagree_where_they_should() {

@@ -42,7 +42,7 @@ use vitac_models::{Model, ModelConfig};
 
 use crate::batch::{HostBatch, SampleRef};
 use crate::progress;
-pub use config::{Selection, SplitKind, TrainConfig};
+pub use config::{Selection, SplitKind, Stage, TrainConfig};
 pub use data::Source;
 pub use error::TrainError;
 pub use predict::{host_logits, predict, to_inputs, HeadMetrics, Predictions, SamplePredictions};
@@ -330,6 +330,14 @@ fn train_epoch(
     pb: &indicatif::ProgressBar,
 ) -> Result<TrainTally, TrainError> {
     let epoch = s.state.epochs_done;
+    if !s.cfg.stages.is_empty() {
+        let frozen = s
+            .cfg
+            .stage_at(epoch)
+            .map(|st| st.frozen.clone())
+            .unwrap_or_default();
+        s.model = s.model.clone().with_frozen(&frozen)?;
+    }
     let task = s.cfg.model.task();
     // The schedule counts the fixed training set's steps, so fresh episodes
     // with another number of windows do not move it.

@@ -1,0 +1,893 @@
+//! VTFSA ("Self-Attention Based Visual-Tactile Fusion Learning for
+//! Predicting Grasp Outcomes", Cui et al., RA-L 2020): before the lift,
+//! success or failure of a grasp from a camera image and GelSight images
+//! taken before and during the grasp.
+//!
+//! The network, as the paper's Fig. 3 reads:
+//! 1. inputs (section V.B): the "during" images, or their difference from
+//!    the "before" images; I1 subtracts both, I2 only the camera's, I3 only
+//!    the tactile one's (the paper's best, the default);
+//! 2. a ResNet encoder per modality to maps M_V `[C_V, H_V, W_V]` and M_T
+//!    `[C_T, H_T, W_T]` (ResNet-18 at 224 x 224: 512 x 7 x 7);
+//! 3. slice concatenation (eq. 4-5): every visual cell with every tactile
+//!    cell, M_E `[C_V + C_T, H_V H_T, W_V W_T]`;
+//! 4. self-attention over the N = H_V H_T W_V W_T positions of M_E (eq.
+//!    6-9, SAGAN's form): 1x1 projections to queries and keys of `C~`
+//!    channels and values of C_F = C_V + C_T, softmax over all positions
+//!    without 1/sqrt(d) scaling, output gamma * attended + M_E with gamma a
+//!    learned scalar starting at 0;
+//! 5. average pooling, FC(C_F, C_F / 4), FC(., 2).
+//!
+//! Choices the paper leaves open, and why:
+//! - Cell order of M_E: row i, column j holds visual cell (i div H_T, j div
+//!   W_T) and tactile cell (i mod H_T, j mod W_T), so each (p, q) pair
+//!   appears once. Several tactile streams (two fingers) come stacked along
+//!   the height, the first on top, as one spliced image. The module is
+//!   permutation-invariant; the order matters to explanations and imports.
+//! - eq. 8's M_{V_i} is read as M_{V_j} (the value of the attended position).
+//! - Difference images are signed by default (a GelSight dent brightens one
+//!   flank and darkens the other); `difference: clipped` drops negative
+//!   changes as the public code's PIL-style subtraction does.
+//! - Queries and keys have `key_channels` channels: sqrt(C_F) = 32 in the
+//!   paper's text, C_F / 8 in its public code; a field.
+//! - The attention's scores are computed in query chunks within
+//!   `attention_budget_mib` (at 7 x 7 maps N = 2401, and a batch of 64's
+//!   full score matrix is 1.5 GB); at inference the backend's fused kernel
+//!   (online softmax, no score matrix) runs instead unless the maps are asked for.
+//! - The head's hidden layer has a ReLU by default; the public code has
+//!   none (FC(1024, 64) then FC(64, 2)): `head_activation`.
+//! - Encoders start from random weights (nothing can be downloaded here);
+//!   frozen parts for the paper's staged schedule are named by [`VtfsaPart`].
+//!
+//! Table III's ablations are [`Fusion`] variants. Two identities hold and
+//! are tested: average pooling over all (p, q) pairs of [v_p; t_q] is
+//! [mean v; mean t], so `no-sa` computes exactly `direct`; and with gamma =
+//! 0, VTFSA equals `direct` at initialisation.
+
+use burn::module::{Module, Param};
+use burn::nn::{Linear, LinearConfig};
+use burn::tensor::activation::{relu, softmax};
+use burn::tensor::ops::AttentionModuleOptions;
+use burn::tensor::{Device, Tensor};
+use serde::{Deserialize, Serialize};
+use vitac_data::prep::Window;
+use vitac_data::task::{
+    HeadSpec, InputKind, InputSpec, LabelSource, Moment, Sampling, StreamSel, TaskSpec,
+};
+use vitac_data::StreamKind;
+
+use crate::io::{AttentionMap, InputError, Inputs, Outputs};
+use crate::nn::resnet::{ResNet, ResNetConfig};
+use crate::zoo::{ModelSpec, Network, TrainDefaults};
+
+/// Which images enter the encoders (section V.B).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum InputVariant {
+    /// Both "during" images minus their "before" images.
+    I1,
+    /// The camera's difference image, the tactile "during" image as it is.
+    I2,
+    /// The camera's "during" image as it is, the tactile difference image.
+    I3,
+}
+
+impl InputVariant {
+    /// Whether (vision, tactile) are difference images.
+    fn subtracts(self) -> (bool, bool) {
+        match self {
+            InputVariant::I1 => (true, true),
+            InputVariant::I2 => (true, false),
+            InputVariant::I3 => (false, true),
+        }
+    }
+}
+
+/// How a difference image treats darkening.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Difference {
+    /// during - before, in [-1, 1].
+    Signed,
+    /// max(during - before, 0), as the public code's image subtraction.
+    Clipped,
+}
+
+/// How the two maps are fused (Table III).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Fusion {
+    /// Slice concatenation, then self-attention (VTFSA).
+    SliceAttention,
+    /// Each map pooled, the two concatenated (DF).
+    Direct,
+    /// Self-attention on each modality's own map, then as DF (VTFSA_noec).
+    SeparateAttention,
+    /// Slice concatenation without self-attention (VTFSA_nosa).
+    SliceOnly,
+}
+
+/// A part of the model a training stage can freeze (see the engine's stages).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum VtfsaPart {
+    /// Both encoders.
+    Encoders,
+    /// Self-attention and head.
+    Fusion,
+}
+
+impl VtfsaPart {
+    pub const ALL: [(&'static str, VtfsaPart); 2] = [
+        ("encoders", VtfsaPart::Encoders),
+        ("fusion", VtfsaPart::Fusion),
+    ];
+    pub const NAMES: &'static [&'static str] = &["encoders", "fusion"];
+}
+
+/// VTFSA configuration; Table I's inputs and Table III's ablations are fields.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct VtfsaConfig {
+    pub inputs: InputVariant,
+    pub difference: Difference,
+    /// Camera images resized to (width, height).
+    pub vision_size: (usize, usize),
+    /// Each tactile stream's images resized to (width, height).
+    pub tactile_size: (usize, usize),
+    pub vision_encoder: ResNetConfig,
+    pub tactile_encoder: ResNetConfig,
+    pub fusion: Fusion,
+    /// Channels of queries and keys (`C~`).
+    pub key_channels: usize,
+    /// Memory for one chunk of attention scores, MiB.
+    pub attention_budget_mib: usize,
+    /// Width of the head's hidden layer (the paper: C_F / 4).
+    pub head_hidden: usize,
+    /// ReLU between the head's two layers (the public code has none).
+    pub head_activation: bool,
+    /// Return the fusion attention `[B, 1, N, N]` (forces the explicit path).
+    #[serde(default)]
+    pub attention_maps: bool,
+    /// Training recipe of the preset.
+    pub lr: f64,
+    pub batch_size: usize,
+}
+
+impl VtfsaConfig {
+    /// The paper as written: 224 x 224 inputs, ResNet-18 encoders to 7 x 7
+    /// maps, C_F = 1024, keys of sqrt(C_F) = 32 channels, FC(1024, 256),
+    /// input I3; lr 1e-3 and batch 32 (the first stage of its schedule).
+    pub fn paper() -> Self {
+        VtfsaConfig {
+            inputs: InputVariant::I3,
+            difference: Difference::Signed,
+            vision_size: (224, 224),
+            tactile_size: (224, 224),
+            vision_encoder: ResNetConfig::resnet18(),
+            tactile_encoder: ResNetConfig::resnet18(),
+            fusion: Fusion::SliceAttention,
+            key_channels: 32,
+            attention_budget_mib: 256,
+            head_hidden: 256,
+            head_activation: true,
+            attention_maps: false,
+            lr: 1e-3,
+            batch_size: 32,
+        }
+    }
+
+    /// For tables on a 2-core CPU: 128 x 96 inputs (the simulator's 4:3
+    /// frames), ResNet-18's depth at a quarter of its width (16 to 128
+    /// channels), so 4 x 3 maps, N = 144 and C_F = 256, keys of sqrt(256) = 16.
+    pub fn small() -> Self {
+        let encoder = ResNetConfig {
+            width: 16,
+            blocks: vec![2, 2, 2, 2],
+        };
+        VtfsaConfig {
+            vision_size: (128, 96),
+            tactile_size: (128, 96),
+            vision_encoder: encoder.clone(),
+            tactile_encoder: encoder,
+            key_channels: 16,
+            head_hidden: 64,
+            batch_size: 16,
+            ..Self::paper()
+        }
+    }
+
+    /// The direct-fusion baseline (DF) at the small sizes.
+    pub fn direct() -> Self {
+        VtfsaConfig {
+            fusion: Fusion::Direct,
+            ..Self::small()
+        }
+    }
+
+    /// The direct-fusion baseline at the paper's sizes.
+    pub fn paper_direct() -> Self {
+        VtfsaConfig {
+            fusion: Fusion::Direct,
+            ..Self::paper()
+        }
+    }
+
+    /// For tests: 32 x 24 inputs, one-block stages of 4 to 16 channels.
+    pub fn micro() -> Self {
+        let encoder = ResNetConfig {
+            width: 4,
+            blocks: vec![1, 1, 1],
+        };
+        VtfsaConfig {
+            vision_size: (32, 24),
+            tactile_size: (32, 24),
+            vision_encoder: encoder.clone(),
+            tactile_encoder: encoder,
+            key_channels: 4,
+            head_hidden: 8,
+            batch_size: 8,
+            ..Self::paper()
+        }
+    }
+
+    /// This configuration with another fusion (Table III's rows).
+    pub fn with_fusion(self, fusion: Fusion) -> Self {
+        VtfsaConfig { fusion, ..self }
+    }
+
+    /// Fused width C_F.
+    pub fn fused_channels(&self) -> usize {
+        self.vision_encoder.out_channels() + self.tactile_encoder.out_channels()
+    }
+
+    /// Map grids (height, width) of one camera image and one tactile stream.
+    pub fn grids(&self) -> ((usize, usize), (usize, usize)) {
+        let hw = |(w, h): (usize, usize)| (h, w);
+        (
+            self.vision_encoder.out_grid(hw(self.vision_size)),
+            self.tactile_encoder.out_grid(hw(self.tactile_size)),
+        )
+    }
+
+    /// Positions N of the slice-concatenated map (one tactile stream).
+    pub fn positions(&self) -> usize {
+        let ((hv, wv), (ht, wt)) = self.grids();
+        hv * wv * ht * wt
+    }
+}
+
+impl ModelSpec for VtfsaConfig {
+    type Network = Vtfsa;
+
+    fn presets() -> Vec<(&'static str, Self)> {
+        vec![
+            ("small", Self::small()),
+            ("paper", Self::paper()),
+            ("df", Self::direct()),
+            ("paper-df", Self::paper_direct()),
+            ("micro", Self::micro()),
+        ]
+    }
+
+    fn validate(&self) -> Result<(), String> {
+        self.vision_encoder.validate()?;
+        self.tactile_encoder.validate()?;
+        if self.key_channels == 0 || self.head_hidden == 0 {
+            return Err("key_channels and head_hidden must be positive".into());
+        }
+        if self.attention_budget_mib == 0 {
+            return Err("attention_budget_mib must be positive".into());
+        }
+        for (what, (w, h)) in [
+            ("vision_size", self.vision_size),
+            ("tactile_size", self.tactile_size),
+        ] {
+            if w == 0 || h == 0 {
+                return Err(format!("{what} ({w}, {h}) must be positive"));
+            }
+        }
+        Ok(())
+    }
+
+    fn task(&self) -> TaskSpec {
+        let moments = vec![Moment::BEFORE, Moment::DURING];
+        TaskSpec {
+            sampling: Sampling::PerEpisode {
+                window: Window::All,
+            },
+            inputs: vec![
+                InputSpec::new(
+                    "vision",
+                    InputKind::Moments {
+                        streams: StreamSel::kind(StreamKind::Rgb),
+                        moments: moments.clone(),
+                        size: self.vision_size,
+                    },
+                ),
+                InputSpec::new(
+                    "tactile",
+                    InputKind::Moments {
+                        streams: StreamSel::all_of(StreamKind::TactileImage),
+                        moments,
+                        size: self.tactile_size,
+                    },
+                ),
+            ],
+            heads: vec![HeadSpec::new("outcome", LabelSource::Outcome)],
+        }
+    }
+
+    fn init(&self, device: &Device) -> Vtfsa {
+        Vtfsa::new(self, device)
+    }
+
+    /// At one tactile stream; attention as 2 N^2 (C~ + C_F) plus projections.
+    fn flops(&self) -> f64 {
+        let hw = |(w, h): (usize, usize)| (h, w);
+        let encoders = self.vision_encoder.flops(hw(self.vision_size))
+            + self.tactile_encoder.flops(hw(self.tactile_size));
+        let ((hv, wv), (ht, wt)) = self.grids();
+        let (cv, ct) = (
+            self.vision_encoder.out_channels() as f64,
+            self.tactile_encoder.out_channels() as f64,
+        );
+        let k = self.key_channels as f64;
+        let attention = |n: f64, c: f64| 2.0 * n * c * (2.0 * k + c) + 2.0 * n * n * (k + c);
+        let (nv, nt) = ((hv * wv) as f64, (ht * wt) as f64);
+        let cf = cv + ct;
+        let fusion = match self.fusion {
+            Fusion::SliceAttention => attention(nv * nt, cf),
+            Fusion::SeparateAttention => attention(nv, cv) + attention(nt, ct),
+            Fusion::Direct | Fusion::SliceOnly => 0.0,
+        };
+        let head = 2.0 * (cf * self.head_hidden as f64 + self.head_hidden as f64 * 2.0);
+        encoders + fusion + head
+    }
+
+    fn train_defaults(&self) -> TrainDefaults {
+        TrainDefaults {
+            lr: Some(self.lr),
+            batch_size: Some(self.batch_size),
+            ..Default::default()
+        }
+    }
+
+    fn parts() -> &'static [&'static str] {
+        VtfsaPart::NAMES
+    }
+}
+
+/// SAGAN-style self-attention over a token set (eq. 6-9):
+/// y = gamma * softmax(Q K^T) V + x, gamma starting at 0.
+#[derive(Module, Debug)]
+pub struct SelfAttention2d {
+    pub query: Linear,
+    pub key: Linear,
+    pub value: Linear,
+    pub gamma: Param<Tensor<1>>,
+    /// Bytes of scores one query chunk may hold.
+    pub budget_bytes: usize,
+}
+
+impl SelfAttention2d {
+    pub fn new(channels: usize, key_channels: usize, budget_mib: usize, device: &Device) -> Self {
+        SelfAttention2d {
+            query: LinearConfig::new(channels, key_channels).init(device),
+            key: LinearConfig::new(channels, key_channels).init(device),
+            value: LinearConfig::new(channels, channels).init(device),
+            gamma: Param::from_tensor(Tensor::zeros([1], device)),
+            budget_bytes: budget_mib << 20,
+        }
+    }
+
+    /// Queries per chunk for a batch of `b` over `n` keys (at least 1).
+    pub fn chunk_rows(&self, b: usize, n: usize) -> usize {
+        (self.budget_bytes / (b * n * 4).max(1)).clamp(1, n.max(1))
+    }
+
+    /// x `[B, N, C]` -> (y `[B, N, C]`, the weights `[B, 1, N, N]` if asked for).
+    pub fn forward(&self, x: Tensor<3>, keep_weights: bool) -> (Tensor<3>, Option<Tensor<4>>) {
+        let [b, n, c] = x.dims();
+        let q = self.query.forward(x.clone()); // [B, N, C~]
+        let k = self.key.forward(x.clone()); // [B, N, C~]
+        let v = self.value.forward(x.clone()); // [B, N, C]
+        let explicit = keep_weights || x.is_require_grad();
+        let (attended, weights) = if explicit {
+            let (o, w) = self.attend_chunked(q, k, v, keep_weights);
+            (o, w)
+        } else {
+            let kc = q.dims()[2];
+            let split = |t: Tensor<3>, d: usize| t.reshape([b, 1, n, d]);
+            let o = burn::tensor::module::attention(
+                split(q, kc),
+                split(k, kc),
+                split(v, c),
+                None,
+                None,
+                AttentionModuleOptions {
+                    scale: Some(1.0),
+                    ..Default::default()
+                },
+            );
+            (o.reshape([b, n, c]), None)
+        };
+        let gamma = self.gamma.val().reshape([1, 1, 1]);
+        (attended * gamma + x, weights)
+    }
+
+    /// softmax(Q K^T) V in chunks of queries: q, k `[B, N, C~]`, v `[B, N, C]`.
+    pub fn attend_chunked(
+        &self,
+        q: Tensor<3>,
+        k: Tensor<3>,
+        v: Tensor<3>,
+        keep_weights: bool,
+    ) -> (Tensor<3>, Option<Tensor<4>>) {
+        let [b, n, _] = q.dims();
+        let rows = self.chunk_rows(b, n);
+        let keys = k.swap_dims(1, 2); // [B, C~, N]
+        let mut outs = Vec::new();
+        let mut maps = Vec::new();
+        for start in (0..n).step_by(rows) {
+            let len = rows.min(n - start);
+            let scores = q.clone().narrow(1, start, len).matmul(keys.clone()); // [B, len, N]
+            let w = softmax(scores, 2);
+            outs.push(w.clone().matmul(v.clone())); // [B, len, C]
+            if keep_weights {
+                maps.push(w);
+            }
+        }
+        let weights = keep_weights.then(|| Tensor::cat(maps, 1).reshape([b, 1, n, n]));
+        (Tensor::cat(outs, 1), weights)
+    }
+}
+
+/// Slice concatenation (eq. 4-5): visual map `[B, C_V, H_V, W_V]` and
+/// tactile map `[B, C_T, H_T, W_T]` -> `[B, C_V + C_T, H_V H_T, W_V W_T]`,
+/// row i, column j holding visual cell (i / H_T, j / W_T) and tactile cell
+/// (i % H_T, j % W_T).
+pub fn slice_concat(vis: Tensor<4>, tac: Tensor<4>) -> Tensor<4> {
+    let [b, cv, hv, wv] = vis.dims();
+    let [_, ct, ht, wt] = tac.dims();
+    let full = |c: usize| [b, c, hv, ht, wv, wt];
+    let vis = vis
+        .reshape([b, cv, hv, 1, wv, 1])
+        .expand(full(cv))
+        .reshape([b, cv, hv * ht, wv * wt]);
+    let tac = tac
+        .reshape([b, ct, 1, ht, 1, wt])
+        .expand(full(ct))
+        .reshape([b, ct, hv * ht, wv * wt]);
+    Tensor::cat(vec![vis, tac], 1)
+}
+
+/// `[B, C, H, W]` -> tokens `[B, H W, C]` in row-major cell order.
+fn tokens(map: Tensor<4>) -> Tensor<3> {
+    let [b, c, h, w] = map.dims();
+    map.reshape([b, c, h * w]).swap_dims(1, 2)
+}
+
+#[derive(Module, Debug)]
+pub struct Vtfsa {
+    pub vision_encoder: ResNet,
+    pub tactile_encoder: ResNet,
+    /// Over M_E (`slice-attention`), or over M_V and M_T (`separate-attention`).
+    pub attention: Vec<SelfAttention2d>,
+    pub fc1: Linear,
+    pub fc2: Linear,
+    #[module(skip)]
+    pub config: VtfsaConfig,
+}
+
+impl Vtfsa {
+    fn new(c: &VtfsaConfig, device: &Device) -> Self {
+        let cv = c.vision_encoder.out_channels();
+        let ct = c.tactile_encoder.out_channels();
+        let cf = cv + ct;
+        let attn =
+            |ch: usize| SelfAttention2d::new(ch, c.key_channels, c.attention_budget_mib, device);
+        let attention = match c.fusion {
+            Fusion::SliceAttention => vec![attn(cf)],
+            Fusion::SeparateAttention => vec![attn(cv), attn(ct)],
+            Fusion::Direct | Fusion::SliceOnly => vec![],
+        };
+        Vtfsa {
+            vision_encoder: c.vision_encoder.init(device),
+            tactile_encoder: c.tactile_encoder.init(device),
+            attention,
+            fc1: LinearConfig::new(cf, c.head_hidden).init(device),
+            fc2: LinearConfig::new(c.head_hidden, 2).init(device),
+            config: c.clone(),
+        }
+    }
+
+    /// Moments `[B, 2, 3, H, W]` (before, during) -> the encoder's image
+    /// `[B, 3, H, W]`: "during", or its difference from "before".
+    fn image(&self, moments: Tensor<5>, subtract: bool) -> Tensor<4> {
+        let [b, _, ch, h, w] = moments.dims();
+        let at = |k: usize| moments.clone().narrow(1, k, 1).reshape([b, ch, h, w]);
+        let during = at(1);
+        if !subtract {
+            return during;
+        }
+        let diff = during - at(0);
+        if self.config.difference == Difference::Clipped {
+            diff.clamp_min(0.0)
+        } else {
+            diff
+        }
+    }
+
+    /// The two feature maps: M_V `[B, C_V, H_V, W_V]`, M_T `[B, C_T, H_T, W_T]`.
+    pub fn maps(&self, x: &Inputs) -> Result<(Tensor<4>, Tensor<4>), InputError> {
+        let (subtract_vision, subtract_tactile) = self.config.inputs.subtracts();
+        let vis = self.image(x.clip("vision")?, subtract_vision);
+        let tac = self.image(x.clip("tactile")?, subtract_tactile);
+        Ok((
+            self.vision_encoder.forward(vis),
+            self.tactile_encoder.forward(tac),
+        ))
+    }
+
+    /// Feature maps -> pooled fused features `[B, C_F]` and attention maps.
+    pub fn fuse(&self, vis: Tensor<4>, tac: Tensor<4>) -> (Tensor<2>, Vec<AttentionMap>) {
+        let keep = self.config.attention_maps;
+        let pool = |t: Tensor<3>| {
+            let [b, _, c] = t.dims();
+            t.mean_dim(1).reshape([b, c])
+        };
+        let mut maps = Vec::new();
+        let mut name_map = |name: &str, w: Option<Tensor<4>>| {
+            if let Some(weights) = w {
+                maps.push(AttentionMap {
+                    name: name.into(),
+                    weights,
+                });
+            }
+        };
+        let fused = match self.config.fusion {
+            Fusion::Direct => Tensor::cat(vec![pool(tokens(vis)), pool(tokens(tac))], 1),
+            Fusion::SliceOnly => pool(tokens(slice_concat(vis, tac))),
+            Fusion::SliceAttention => {
+                let (y, w) = self.attention[0].forward(tokens(slice_concat(vis, tac)), keep);
+                name_map("fusion.slice_attention", w);
+                pool(y)
+            }
+            Fusion::SeparateAttention => {
+                let (yv, wv) = self.attention[0].forward(tokens(vis), keep);
+                let (yt, wt) = self.attention[1].forward(tokens(tac), keep);
+                name_map("fusion.vision_attention", wv);
+                name_map("fusion.tactile_attention", wt);
+                Tensor::cat(vec![pool(yv), pool(yt)], 1)
+            }
+        };
+        (fused, maps)
+    }
+
+    /// The parts of [`VtfsaPart`] as the module's submodules are grouped.
+    pub fn with_frozen_parts(mut self, frozen: &[VtfsaPart]) -> Self {
+        let encoders = frozen.contains(&VtfsaPart::Encoders);
+        let fusion = frozen.contains(&VtfsaPart::Fusion);
+        let set = |m: ResNet, freeze: bool| if freeze { m.freeze() } else { m.unfreeze() };
+        self.vision_encoder = set(self.vision_encoder, encoders);
+        self.tactile_encoder = set(self.tactile_encoder, encoders);
+        let (fc1, fc2) = (self.fc1, self.fc2);
+        let (fc1, fc2) = if fusion {
+            (fc1.freeze(), fc2.freeze())
+        } else {
+            (fc1.unfreeze(), fc2.unfreeze())
+        };
+        self.fc1 = fc1;
+        self.fc2 = fc2;
+        self.attention = self
+            .attention
+            .into_iter()
+            .map(|a| if fusion { a.freeze() } else { a.unfreeze() })
+            .collect();
+        self
+    }
+}
+
+impl Network for Vtfsa {
+    fn task(&self) -> TaskSpec {
+        self.config.task()
+    }
+
+    /// Tactile streams come stacked along the height: a whole number of them.
+    fn check(&self, x: &Inputs) -> Result<(), InputError> {
+        let dims = x.clip("tactile")?.dims();
+        let h = self.config.tactile_size.1;
+        if dims[3] % h != 0 {
+            return Err(InputError::Shape {
+                input: "tactile".into(),
+                expected: format!("a height of whole {h}-row streams"),
+                found: format!("{dims:?}"),
+            });
+        }
+        Ok(())
+    }
+
+    fn with_frozen(self, frozen: &[&str]) -> Self {
+        let parts: Vec<VtfsaPart> = VtfsaPart::ALL
+            .iter()
+            .filter(|(n, _)| frozen.contains(n))
+            .map(|&(_, p)| p)
+            .collect();
+        self.with_frozen_parts(&parts)
+    }
+
+    /// vision `[B, 2, 3, H_v, W_v]`, tactile `[B, 2, 3, n H_t, W_t]` (before,
+    /// during) -> outcome logits `[B, 2]`.
+    fn forward(&self, x: &Inputs) -> Outputs {
+        let (vis, tac) = self
+            .maps(x)
+            .expect("inputs are checked against the task before the forward");
+        let (fused, attention) = self.fuse(vis, tac); // [B, C_F]
+        let hidden = self.fc1.forward(fused); // [B, hidden]
+        let hidden = if self.config.head_activation {
+            relu(hidden)
+        } else {
+            hidden
+        };
+        Outputs {
+            logits: vec![self.fc2.forward(hidden)], // [B, 2]
+            aux_losses: vec![],
+            attention,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::io::Values;
+    use burn::module::ModuleVisitor;
+    use burn::tensor::{Distribution, TensorData};
+
+    fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+        t.into_data().convert::<f32>().try_to_vec().unwrap()
+    }
+
+    fn max_diff<const D: usize>(a: Tensor<D>, b: Tensor<D>) -> f32 {
+        values(a)
+            .iter()
+            .zip(values(b))
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0, f32::max)
+    }
+
+    fn inputs(c: &VtfsaConfig, b: usize, device: &Device) -> Inputs {
+        let (vw, vh) = c.vision_size;
+        let (tw, th) = c.tactile_size;
+        let u = Distribution::Uniform(0.0, 1.0);
+        Inputs::new()
+            .with(
+                "vision",
+                Values::R5(Tensor::random([b, 2, 3, vh, vw], u, device)),
+                None,
+            )
+            .with(
+                "tactile",
+                Values::R5(Tensor::random([b, 2, 3, th, tw], u, device)),
+                None,
+            )
+    }
+
+    /// Eq. 4-5 on maps of 2 x 1 visual cells (channel 1) and 2 x 2 tactile
+    /// cells (channel 1): the expected 4 x 2 grid written out by hand.
+    #[test]
+    fn slice_concatenation_pairs_every_visual_cell_with_every_tactile_cell_in_the_pinned_order() {
+        let device = Device::flex();
+        // Visual cells v(0,0) = 1, v(1,0) = 2; tactile t(r,c) = 10 r + c + 10.
+        let vis = Tensor::<1>::from_floats([1.0, 2.0], &device).reshape([1, 1, 2, 1]);
+        let tac = Tensor::<1>::from_floats([10.0, 11.0, 20.0, 21.0], &device).reshape([1, 1, 2, 2]);
+        let m = slice_concat(vis, tac);
+        assert_eq!(m.dims(), [1, 2, 4, 2]);
+        let v = values(m);
+        // Row i, column j: visual (i / 2, j / 2), tactile (i % 2, j % 2).
+        #[rustfmt::skip]
+        let expected = [
+            1.0, 1.0,   1.0, 1.0,   2.0, 2.0,   2.0, 2.0,
+            10.0, 11.0, 20.0, 21.0, 10.0, 11.0, 20.0, 21.0,
+        ];
+        assert_eq!(v, expected);
+    }
+
+    #[test]
+    fn with_gamma_zero_the_attention_block_is_the_identity() {
+        let device = Device::flex();
+        let a = SelfAttention2d::new(6, 2, 1, &device);
+        let x = Tensor::<3>::random([2, 9, 6], Distribution::Normal(0.0, 1.0), &device);
+        let (y, _) = a.forward(x.clone(), false);
+        assert_eq!(max_diff(y, x.clone()), 0.0);
+        // ... and not with gamma = 1, so the test can fail.
+        let a = SelfAttention2d {
+            gamma: Param::from_tensor(Tensor::ones([1], &device)),
+            ..a
+        };
+        let (y, _) = a.forward(x.clone(), false);
+        assert!(max_diff(y, x) > 1e-3);
+    }
+
+    #[test]
+    fn query_chunks_the_fused_kernel_and_one_chunk_agree() {
+        let device = Device::flex();
+        let one = SelfAttention2d {
+            gamma: Param::from_tensor(Tensor::ones([1], &device)),
+            ..SelfAttention2d::new(8, 3, 64, &device)
+        };
+        // A budget of 0 rounds up to one query per chunk; 200 bytes to 2 rows of 25 keys.
+        let (b, n) = (2, 25);
+        let x = Tensor::<3>::random([b, n, 8], Distribution::Normal(0.0, 2.0), &device);
+        let (whole, w) = one.forward(x.clone(), true);
+        assert_eq!(one.chunk_rows(b, n), n);
+        let rows: Vec<f32> = values(w.unwrap().sum_dim(3));
+        assert!(rows.iter().all(|s| (s - 1.0).abs() < 1e-5), "rows sum to 1");
+        for budget in [0, 200, 4 * b * n * 7] {
+            let chunked = SelfAttention2d {
+                budget_bytes: budget,
+                ..one.clone()
+            };
+            assert!(chunked.chunk_rows(b, n) < n);
+            let (y, _) = chunked.forward(x.clone(), true);
+            assert!(max_diff(y, whole.clone()) < 1e-5, "budget {budget}");
+        }
+        let (fused, none) = one.forward(x, false);
+        assert!(none.is_none());
+        assert!(max_diff(fused, whole) < 1e-4);
+    }
+
+    /// Mean over all (p, q) of [v_p; t_q] = [mean v; mean t]: `slice-only`
+    /// and `direct` give equal logits with shared weights, and so does VTFSA
+    /// at initialisation (gamma = 0).
+    #[test]
+    fn slice_only_and_vtfsa_at_gamma_zero_equal_direct_fusion() {
+        let device = Device::flex();
+        let direct_cfg = VtfsaConfig::micro().with_fusion(Fusion::Direct);
+        let vtfsa = VtfsaConfig::micro().init(&device);
+        let share = |fusion: Fusion, attention: Vec<SelfAttention2d>| Vtfsa {
+            vision_encoder: vtfsa.vision_encoder.clone(),
+            tactile_encoder: vtfsa.tactile_encoder.clone(),
+            attention,
+            fc1: vtfsa.fc1.clone(),
+            fc2: vtfsa.fc2.clone(),
+            config: VtfsaConfig::micro().with_fusion(fusion),
+        };
+        let direct = share(Fusion::Direct, vec![]);
+        let slice_only = share(Fusion::SliceOnly, vec![]);
+        assert_eq!(direct.config, direct_cfg);
+        let x = inputs(&VtfsaConfig::micro(), 3, &device);
+        let logits = |m: &Vtfsa| m.forward(&x).logits[0].clone();
+        let reference = logits(&direct);
+        assert!(max_diff(logits(&slice_only), reference.clone()) < 1e-5);
+        assert!(max_diff(logits(&vtfsa), reference.clone()) < 1e-5);
+        // With gamma moved off zero, VTFSA differs.
+        let mut moved = share(Fusion::SliceAttention, vtfsa.attention.clone());
+        moved.attention[0].gamma = Param::from_tensor(Tensor::ones([1], &device));
+        assert!(max_diff(logits(&moved), reference) > 1e-6);
+    }
+
+    /// Every float tensor of a module, by parameter path; running
+    /// statistics as synchronised by `valid`.
+    fn tensors(m: &Vtfsa) -> Vec<(String, Vec<f32>)> {
+        let m = &m.valid();
+        struct Collect(Vec<(String, Vec<f32>)>, Vec<String>);
+        impl ModuleVisitor for Collect {
+            fn enter_module(&mut self, name: &str, _kind: &str) {
+                self.1.push(name.to_string());
+            }
+            fn exit_module(&mut self, _name: &str, _kind: &str) {
+                self.1.pop();
+            }
+            fn visit_float<const D: usize>(&mut self, p: &Param<Tensor<D>>) {
+                self.0.push((self.1.join("."), values(p.val())));
+            }
+        }
+        let mut c = Collect(vec![], vec![]);
+        m.visit(&mut c);
+        c.0
+    }
+
+    #[test]
+    fn frozen_parts_and_their_batchnorm_statistics_do_not_change_in_a_step() {
+        use burn::nn::loss::CrossEntropyLossConfig;
+        use burn::optim::{AdamWConfig, GradientsParams};
+        use burn::tensor::Int;
+        let device = Device::flex().autodiff();
+        let c = VtfsaConfig::micro();
+        // Move gamma off zero so the attention's projections get gradients.
+        let mut m = c.init(&device);
+        m.attention[0].gamma = Param::from_tensor(Tensor::full([1], 0.5, &device));
+        let m = m.with_frozen(&["encoders"]);
+        let before = tensors(&m);
+        let x = inputs(&c, 4, &device);
+        let y = Tensor::<1, Int>::from_data(TensorData::new(vec![0i64, 1, 1, 0], [4]), &device);
+        let loss = CrossEntropyLossConfig::new()
+            .init(&device)
+            .forward(m.forward(&x).logits[0].clone(), y);
+        let grads = GradientsParams::from_grads(loss.backward(), &m);
+        let mut optim = AdamWConfig::new().with_weight_decay(0.1).init();
+        let m = optim.step(1e-2, m, grads);
+        let after = tensors(&m);
+        assert_eq!(before.len(), after.len());
+        let (mut frozen, mut trained) = (0, 0);
+        for ((name, a), (_, b)) in before.iter().zip(&after) {
+            if name.contains("encoder") {
+                // Weights, BatchNorm gammas and betas, running means and variances.
+                assert_eq!(a, b, "{name} changed while frozen");
+                frozen += 1;
+            } else if a != b {
+                trained += 1;
+            }
+        }
+        assert!(
+            frozen > 20 && trained >= 5,
+            "{frozen} frozen, {trained} trained"
+        );
+        // Unfrozen again, a step changes the encoders' running statistics.
+        let m = m.with_frozen(&[]);
+        let _ = m.forward(&x);
+        let moved = tensors(&m)
+            .iter()
+            .zip(&after)
+            .filter(|((n, a), (_, b))| n.contains("encoder") && a != b)
+            .count();
+        assert!(moved > 0, "unfreezing restores training-mode BatchNorm");
+    }
+
+    /// The micro model fits 32 episodes with arbitrary labels.
+    #[test]
+    fn micro_model_overfits_32_episodes() {
+        use burn::nn::loss::CrossEntropyLossConfig;
+        use burn::optim::{AdamConfig, GradientsParams};
+        use burn::tensor::Int;
+        let device = Device::flex().autodiff();
+        let c = VtfsaConfig::micro();
+        let mut m = c.init(&device);
+        let n = 32;
+        let x = inputs(&c, n, &device);
+        let labels: Vec<i64> = (0..n as i64).map(|i| (i * 7 / 3) % 2).collect();
+        let y = Tensor::<1, Int>::from_data(TensorData::new(labels.clone(), [n]), &device);
+        let ce = CrossEntropyLossConfig::new().init(&device);
+        let mut optim = AdamConfig::new().init();
+        for _ in 0..60 {
+            let loss = ce.forward(m.forward(&x).logits[0].clone(), y.clone());
+            let grads = GradientsParams::from_grads(loss.backward(), &m);
+            m = optim.step(3e-3, m, grads);
+        }
+        // Judged at inference: BatchNorm on its running statistics.
+        let m = m.valid();
+        let x = Inputs::new()
+            .with(
+                "vision",
+                Values::R5(x.clip("vision").unwrap().inner()),
+                None,
+            )
+            .with(
+                "tactile",
+                Values::R5(x.clip("tactile").unwrap().inner()),
+                None,
+            );
+        let logits = values(m.forward(&x).logits[0].clone());
+        let correct = logits
+            .chunks(2)
+            .zip(&labels)
+            .filter(|(l, &y)| ((l[1] > l[0]) as i64) == y)
+            .count();
+        assert_eq!(correct, n, "fits {correct} of {n}");
+    }
+
+    #[test]
+    fn flops_and_positions_follow_the_paper_at_7x7() {
+        let p = VtfsaConfig::paper();
+        assert_eq!(p.grids(), ((7, 7), (7, 7)));
+        assert_eq!(p.positions(), 2401);
+        assert_eq!(p.fused_channels(), 1024);
+        // Scores and weighted sum N^2 (C~ + C_F) = 2401^2 x 1056 = 6.09 GMAC,
+        // projections N C_F (2 C~ + C_F) = 2401 x 1024 x 1088 = 2.67 GMAC: the
+        // attention costs more than both encoders (2 x 1.8 GMAC).
+        let attention = p.flops() - VtfsaConfig::paper_direct().flops();
+        let expected = 2.0 * (2401f64.powi(2) * 1056.0 + 2401.0 * 1024.0 * 1088.0);
+        assert_eq!(attention, expected);
+        assert!(attention > p.flops() - attention);
+        assert_eq!(VtfsaConfig::small().grids(), ((3, 4), (3, 4)));
+    }
+}
