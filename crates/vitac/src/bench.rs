@@ -306,3 +306,145 @@ fn host_preparation(task: &TaskSpec) -> Option<(String, f64)> {
     }
     None
 }
+
+/// One batch size of [`bench_attention`].
+#[derive(Debug, Clone)]
+pub struct AttentionTiming {
+    pub batch: usize,
+    /// Inference with the backend's fused kernel (no score matrix), seconds.
+    pub fused: f64,
+    /// Inference on the explicit query-chunked path, seconds.
+    pub chunked: f64,
+    /// Forward and backward under autodiff, seconds.
+    pub train: f64,
+    /// Queries per chunk and the bytes of one chunk's scores.
+    pub chunk_rows: usize,
+    pub chunk_bytes: usize,
+    /// Bytes of the whole score matrix `[B, N, N]` (what autodiff keeps).
+    pub full_scores_bytes: usize,
+    /// The process's peak resident memory after the three, bytes.
+    pub peak_rss: usize,
+}
+
+/// `vitac bench attention`: VTFSA's fusion self-attention alone at N
+/// positions of C channels (the paper's 7 x 7 maps: N = 2401, C = 1024, 32
+/// key channels), per batch size.
+#[derive(Debug, Clone)]
+pub struct AttentionBench {
+    pub positions: usize,
+    pub channels: usize,
+    pub key_channels: usize,
+    pub budget_mib: usize,
+    pub gflops_per_sample: f64,
+    pub threads: usize,
+    pub timings: Vec<AttentionTiming>,
+}
+
+impl std::fmt::Display for AttentionBench {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        writeln!(
+            f,
+            "self-attention    N = {} positions, C = {}, C~ = {}, budget {} MiB a chunk, {} CPU threads, {:.2} GFLOPs a sample",
+            self.positions, self.channels, self.key_channels, self.budget_mib, self.threads, self.gflops_per_sample
+        )?;
+        writeln!(f, "| batch | fused inference | chunked inference | forward + backward | chunk (queries, MiB) | full scores MiB | peak RSS MiB |")?;
+        writeln!(f, "|---|---|---|---|---|---|---|")?;
+        let mib = |b: usize| b as f64 / (1u64 << 20) as f64;
+        for t in &self.timings {
+            writeln!(
+                f,
+                "| {} | {:.1} ms | {:.1} ms | {:.1} ms | {}, {:.0} | {:.0} | {:.0} |",
+                t.batch,
+                1e3 * t.fused,
+                1e3 * t.chunked,
+                1e3 * t.train,
+                t.chunk_rows,
+                mib(t.chunk_bytes),
+                mib(t.full_scores_bytes),
+                mib(t.peak_rss)
+            )?;
+        }
+        Ok(())
+    }
+}
+
+/// The process's peak resident set, bytes (0 where it cannot be read).
+fn peak_rss() -> usize {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("VmHWM:"))
+                .and_then(|l| l.split_whitespace().nth(1)?.parse::<usize>().ok())
+        })
+        .map_or(0, |kib| kib << 10)
+}
+
+/// Times the attention block at each batch size, smallest first (peak
+/// memory only grows, so each row's peak includes the rows before it).
+pub fn bench_attention(
+    positions: usize,
+    channels: usize,
+    key_channels: usize,
+    budget_mib: usize,
+    batches: &[usize],
+    device: &Device,
+) -> Result<AttentionBench, TrainError> {
+    use vitac_models::models::vtfsa::SelfAttention2d;
+    crate::threads::on_pool(|| {
+        let mut timings = Vec::new();
+        for &b in batches {
+            let block = crate::train::seeded(device, 0, || {
+                SelfAttention2d::new(channels, key_channels, budget_mib, device)
+            });
+            let x = Tensor::<3>::random(
+                [b, positions, channels],
+                Distribution::Normal(0.0, 1.0),
+                device,
+            );
+            let time = |f: &dyn Fn() -> Tensor<3>| -> Result<f64, TrainError> {
+                host_logits(f().narrow(1, 0, 1).reshape([b, channels]))?;
+                let t0 = Instant::now();
+                host_logits(f().narrow(1, 0, 1).reshape([b, channels]))?;
+                Ok(t0.elapsed().as_secs_f64())
+            };
+            let fused = time(&|| block.forward(x.clone(), false).0)?;
+            let chunked = time(&|| {
+                let (q, k, v) = (
+                    block.query.forward(x.clone()),
+                    block.key.forward(x.clone()),
+                    block.value.forward(x.clone()),
+                );
+                block.attend_chunked(q, k, v, false).0
+            })?;
+            let ad = device.clone().autodiff();
+            let train_block = block.clone().fork(&ad);
+            let xa = Tensor::<3>::from_inner(x.clone()).fork(&ad);
+            let t0 = Instant::now();
+            let (y, _) = train_block.forward(xa.require_grad(), false);
+            let _grads = y.sum().backward();
+            let train = t0.elapsed().as_secs_f64();
+            let rows = block.chunk_rows(b, positions);
+            timings.push(AttentionTiming {
+                batch: b,
+                fused,
+                chunked,
+                train,
+                chunk_rows: rows,
+                chunk_bytes: b * rows * positions * 4,
+                full_scores_bytes: b * positions * positions * 4,
+                peak_rss: peak_rss(),
+            });
+        }
+        let (n, c, k) = (positions as f64, channels as f64, key_channels as f64);
+        Ok(AttentionBench {
+            positions,
+            channels,
+            key_channels,
+            budget_mib,
+            gflops_per_sample: 2.0 * (n * n * (k + c) + n * c * (2.0 * k + c)) / 1e9,
+            threads: rayon::current_num_threads(),
+            timings,
+        })
+    })
+}

@@ -140,6 +140,77 @@ pub fn learning_curves(history: &[EpochRecord]) -> Result<Canvas, DrawError> {
     Ok(img)
 }
 
+/// Accuracy per object as horizontal bars, each labelled with its
+/// accuracy and sample count, the mean over objects as a dashed line.
+pub fn per_object_chart(
+    rows: &[crate::train::predict::ObjectAccuracy],
+    title: &str,
+) -> Result<Canvas, DrawError> {
+    let bar_h = 22usize;
+    let label_w = rows
+        .iter()
+        .map(|r| text_width(&r.object, 12.0))
+        .max()
+        .unwrap_or(40)
+        .max(40) as u32;
+    let height = 70 + bar_h * rows.len().max(1);
+    let mut img = Canvas::new(640, height, [255, 255, 255]);
+    {
+        let root = img.area();
+        let n = rows.len().max(1);
+        let mut chart = ChartBuilder::on(&root)
+            .caption(title, font(16.0, INK))
+            .margin(10)
+            .x_label_area_size(28)
+            .y_label_area_size(label_w + 10)
+            .build_cartesian_2d(0.0..1.0, 0.0..n as f64)?;
+        let names: Vec<String> = rows.iter().map(|r| r.object.clone()).collect();
+        chart
+            .configure_mesh()
+            .x_desc("accuracy")
+            .x_labels(6)
+            .x_label_formatter(&|v| format!("{:.0} %", 100.0 * v))
+            .y_labels(n)
+            .y_label_formatter(&|v| {
+                // Names sit at bar centres (k + 0.5), top to bottom.
+                let k = v.floor() as usize;
+                match (v - v.floor() - 0.5).abs() < 1e-6 {
+                    true => names.get(n - 1 - k.min(n - 1)).cloned().unwrap_or_default(),
+                    false => String::new(),
+                }
+            })
+            .label_style(font(12.0, INK))
+            .disable_y_mesh()
+            .light_line_style(RGBColor(235, 235, 235))
+            .draw()?;
+        chart.draw_series(rows.iter().enumerate().map(|(k, r)| {
+            let y = (n - 1 - k) as f64;
+            Rectangle::new(
+                [(0.0, y + 0.15), (r.accuracy(), y + 0.85)],
+                colour(TRAIN).filled(),
+            )
+        }))?;
+        chart.draw_series(rows.iter().enumerate().map(|(k, r)| {
+            let y = (n - 1 - k) as f64 + 0.5;
+            let label = format!("{:.0} % of {}", 100.0 * r.accuracy(), r.samples);
+            let x = (r.accuracy() + 0.01).min(0.8);
+            Text::new(
+                label,
+                (x, y),
+                font(11.0, INK).pos(Pos::new(HPos::Left, VPos::Center)),
+            )
+        }))?;
+        let mean = rows.iter().map(|r| r.accuracy()).sum::<f64>() / n as f64;
+        chart.draw_series(DashedLineSeries::new(
+            vec![(mean, 0.0), (mean, n as f64)],
+            5,
+            4,
+            colour(VAL).stroke_width(2),
+        ))?;
+    }
+    Ok(img)
+}
+
 /// Confusion matrix heatmap, rows true, columns predicted, counts written in;
 /// shade by the share of the true class.
 pub fn confusion_image(m: &Metrics) -> Result<Canvas, DrawError> {

@@ -143,6 +143,48 @@ pub fn load_source(spec: &DataSpec, quiet: bool) -> Result<Source, TrainError> {
     }
 }
 
+/// Test accuracy per held-out object of each head (the VTFSA paper's Fig.
+/// 7): a table in the report and `per_object*.png`.
+fn per_object_section(
+    dir: &RunDir,
+    task: &vitac_data::task::TaskSpec,
+    md: &mut String,
+) -> Result<(), TrainError> {
+    let path = dir.test_predictions();
+    let Ok(text) = std::fs::read_to_string(&path) else {
+        return Ok(());
+    };
+    let preds: train::SamplePredictions =
+        serde_json::from_str(&text).map_err(|e| TrainError::file(&path, e))?;
+    for (h, head) in task.heads.iter().enumerate() {
+        let rows = preds.per_object(h);
+        if rows.is_empty() {
+            continue;
+        }
+        let name = RunDir::per_object_name(&head.name, task.heads.len());
+        let title = format!("{} accuracy per held-out object", head.name);
+        crate::report::per_object_chart(&rows, &title)
+            .map_err(|e| TrainError::file(dir.root(), e.to_string()))?
+            .save_png(&dir.root().join(&name))
+            .map_err(|e| TrainError::file(dir.root(), e))?;
+        let _ = writeln!(
+            md,
+            "### {title}\n\n| object | accuracy | samples |\n|---|---|---|"
+        );
+        for r in &rows {
+            let _ = writeln!(
+                md,
+                "| {} | {:.1} % | {} |",
+                r.object,
+                100.0 * r.accuracy(),
+                r.samples
+            );
+        }
+        let _ = writeln!(md, "\n![{title}]({name})\n");
+    }
+    Ok(())
+}
+
 /// Writes `report.md` and the figures of one finished run.
 pub fn write_run_report(
     out: &TrainOutcome,
@@ -172,6 +214,9 @@ pub fn write_run_report(
             "## Test metrics (best checkpoint)\n\n{}",
             report::heads_markdown(m)
         );
+    }
+    if matches!(cfg.split, crate::train::SplitKind::HeldOutObjects { .. }) {
+        per_object_section(&dir, &task, &mut md)?;
     }
     let _ = writeln!(md, "![learning curves]({})\n", RunDir::LEARNING_CURVES);
     for h in &task.heads {
@@ -314,6 +359,7 @@ pub fn baseline_run(
             .zip(&test_eps)
             .map(|(r, e)| (e.id.clone(), r.span.1))
             .collect(),
+        objects: test_eps.iter().map(|e| e.object.name.clone()).collect(),
         heads: vec![train::predict::HeadRecord {
             head: head.name.clone(),
             classes: head.label.class_names(&classes),

@@ -332,6 +332,22 @@ impl TrainArgs {
 
 #[derive(Subcommand)]
 enum BenchCommand {
+    /// VTFSA's fusion self-attention alone (default: the paper's 7 x 7 maps),
+    /// at inference and in training, with its memory.
+    Attention {
+        /// Positions N (7 x 7 visual cells times 7 x 7 tactile cells: 2401).
+        #[arg(long, default_value_t = 2401)]
+        positions: usize,
+        #[arg(long, default_value_t = 1024)]
+        channels: usize,
+        #[arg(long, default_value_t = 32)]
+        key_channels: usize,
+        /// Memory for one chunk of scores, MiB.
+        #[arg(long, default_value_t = 256)]
+        budget_mib: usize,
+        #[arg(long, value_delimiter = ',', default_value = "1,64")]
+        batch: Vec<usize>,
+    },
     /// Episodes per second of the simulator, in memory and to disk.
     Simulate {
         #[arg(long, default_value = "fruit-grasp")]
@@ -483,6 +499,35 @@ fn bench(
         return Ok(());
     }
     let device = device.device()?;
+    if let Some(BenchCommand::Attention {
+        positions,
+        channels,
+        key_channels,
+        budget_mib,
+        batch,
+    }) = what
+    {
+        if positions == 0
+            || channels == 0
+            || key_channels == 0
+            || budget_mib == 0
+            || batch.contains(&0)
+        {
+            bail!("positions, channels, key channels, budget and batch sizes must be positive");
+        }
+        println!(
+            "{}",
+            vitac::bench::bench_attention(
+                positions,
+                channels,
+                key_channels,
+                budget_mib,
+                &batch,
+                &device
+            )?
+        );
+        return Ok(());
+    }
     let Some(model) = model else {
         bail!("pass --model NAME (e.g. str-cmfnet), or `vitac bench simulate`")
     };

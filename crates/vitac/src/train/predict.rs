@@ -126,7 +126,24 @@ pub struct HeadPredictions {
 pub struct SamplePredictions {
     /// (episode id, end of the sample's span in seconds) of each sample, in order.
     pub samples: Vec<(String, f64)>,
+    /// The object of each sample's episode (empty in files written before they were kept).
+    #[serde(default)]
+    pub objects: Vec<String>,
     pub heads: Vec<HeadRecord>,
+}
+
+/// One object's test samples and how many a head got right.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ObjectAccuracy {
+    pub object: String,
+    pub correct: usize,
+    pub samples: usize,
+}
+
+impl ObjectAccuracy {
+    pub fn accuracy(&self) -> f64 {
+        self.correct as f64 / self.samples.max(1) as f64
+    }
 }
 
 /// One head's labels and predictions, in the order of `SamplePredictions::samples`.
@@ -147,9 +164,14 @@ impl SamplePredictions {
         task: &TaskSpec,
         p: &Predictions,
     ) -> Result<Self, TrainError> {
+        let mut objects = Vec::with_capacity(samples.len());
         let samples = samples
             .iter()
-            .map(|r| Ok((source.meta(r.episode)?.id.clone(), r.span.1)))
+            .map(|r| {
+                let meta = source.meta(r.episode)?;
+                objects.push(meta.object.name.clone());
+                Ok((meta.id.clone(), r.span.1))
+            })
             .collect::<Result<Vec<_>, TrainError>>()?;
         let heads = task
             .heads
@@ -162,7 +184,32 @@ impl SamplePredictions {
                 predicted: hp.predicted.clone(),
             })
             .collect();
-        Ok(SamplePredictions { samples, heads })
+        Ok(SamplePredictions {
+            samples,
+            objects,
+            heads,
+        })
+    }
+
+    /// Accuracy of head `head` per object, objects by name (empty without
+    /// objects or the head).
+    pub fn per_object(&self, head: usize) -> Vec<ObjectAccuracy> {
+        let Some(h) = self.heads.get(head) else {
+            return vec![];
+        };
+        let mut by: std::collections::BTreeMap<&str, (usize, usize)> = Default::default();
+        for ((object, y), p) in self.objects.iter().zip(&h.labels).zip(&h.predicted) {
+            let e = by.entry(object.as_str()).or_default();
+            e.0 += (y == p) as usize;
+            e.1 += 1;
+        }
+        by.into_iter()
+            .map(|(object, (correct, samples))| ObjectAccuracy {
+                object: object.to_string(),
+                correct,
+                samples,
+            })
+            .collect()
     }
 }
 

@@ -69,6 +69,14 @@ impl RunDir {
             "confusion.png".into()
         }
     }
+    /// The per-object accuracy chart of a head (`per_object.png` for a single-head task).
+    pub fn per_object_name(head: &str, heads: usize) -> String {
+        if heads > 1 {
+            format!("per_object-{head}.png")
+        } else {
+            "per_object.png".into()
+        }
+    }
     pub fn confusion(&self, head: &str, heads: usize) -> PathBuf {
         self.root.join(Self::confusion_name(head, heads))
     }
