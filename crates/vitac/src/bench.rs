@@ -7,7 +7,7 @@ use std::time::Instant;
 
 use vitac_data::prep::augment::Augment;
 use vitac_data::rng::Rng;
-use vitac_data::task::TaskSpec;
+use vitac_data::task::{InputKind, TaskSpec};
 use vitac_models::burn::module::Module;
 use vitac_models::burn::nn::loss::CrossEntropyLossConfig;
 use vitac_models::burn::optim::{AdamWConfig, GradientsParams};
@@ -97,11 +97,18 @@ impl std::fmt::Display for ModelBench {
 pub(crate) fn synthetic_facts(task: &TaskSpec) -> DataFacts {
     let mut facts = DataFacts::default();
     for input in &task.inputs {
+        // Image streams of a kind stack along the height: one stream's worth.
+        let stream_height = match &input.kind {
+            InputKind::Clip { size, .. } | InputKind::Moments { size, .. } => Some(size.1),
+            _ => None,
+        };
         let shape = expected_shape(&input.kind)
             .iter()
-            .map(|d| match *d {
-                Dim::Is(n) | Dim::AtMost(n) => n,
-                Dim::Any => 8,
+            .enumerate()
+            .map(|(i, d)| match (*d, stream_height) {
+                (Dim::Is(n) | Dim::AtMost(n), _) => n,
+                (Dim::Any, Some(h)) if i == 2 => h,
+                (Dim::Any, _) => 8,
             })
             .collect();
         facts.shapes.insert(input.name.clone(), shape);
@@ -311,7 +318,8 @@ fn host_preparation(task: &TaskSpec) -> Option<(String, f64)> {
 #[derive(Debug, Clone)]
 pub struct AttentionTiming {
     pub batch: usize,
-    /// Inference with the backend's fused kernel (no score matrix), seconds.
+    /// Inference with the backend's fused kernel (no score matrix), seconds:
+    /// what the chunked path is measured against.
     pub fused: f64,
     /// Inference on the explicit query-chunked path, seconds.
     pub chunked: f64,
@@ -408,7 +416,25 @@ pub fn bench_attention(
                 host_logits(f().narrow(1, 0, 1).reshape([b, channels]))?;
                 Ok(t0.elapsed().as_secs_f64())
             };
-            let fused = time(&|| block.forward(x.clone(), false).0)?;
+            let fused = time(&|| {
+                use vitac_models::burn::tensor::ops::AttentionModuleOptions;
+                let heads = |t: Tensor<3>| {
+                    let [b, n, d] = t.dims();
+                    t.reshape([b, 1, n, d])
+                };
+                let o = vitac_models::burn::tensor::module::attention(
+                    heads(block.query.forward(x.clone())),
+                    heads(block.key.forward(x.clone())),
+                    heads(block.value.forward(x.clone())),
+                    None,
+                    None,
+                    AttentionModuleOptions {
+                        scale: Some(1.0),
+                        ..Default::default()
+                    },
+                );
+                o.reshape([b, positions, channels])
+            })?;
             let chunked = time(&|| {
                 let (q, k, v) = (
                     block.query.forward(x.clone()),

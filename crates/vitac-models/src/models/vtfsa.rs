@@ -32,8 +32,9 @@
 //!   paper's text, C_F / 8 in its public code; a field.
 //! - The attention's scores are computed in query chunks within
 //!   `attention_budget_mib` (at 7 x 7 maps N = 2401, and a batch of 64's
-//!   full score matrix is 1.5 GB); at inference the backend's fused kernel
-//!   (online softmax, no score matrix) runs instead unless the maps are asked for.
+//!   full score matrix is 1.5 GB), at inference as in training: on the CPU
+//!   backend two matrix products per chunk beat its fused online-softmax
+//!   kernel at these sizes (`vitac bench attention`; figures in the README).
 //! - The head's hidden layer has a ReLU by default; the public code has
 //!   none (FC(1024, 64) then FC(64, 2)): `head_activation`.
 //! - Encoders start from random weights (nothing can be downloaded here);
@@ -47,7 +48,6 @@
 use burn::module::{Module, Param};
 use burn::nn::{Linear, LinearConfig};
 use burn::tensor::activation::{relu, softmax};
-use burn::tensor::ops::AttentionModuleOptions;
 use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 use vitac_data::prep::Window;
@@ -385,30 +385,10 @@ impl SelfAttention2d {
 
     /// x `[B, N, C]` -> (y `[B, N, C]`, the weights `[B, 1, N, N]` if asked for).
     pub fn forward(&self, x: Tensor<3>, keep_weights: bool) -> (Tensor<3>, Option<Tensor<4>>) {
-        let [b, n, c] = x.dims();
         let q = self.query.forward(x.clone()); // [B, N, C~]
         let k = self.key.forward(x.clone()); // [B, N, C~]
         let v = self.value.forward(x.clone()); // [B, N, C]
-        let explicit = keep_weights || x.is_require_grad();
-        let (attended, weights) = if explicit {
-            let (o, w) = self.attend_chunked(q, k, v, keep_weights);
-            (o, w)
-        } else {
-            let kc = q.dims()[2];
-            let split = |t: Tensor<3>, d: usize| t.reshape([b, 1, n, d]);
-            let o = burn::tensor::module::attention(
-                split(q, kc),
-                split(k, kc),
-                split(v, c),
-                None,
-                None,
-                AttentionModuleOptions {
-                    scale: Some(1.0),
-                    ..Default::default()
-                },
-            );
-            (o.reshape([b, n, c]), None)
-        };
+        let (attended, weights) = self.attend_chunked(q, k, v, keep_weights);
         let gamma = self.gamma.val().reshape([1, 1, 1]);
         (attended * gamma + x, weights)
     }
@@ -708,7 +688,7 @@ mod tests {
     }
 
     #[test]
-    fn query_chunks_the_fused_kernel_and_one_chunk_agree() {
+    fn query_chunks_and_one_chunk_agree() {
         let device = Device::flex();
         let one = SelfAttention2d {
             gamma: Param::from_tensor(Tensor::ones([1], &device)),
@@ -727,12 +707,10 @@ mod tests {
                 ..one.clone()
             };
             assert!(chunked.chunk_rows(b, n) < n);
-            let (y, _) = chunked.forward(x.clone(), true);
+            let (y, none) = chunked.forward(x.clone(), false);
+            assert!(none.is_none());
             assert!(max_diff(y, whole.clone()) < 1e-5, "budget {budget}");
         }
-        let (fused, none) = one.forward(x, false);
-        assert!(none.is_none());
-        assert!(max_diff(fused, whole) < 1e-4);
     }
 
     /// Mean over all (p, q) of [v_p; t_q] = [mean v; mean t]: `slice-only`
