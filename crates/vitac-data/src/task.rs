@@ -197,6 +197,10 @@ pub enum InputKind {
         /// Standardise each channel with training-set statistics.
         #[serde(default)]
         normalise: bool,
+        /// Read up to this moment of the episode instead of the span's end
+        /// (e.g. the taxel readings before the "during" image of a grasp).
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        until: Option<Moment>,
     },
     /// A series as a one-channel image `[1, rows, C]`: rows = the last `rows`
     /// samples of the span (time downwards), columns = channels (sensors).
@@ -688,6 +692,7 @@ mod tests {
             streams: StreamSel::kind(StreamKind::Rgb),
             length: Length::UpTo(4),
             normalise: false,
+            until: None,
         };
         let e = wrong_kind.validate().unwrap_err();
         assert!(

@@ -7,7 +7,7 @@
 //! | `fruit-grasp-extended` | its extended set (8 fruits), gripper width varies | camera, DIGIT 200x150 @30 Hz, gripper | as above, width in the force parameters |
 //! | `slip-taxel` | GVT-Transformer's unaligned visual + taxel slip data | camera 128x96 @30 Hz, 2 x XELA 4x4x3 @100 Hz (own clocks), gripper | slip per step, outcome |
 //! | `slip-gelsight` | aligned camera + GelSight slip sequences (CNN+LSTM baseline) | camera 160x120 and GelSight on one 30 Hz clock | slip per step, outcome |
-//! | `grasp-outcome` | VTFSA / "feeling of success": images before and during the grasp | camera + GelSight key frames (before, during) | outcome success/failure; 24 daily objects for held-out splits |
+//! | `grasp-outcome` | VTFSA / "feeling of success": images before and during the grasp | camera + GelSight key frames (before, during), two 4x4x3 taxel arrays through the closing | outcome success/failure; 24 daily objects for held-out splits |
 //! | `material` | VTN's recognition set: 27 objects on a three-finger hand | camera 160x120 key frame, 10 FSR sensors @50 Hz | object class, hardness, per-modality quality |
 //! | `bottle` | water bottles at three fill levels under occlusion | camera, GelSight, gripper | grasp state, outcome, slip, fill level as class, vision quality |
 //!
@@ -311,13 +311,23 @@ pub fn slip_gelsight() -> Preset {
 
 /// Grasp outcome from camera and GelSight images before and during the grasp.
 pub fn grasp_outcome() -> Preset {
-    let mut p = base("grasp-outcome", "24 daily objects, camera + GelSight key frames before and during the grasp; success / failure", objects::daily_objects());
+    let mut p = base("grasp-outcome", "24 daily objects, camera + GelSight key frames before and during the grasp, taxels through the closing; success / failure", objects::daily_objects());
     let keys = vec![Record::Key(vec![
         (Phase::BeforeGrasp, 0.5),
         (Phase::Grasp, 0.95),
     ])];
     p.camera = Some((CameraConfig::default_160(), keys.clone()));
     p.tactile = Some((TactileConfig::gelsight(), keys));
+    // VTFSA's D1 input: the taxel readings of the approach and the closing
+    // (0.5 s of closing at 100 Hz: the paper's last 50 readings before "during").
+    p.taxel = Some((
+        TaxelConfig::xela_4x4(),
+        vec![Record::Phases {
+            from: Phase::BeforeGrasp,
+            to: Phase::Grasp,
+            stride: 1,
+        }],
+    ));
     p.gripper = None;
     p.force = ForceSampling::AroundFmin(0.4, 2.0);
     p.variation.com_offset = 0.35;

@@ -277,11 +277,25 @@ impl Reader<'_> {
                 Ok((self.images(&found, streams.kind, &t, *size)?, None))
             }
             InputKind::Series {
-                streams, length, ..
+                streams,
+                length,
+                until,
+                ..
             } => {
                 let found = self.streams(streams)?;
                 let shift = self.aug.map(|a| a.series.shift).unwrap_or(0);
-                let idx = self.indices(found[0], *length, shift)?;
+                let span = match until {
+                    Some(m) => {
+                        let t = m.time(self.ep).ok_or_else(|| BatchError::MissingMoment {
+                            id: self.ep.id.clone(),
+                            input: self.input.name.clone(),
+                            moment: m.describe(),
+                        })?;
+                        (self.span.0, self.span.1.min(t))
+                    }
+                    None => self.span,
+                };
+                let idx = self.indices_in(found[0], span, *length, shift)?;
                 let (c, values) = series_rows(&found, &idx);
                 Ok((
                     HostInput {
@@ -344,7 +358,17 @@ impl Reader<'_> {
     /// Sample indices of `s` for `length` (see the module doc), the window
     /// moved by `shift` samples (training augmentation of series).
     fn indices(&self, s: &Stream, length: Length, shift: i64) -> Result<Vec<usize>, BatchError> {
-        let (start, end) = self.span;
+        self.indices_in(s, self.span, length, shift)
+    }
+
+    /// [`indices`](Self::indices) within `(start, end)` instead of the sample's span.
+    fn indices_in(
+        &self,
+        s: &Stream,
+        (start, end): (f64, f64),
+        length: Length,
+        shift: i64,
+    ) -> Result<Vec<usize>, BatchError> {
         match length {
             Length::Fixed(n) => prep::clip_indices(s, (start, end), n).ok_or_else(|| {
                 let found = s.t.iter().filter(|&&t| t >= start && t < end).count();
@@ -676,6 +700,7 @@ mod tests {
                     streams: StreamSel::kind(StreamKind::ForceArray),
                     length: Length::UpTo(8),
                     normalise: false,
+                    until: None,
                 },
             )],
             heads: vec![HeadSpec::new("outcome", LabelSource::Outcome)],
@@ -721,6 +746,7 @@ mod tests {
                     streams: StreamSel::kind(StreamKind::ForceArray),
                     length: Length::UpTo(3),
                     normalise: false,
+                    until: None,
                 },
             )],
             heads: vec![HeadSpec::new("slip", LabelSource::SlipAtEnd)],

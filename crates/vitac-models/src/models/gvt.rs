@@ -307,6 +307,7 @@ impl ModelSpec for GvtConfig {
                         streams: StreamSel::all_of(StreamKind::Taxel),
                         length: Length::UpTo(self.tactile_steps),
                         normalise: true,
+                        until: None,
                     },
                     TactileFormat::Images => InputKind::Clip {
                         streams: StreamSel::kind(StreamKind::TactileImage),

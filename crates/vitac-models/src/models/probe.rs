@@ -108,6 +108,7 @@ impl ProbeConfig {
                     streams: StreamSel::all_of(StreamKind::Taxel),
                     length: Length::UpTo(32),
                     normalise: true,
+                    until: None,
                 },
             )],
             heads: vec![HeadSpec::new("slip", LabelSource::SlipAtEnd)],

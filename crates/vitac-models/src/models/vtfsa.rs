@@ -46,19 +46,21 @@
 //! 0, VTFSA equals `direct` at initialisation.
 
 use burn::module::{Module, Param};
-use burn::nn::{Linear, LinearConfig};
+use burn::nn::conv::{Conv1d, Conv1dConfig};
+use burn::nn::{Linear, LinearConfig, PaddingConfig1d};
 use burn::tensor::activation::{relu, softmax};
 use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 use vitac_data::prep::Window;
 use vitac_data::task::{
-    HeadSpec, InputKind, InputSpec, LabelSource, Moment, Sampling, StreamSel, TaskSpec,
+    HeadSpec, InputKind, InputSpec, LabelSource, Length, Moment, Sampling, StreamSel, TaskSpec,
 };
 use vitac_data::StreamKind;
 
 use crate::io::{AttentionMap, InputError, Inputs, Outputs};
 use crate::nn::resnet::{ResNet, ResNetConfig};
-use crate::zoo::{ModelSpec, Network, TrainDefaults};
+use crate::nn::sequence::last_step;
+use crate::zoo::{DataFacts, ModelSpec, Network, TrainDefaults};
 
 /// Which images enter the encoders (section V.B).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -90,6 +92,19 @@ pub enum Difference {
     Signed,
     /// max(during - before, 0), as the public code's image subtraction.
     Clipped,
+}
+
+/// What the tactile branch reads.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum TactileInput {
+    /// GelSight images before and during the grasp, through a ResNet.
+    Images,
+    /// The paper's D1: the last `taxel_readings` readings of the taxel
+    /// arrays before the "during" image, through a causal 1-D convolution
+    /// encoder; its last step's feature is a 1 x 1 tactile map, so slice
+    /// concatenation tiles it over every visual cell.
+    Taxels,
 }
 
 /// How the two maps are fused (Table III).
@@ -134,6 +149,17 @@ pub struct VtfsaConfig {
     pub tactile_size: (usize, usize),
     pub vision_encoder: ResNetConfig,
     pub tactile_encoder: ResNetConfig,
+    #[serde(default = "images")]
+    pub tactile: TactileInput,
+    /// Taxel readings per sample (`taxels`: the paper's 50).
+    #[serde(default = "fifty")]
+    pub taxel_readings: usize,
+    /// Width of the causal taxel encoder (`taxels`).
+    #[serde(default = "taxel_channels")]
+    pub taxel_channels: usize,
+    /// Channels of one taxel reading, set from the data (`taxels`).
+    #[serde(default)]
+    pub taxel_width: usize,
     pub fusion: Fusion,
     /// Channels of queries and keys (`C~`).
     pub key_channels: usize,
@@ -151,6 +177,16 @@ pub struct VtfsaConfig {
     pub batch_size: usize,
 }
 
+fn images() -> TactileInput {
+    TactileInput::Images
+}
+fn fifty() -> usize {
+    50
+}
+fn taxel_channels() -> usize {
+    128
+}
+
 impl VtfsaConfig {
     /// The paper as written: 224 x 224 inputs, ResNet-18 encoders to 7 x 7
     /// maps, C_F = 1024, keys of sqrt(C_F) = 32 channels, FC(1024, 256),
@@ -163,6 +199,10 @@ impl VtfsaConfig {
             tactile_size: (224, 224),
             vision_encoder: ResNetConfig::resnet18(),
             tactile_encoder: ResNetConfig::resnet18(),
+            tactile: TactileInput::Images,
+            taxel_readings: 50,
+            taxel_channels: 512,
+            taxel_width: 0,
             fusion: Fusion::SliceAttention,
             key_channels: 32,
             attention_budget_mib: 256,
@@ -187,6 +227,7 @@ impl VtfsaConfig {
             tactile_size: (128, 96),
             vision_encoder: encoder.clone(),
             tactile_encoder: encoder,
+            taxel_channels: 128,
             key_channels: 16,
             head_hidden: 64,
             batch_size: 16,
@@ -221,6 +262,7 @@ impl VtfsaConfig {
             tactile_size: (32, 24),
             vision_encoder: encoder.clone(),
             tactile_encoder: encoder,
+            taxel_channels: 16,
             key_channels: 4,
             head_hidden: 8,
             batch_size: 8,
@@ -233,18 +275,36 @@ impl VtfsaConfig {
         VtfsaConfig { fusion, ..self }
     }
 
-    /// Fused width C_F.
-    pub fn fused_channels(&self) -> usize {
-        self.vision_encoder.out_channels() + self.tactile_encoder.out_channels()
+    /// The paper's D1 at the small sizes: taxel series instead of tactile images.
+    pub fn taxels() -> Self {
+        VtfsaConfig {
+            tactile: TactileInput::Taxels,
+            ..Self::small()
+        }
     }
 
-    /// Map grids (height, width) of one camera image and one tactile stream.
+    /// Channels C_T of the tactile map.
+    pub fn tactile_channels(&self) -> usize {
+        match self.tactile {
+            TactileInput::Images => self.tactile_encoder.out_channels(),
+            TactileInput::Taxels => self.taxel_channels,
+        }
+    }
+
+    /// Fused width C_F.
+    pub fn fused_channels(&self) -> usize {
+        self.vision_encoder.out_channels() + self.tactile_channels()
+    }
+
+    /// Map grids (height, width) of one camera image and one tactile stream
+    /// (1 x 1 for taxels).
     pub fn grids(&self) -> ((usize, usize), (usize, usize)) {
         let hw = |(w, h): (usize, usize)| (h, w);
-        (
-            self.vision_encoder.out_grid(hw(self.vision_size)),
-            self.tactile_encoder.out_grid(hw(self.tactile_size)),
-        )
+        let tactile = match self.tactile {
+            TactileInput::Images => self.tactile_encoder.out_grid(hw(self.tactile_size)),
+            TactileInput::Taxels => (1, 1),
+        };
+        (self.vision_encoder.out_grid(hw(self.vision_size)), tactile)
     }
 
     /// Positions N of the slice-concatenated map (one tactile stream).
@@ -263,6 +323,7 @@ impl ModelSpec for VtfsaConfig {
             ("paper", Self::paper()),
             ("df", Self::direct()),
             ("paper-df", Self::paper_direct()),
+            ("taxels", Self::taxels()),
             ("micro", Self::micro()),
         ]
     }
@@ -272,6 +333,11 @@ impl ModelSpec for VtfsaConfig {
         self.tactile_encoder.validate()?;
         if self.key_channels == 0 || self.head_hidden == 0 {
             return Err("key_channels and head_hidden must be positive".into());
+        }
+        if self.tactile == TactileInput::Taxels
+            && (self.taxel_readings == 0 || self.taxel_channels == 0)
+        {
+            return Err("taxel_readings and taxel_channels must be positive".into());
         }
         if self.attention_budget_mib == 0 {
             return Err("attention_budget_mib must be positive".into());
@@ -304,10 +370,18 @@ impl ModelSpec for VtfsaConfig {
                 ),
                 InputSpec::new(
                     "tactile",
-                    InputKind::Moments {
-                        streams: StreamSel::all_of(StreamKind::TactileImage),
-                        moments,
-                        size: self.tactile_size,
+                    match self.tactile {
+                        TactileInput::Images => InputKind::Moments {
+                            streams: StreamSel::all_of(StreamKind::TactileImage),
+                            moments,
+                            size: self.tactile_size,
+                        },
+                        TactileInput::Taxels => InputKind::Series {
+                            streams: StreamSel::all_of(StreamKind::Taxel),
+                            length: Length::UpTo(self.taxel_readings),
+                            normalise: true,
+                            until: Some(Moment::DURING),
+                        },
                     },
                 ),
             ],
@@ -322,12 +396,15 @@ impl ModelSpec for VtfsaConfig {
     /// At one tactile stream; attention as 2 N^2 (C~ + C_F) plus projections.
     fn flops(&self) -> f64 {
         let hw = |(w, h): (usize, usize)| (h, w);
-        let encoders = self.vision_encoder.flops(hw(self.vision_size))
-            + self.tactile_encoder.flops(hw(self.tactile_size));
+        let tactile = match self.tactile {
+            TactileInput::Images => self.tactile_encoder.flops(hw(self.tactile_size)),
+            TactileInput::Taxels => TaxelEncoder::flops(self),
+        };
+        let encoders = self.vision_encoder.flops(hw(self.vision_size)) + tactile;
         let ((hv, wv), (ht, wt)) = self.grids();
         let (cv, ct) = (
             self.vision_encoder.out_channels() as f64,
-            self.tactile_encoder.out_channels() as f64,
+            self.tactile_channels() as f64,
         );
         let k = self.key_channels as f64;
         let attention = |n: f64, c: f64| 2.0 * n * c * (2.0 * k + c) + 2.0 * n * n * (k + c);
@@ -352,6 +429,66 @@ impl ModelSpec for VtfsaConfig {
 
     fn parts() -> &'static [&'static str] {
         VtfsaPart::NAMES
+    }
+
+    fn fit_to_data(&mut self, facts: &DataFacts) {
+        if self.tactile == TactileInput::Taxels {
+            if let Some(&c) = facts.shapes.get("tactile").and_then(|s| s.last()) {
+                self.taxel_width = c;
+            }
+        }
+    }
+}
+
+/// Causal 1-D convolutions over taxel readings (kernel 3, dilations 1, 2,
+/// 4, 8, 16: each output sees the 63 readings up to it, more than the
+/// paper's 50), ReLU between; the last real reading's feature is the
+/// tactile feature.
+#[derive(Module, Debug)]
+pub struct TaxelEncoder {
+    pub convs: Vec<Conv1d>,
+}
+
+const TAXEL_DILATIONS: [usize; 5] = [1, 2, 4, 8, 16];
+
+impl TaxelEncoder {
+    fn new(c: &VtfsaConfig, device: &Device) -> Self {
+        let width = c.taxel_channels;
+        let convs = TAXEL_DILATIONS
+            .iter()
+            .enumerate()
+            .map(|(i, &d)| {
+                let cin = if i == 0 { c.taxel_width.max(1) } else { width };
+                Conv1dConfig::new(cin, width, 3)
+                    .with_dilation(d)
+                    .with_padding(PaddingConfig1d::Valid)
+                    .init(device)
+            })
+            .collect();
+        TaxelEncoder { convs }
+    }
+
+    fn flops(c: &VtfsaConfig) -> f64 {
+        let (l, w) = (c.taxel_readings as f64, c.taxel_channels as f64);
+        let first = c.taxel_width.max(1) as f64;
+        2.0 * 3.0 * l * w * (first + w * (TAXEL_DILATIONS.len() - 1) as f64)
+    }
+
+    /// readings `[B, L, C]` with mask `[B, L]` -> a 1 x 1 map `[B, width, 1, 1]`.
+    fn forward(&self, readings: Tensor<3>, mask: Option<Tensor<2>>) -> Tensor<4> {
+        let mut x = readings.swap_dims(1, 2); // [B, C, L]
+        for (i, (conv, &d)) in self.convs.iter().zip(&TAXEL_DILATIONS).enumerate() {
+            let [b, c, l] = x.dims();
+            // Left padding of 2 d zeros: step t sees only steps <= t.
+            let pad = Tensor::zeros([b, c, 2 * d], &x.device());
+            x = conv.forward(Tensor::cat(vec![pad, x], 2)); // [B, width, L]
+            if i + 1 < self.convs.len() {
+                x = relu(x);
+            }
+            debug_assert_eq!(x.dims()[2], l);
+        }
+        let [b, w, _] = x.dims();
+        last_step(x.swap_dims(1, 2), mask).reshape([b, w, 1, 1])
     }
 }
 
@@ -448,7 +585,10 @@ fn tokens(map: Tensor<4>) -> Tensor<3> {
 #[derive(Module, Debug)]
 pub struct Vtfsa {
     pub vision_encoder: ResNet,
-    pub tactile_encoder: ResNet,
+    /// GelSight images (`images`).
+    pub tactile_encoder: Option<ResNet>,
+    /// Taxel readings (`taxels`).
+    pub taxel_encoder: Option<TaxelEncoder>,
     /// Over M_E (`slice-attention`), or over M_V and M_T (`separate-attention`).
     pub attention: Vec<SelfAttention2d>,
     pub fc1: Linear,
@@ -460,7 +600,7 @@ pub struct Vtfsa {
 impl Vtfsa {
     fn new(c: &VtfsaConfig, device: &Device) -> Self {
         let cv = c.vision_encoder.out_channels();
-        let ct = c.tactile_encoder.out_channels();
+        let ct = c.tactile_channels();
         let cf = cv + ct;
         let attn =
             |ch: usize| SelfAttention2d::new(ch, c.key_channels, c.attention_budget_mib, device);
@@ -471,7 +611,10 @@ impl Vtfsa {
         };
         Vtfsa {
             vision_encoder: c.vision_encoder.init(device),
-            tactile_encoder: c.tactile_encoder.init(device),
+            tactile_encoder: (c.tactile == TactileInput::Images)
+                .then(|| c.tactile_encoder.init(device)),
+            taxel_encoder: (c.tactile == TactileInput::Taxels)
+                .then(|| TaxelEncoder::new(c, device)),
             attention,
             fc1: LinearConfig::new(cf, c.head_hidden).init(device),
             fc2: LinearConfig::new(c.head_hidden, 2).init(device),
@@ -500,11 +643,12 @@ impl Vtfsa {
     pub fn maps(&self, x: &Inputs) -> Result<(Tensor<4>, Tensor<4>), InputError> {
         let (subtract_vision, subtract_tactile) = self.config.inputs.subtracts();
         let vis = self.image(x.clip("vision")?, subtract_vision);
-        let tac = self.image(x.clip("tactile")?, subtract_tactile);
-        Ok((
-            self.vision_encoder.forward(vis),
-            self.tactile_encoder.forward(tac),
-        ))
+        let tac = match (&self.tactile_encoder, &self.taxel_encoder) {
+            (Some(cnn), _) => cnn.forward(self.image(x.clip("tactile")?, subtract_tactile)),
+            (None, Some(taxels)) => taxels.forward(x.series("tactile")?, x.mask("tactile")),
+            (None, None) => return Err(InputError::Missing("tactile".into())),
+        };
+        Ok((self.vision_encoder.forward(vis), tac))
     }
 
     /// Feature maps -> pooled fused features `[B, C_F]` and attention maps.
@@ -546,9 +690,16 @@ impl Vtfsa {
     pub fn with_frozen_parts(mut self, frozen: &[VtfsaPart]) -> Self {
         let encoders = frozen.contains(&VtfsaPart::Encoders);
         let fusion = frozen.contains(&VtfsaPart::Fusion);
-        let set = |m: ResNet, freeze: bool| if freeze { m.freeze() } else { m.unfreeze() };
+        fn set<M: Module>(m: M, freeze: bool) -> M {
+            if freeze {
+                m.freeze()
+            } else {
+                m.unfreeze()
+            }
+        }
         self.vision_encoder = set(self.vision_encoder, encoders);
-        self.tactile_encoder = set(self.tactile_encoder, encoders);
+        self.tactile_encoder = self.tactile_encoder.map(|m| set(m, encoders));
+        self.taxel_encoder = self.taxel_encoder.map(|m| set(m, encoders));
         let (fc1, fc2) = (self.fc1, self.fc2);
         let (fc1, fc2) = if fusion {
             (fc1.freeze(), fc2.freeze())
@@ -573,6 +724,20 @@ impl Network for Vtfsa {
 
     /// Tactile streams come stacked along the height: a whole number of them.
     fn check(&self, x: &Inputs) -> Result<(), InputError> {
+        if self.config.tactile == TactileInput::Taxels {
+            let dims = x.series("tactile")?.dims();
+            if dims[2] != self.config.taxel_width {
+                return Err(InputError::Shape {
+                    input: "tactile".into(),
+                    expected: format!(
+                        "{} channels a reading (as in training)",
+                        self.config.taxel_width
+                    ),
+                    found: format!("{dims:?}"),
+                });
+            }
+            return Ok(());
+        }
         let dims = x.clip("tactile")?.dims();
         let h = self.config.tactile_size.1;
         if dims[3] % h != 0 {
@@ -724,6 +889,7 @@ mod tests {
         let share = |fusion: Fusion, attention: Vec<SelfAttention2d>| Vtfsa {
             vision_encoder: vtfsa.vision_encoder.clone(),
             tactile_encoder: vtfsa.tactile_encoder.clone(),
+            taxel_encoder: None,
             attention,
             fc1: vtfsa.fc1.clone(),
             fc2: vtfsa.fc2.clone(),
@@ -851,6 +1017,52 @@ mod tests {
             .filter(|(l, &y)| ((l[1] > l[0]) as i64) == y)
             .count();
         assert_eq!(correct, n, "fits {correct} of {n}");
+    }
+
+    /// D1: padding after a sample's last reading leaves its logits alone,
+    /// and the first of 50 readings still reaches them (causal receptive
+    /// field of 63 readings).
+    #[test]
+    fn taxel_variant_sees_all_50_readings_and_ignores_padding() {
+        let device = Device::flex();
+        let mut c = VtfsaConfig {
+            tactile: TactileInput::Taxels,
+            ..VtfsaConfig::micro()
+        };
+        c.fit_to_data(&DataFacts {
+            shapes: [("tactile".to_string(), vec![50, 6])].into(),
+            head_classes: vec![2],
+        });
+        assert_eq!(c.taxel_width, 6);
+        assert_eq!(c.grids().1, (1, 1));
+        let m = c.init(&device);
+        let vision = inputs(&c, 1, &device).clip("vision").unwrap();
+        let readings = Tensor::<3>::random([1, 50, 6], Distribution::Normal(0.0, 1.0), &device);
+        let logits = |r: Tensor<3>, mask: Option<Tensor<2>>| {
+            let x = Inputs::new()
+                .with("vision", Values::R5(vision.clone()), None)
+                .with("tactile", Values::R3(r), mask);
+            m.check(&x).unwrap();
+            m.forward(&x).logits[0].clone()
+        };
+        let reference = logits(readings.clone(), None);
+        // 10 padded steps of garbage after the 50 real ones.
+        let padded = Tensor::cat(
+            vec![readings.clone(), Tensor::full([1, 10, 6], 7.0, &device)],
+            1,
+        );
+        let mask = Tensor::<2>::from_data(
+            TensorData::new(
+                (0..60).map(|i| (i < 50) as u8 as f32).collect::<Vec<_>>(),
+                [1, 60],
+            ),
+            &device,
+        );
+        assert!(max_diff(logits(padded, Some(mask)), reference.clone()) < 1e-5);
+        let first_changed = readings
+            .clone()
+            .slice_assign([0..1, 0..1, 0..6], Tensor::full([1, 1, 6], 5.0, &device));
+        assert!(max_diff(logits(first_changed, None), reference) > 1e-6);
     }
 
     #[test]
