@@ -23,6 +23,7 @@ pub mod sheet;
 pub mod simulate;
 pub mod threads;
 pub mod train;
+pub mod weights;
 
 pub use vitac_data as data;
 pub use vitac_models as models;

@@ -208,6 +208,27 @@ pub fn write_run_report(
             r.reinitialised.join(", ")
         );
     }
+    for w in &out.weights {
+        let _ = writeln!(
+            md,
+            "- {} from {}: {} tensors loaded, {} kept as initialised{}, {} of the file unused{}\n",
+            w.part,
+            w.file,
+            w.loaded,
+            w.missing.len(),
+            if w.missing.is_empty() {
+                String::new()
+            } else {
+                format!(" ({})", w.missing.join(", "))
+            },
+            w.unused.len(),
+            if w.unused.is_empty() {
+                String::new()
+            } else {
+                format!(" ({})", w.unused.join(", "))
+            },
+        );
+    }
     if let Some(m) = &out.test {
         let _ = writeln!(
             md,

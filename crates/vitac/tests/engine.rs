@@ -420,3 +420,81 @@ fn device_reaches_eval_predict_and_bench() {
         assert!(err.contains("--features cuda"), "{args:?}: {err}");
     }
 }
+
+/// A staged schedule through the engine: the first stage, encoders frozen,
+/// leaves every encoder tensor (BatchNorm statistics included) as
+/// initialised while the fusion trains; the second stage trains them.
+#[test]
+fn a_frozen_stage_keeps_the_encoders_and_the_next_stage_trains_them() {
+    use std::collections::BTreeMap;
+    use vitac::models::burn::module::Module;
+    use vitac::models::burn::store::{ModuleSnapshot, SafetensorsStore};
+    use vitac::models::burn::tensor::Device;
+    let p = vitac::sim::Preset::by_name("grasp-outcome").unwrap();
+    let src = Source::Memory {
+        name: "sim".into(),
+        classes: p.class_names(),
+        episodes: vitac::sim::simulate(&p, 24, 4, &|| {}),
+        redraw: None,
+    };
+    let mut cfg = TrainConfig::new(ModelConfig::preset("vtfsa", "micro").unwrap());
+    cfg.stages = ["1,1e-2,frozen=encoders", "1,1e-2"]
+        .iter()
+        .map(|s| s.parse().unwrap())
+        .collect();
+    cfg.epochs = 2;
+    cfg.patience = 0;
+    cfg.selection = vitac::train::Selection::ValLoss;
+    let dir = tempfile::tempdir().unwrap();
+    let device = Device::flex();
+    // Every tensor (running statistics synchronised) by path.
+    let tensors = |m: &vitac::models::Model| -> BTreeMap<String, Vec<f32>> {
+        let mut store = SafetensorsStore::from_bytes(None).skip_enum_variants(true);
+        m.valid().save_into(&mut store).unwrap();
+        let bytes = store.get_bytes().unwrap();
+        let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+        st.tensors()
+            .into_iter()
+            .map(|(k, v)| {
+                let f = v
+                    .data()
+                    .chunks_exact(4)
+                    .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]));
+                (k, f.collect())
+            })
+            .collect()
+    };
+    let initial = tensors(&train::init_model(&cfg.model, &device, cfg.seed).unwrap());
+    let once = TrainOptions {
+        stop_after: Some(1),
+        ..quiet()
+    };
+    train::train(&cfg, &src, dir.path(), &once).unwrap();
+    let (_, after_one) = vitac::eval::load_best(dir.path(), &device).unwrap();
+    let after_one = tensors(&after_one);
+    let changed = |a: &BTreeMap<String, Vec<f32>>, prefix: &str| {
+        a.iter()
+            .filter(|(k, v)| k.starts_with(prefix) && initial[*k] != **v)
+            .count()
+    };
+    assert_eq!(changed(&after_one, "vision_encoder."), 0);
+    assert_eq!(changed(&after_one, "tactile_encoder."), 0);
+    assert!(
+        changed(&after_one, "fc1.") > 0,
+        "the fusion head trains in stage 1"
+    );
+    let resume = TrainOptions {
+        resume: true,
+        ..quiet()
+    };
+    let out = train::train(&cfg, &src, dir.path(), &resume).unwrap();
+    assert_eq!(out.history.len(), 2);
+    assert!(out.history.iter().all(|r| (r.lr - 1e-2).abs() < 1e-12));
+    let run = vitac::train::RunDir::new(dir.path());
+    let stored: TrainConfig = run.read_config().unwrap();
+    let (model, _, _) = train::checkpoint::load(&run.last(), &stored, &device).unwrap();
+    assert!(
+        changed(&tensors(&model), "vision_encoder.") > 0,
+        "stage 2 trains the encoders"
+    );
+}

@@ -243,6 +243,11 @@ struct TrainArgs {
     /// Start from another run's weights (what matches is loaded, the rest re-initialised).
     #[arg(long)]
     init_from: Option<PathBuf>,
+    /// Pretrained weights for one part of the model, `PART=FILE.safetensors`
+    /// (repeatable; e.g. `vision_encoder=resnet18.safetensors`: PyTorch's
+    /// names, torchvision's ResNet layout understood; see `vitac::weights`).
+    #[arg(long)]
+    init_weights: Vec<vitac::weights::PartWeights>,
     /// Alias for `--set window=...`: exploration (the paper) or through-lift.
     #[arg(long)]
     window: Option<String>,
@@ -760,6 +765,7 @@ fn train(a: TrainArgs, quiet: bool) -> Result<()> {
     let opts = vitac::train::TrainOptions {
         resume: a.resume,
         init_from: a.init_from.clone(),
+        init_weights: a.init_weights.clone(),
         quiet,
         stop_after: None,
         device: Some(device),

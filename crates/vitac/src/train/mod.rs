@@ -83,6 +83,9 @@ pub struct TrainOptions {
     pub resume: bool,
     /// Start from the weights of another run (what matches is loaded).
     pub init_from: Option<PathBuf>,
+    /// Pretrained weights for parts of the model (safetensors files), loaded
+    /// after `init_from`.
+    pub init_weights: Vec<crate::weights::PartWeights>,
     pub quiet: bool,
     /// Stop after this many epochs in this call (simulates an interruption in tests).
     pub stop_after: Option<usize>,
@@ -100,6 +103,8 @@ pub struct TrainOutcome {
     pub test: Option<Vec<HeadMetrics>>,
     /// Parameter names loaded and re-initialised by `init_from`.
     pub init_report: Option<checkpoint::InitReport>,
+    /// What each `init_weights` file set.
+    pub weights: Vec<crate::weights::WeightsReport>,
     pub parameters: usize,
     pub seconds: f64,
 }
@@ -179,6 +184,7 @@ struct Session {
     optim: ModuleOptimizer,
     state: checkpoint::State,
     init_report: Option<checkpoint::InitReport>,
+    weights: Vec<crate::weights::WeightsReport>,
     /// Classes of each head in this data.
     head_classes: Vec<usize>,
 }
@@ -204,6 +210,7 @@ fn open_session(
             optim,
             state,
             init_report: None,
+            weights: vec![],
             head_classes,
         });
     }
@@ -230,6 +237,12 @@ fn open_session(
         model = m;
         init_report = Some(r);
     }
+    let mut weights = Vec::new();
+    for w in &opts.init_weights {
+        let (m, r) = crate::weights::load_part(model, w)?;
+        model = m;
+        weights.push(r);
+    }
     run_dir::write_json(&dir.config(), &cfg)?;
     run_dir::write_json(&dir.split(), &split)?;
     let _ = std::fs::remove_file(dir.metrics_log());
@@ -241,6 +254,7 @@ fn open_session(
         optim,
         state: checkpoint::State::default(),
         init_report,
+        weights,
         head_classes: facts.head_classes,
     })
 }
@@ -549,6 +563,7 @@ fn train_on_pool(
         best_epoch: s.state.best_epoch,
         test,
         init_report: s.init_report,
+        weights: s.weights,
         parameters,
         seconds: start.elapsed().as_secs_f64(),
     })
