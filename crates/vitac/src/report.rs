@@ -146,63 +146,77 @@ pub fn per_object_chart(
     rows: &[crate::train::predict::ObjectAccuracy],
     title: &str,
 ) -> Result<Canvas, DrawError> {
-    let bar_h = 22usize;
+    let n = rows.len().max(1);
     let label_w = rows
         .iter()
         .map(|r| text_width(&r.object, 12.0))
         .max()
         .unwrap_or(40)
         .max(40) as u32;
-    let height = 70 + bar_h * rows.len().max(1);
-    let mut img = Canvas::new(640, height, [255, 255, 255]);
+    let mean = rows.iter().map(|r| r.accuracy()).sum::<f64>() / n as f64;
+    let mut img = Canvas::new(640, 80 + 24 * n, [255, 255, 255]);
     {
         let root = img.area();
-        let n = rows.len().max(1);
+        let caption = format!("{title} (dashed: mean {:.1} %)", 100.0 * mean);
         let mut chart = ChartBuilder::on(&root)
-            .caption(title, font(16.0, INK))
+            .caption(caption, font(15.0, INK))
             .margin(10)
-            .x_label_area_size(28)
-            .y_label_area_size(label_w + 10)
-            .build_cartesian_2d(0.0..1.0, 0.0..n as f64)?;
-        let names: Vec<String> = rows.iter().map(|r| r.object.clone()).collect();
+            .x_label_area_size(30)
+            .y_label_area_size(label_w + 12)
+            .build_cartesian_2d(0.0..1.0, (0..n as i32 - 1).into_segmented())?;
+        // Row k from the top is segment n - 1 - k.
+        let name_of = |v: &SegmentValue<i32>| match v {
+            SegmentValue::CenterOf(k) if (0..n as i32).contains(k) => rows
+                .get(n - 1 - *k as usize)
+                .map(|r| r.object.clone())
+                .unwrap_or_default(),
+            _ => String::new(),
+        };
         chart
             .configure_mesh()
-            .x_desc("accuracy")
+            .x_desc("test accuracy")
             .x_labels(6)
             .x_label_formatter(&|v| format!("{:.0} %", 100.0 * v))
             .y_labels(n)
-            .y_label_formatter(&|v| {
-                // Names sit at bar centres (k + 0.5), top to bottom.
-                let k = v.floor() as usize;
-                match (v - v.floor() - 0.5).abs() < 1e-6 {
-                    true => names.get(n - 1 - k.min(n - 1)).cloned().unwrap_or_default(),
-                    false => String::new(),
-                }
-            })
+            .y_label_formatter(&name_of)
             .label_style(font(12.0, INK))
             .disable_y_mesh()
+            .max_light_lines(1)
             .light_line_style(RGBColor(235, 235, 235))
             .draw()?;
+        let segment = |k: usize| (n - 1 - k) as i32;
         chart.draw_series(rows.iter().enumerate().map(|(k, r)| {
-            let y = (n - 1 - k) as f64;
-            Rectangle::new(
-                [(0.0, y + 0.15), (r.accuracy(), y + 0.85)],
+            let mut bar = Rectangle::new(
+                [
+                    (0.0, SegmentValue::Exact(segment(k))),
+                    (r.accuracy(), SegmentValue::Exact(segment(k) + 1)),
+                ],
                 colour(TRAIN).filled(),
-            )
+            );
+            bar.set_margin(3, 3, 0, 0);
+            bar
         }))?;
         chart.draw_series(rows.iter().enumerate().map(|(k, r)| {
-            let y = (n - 1 - k) as f64 + 0.5;
             let label = format!("{:.0} % of {}", 100.0 * r.accuracy(), r.samples);
-            let x = (r.accuracy() + 0.01).min(0.8);
-            Text::new(
-                label,
-                (x, y),
-                font(11.0, INK).pos(Pos::new(HPos::Left, VPos::Center)),
-            )
+            // Beside the bar, or inside its end in white where it would not fit.
+            let (x, style) = if r.accuracy() > 0.85 {
+                (
+                    r.accuracy() - 0.01,
+                    font(11.0, [255, 255, 255]).pos(Pos::new(HPos::Right, VPos::Center)),
+                )
+            } else {
+                (
+                    r.accuracy() + 0.01,
+                    font(11.0, INK).pos(Pos::new(HPos::Left, VPos::Center)),
+                )
+            };
+            Text::new(label, (x, SegmentValue::CenterOf(segment(k))), style)
         }))?;
-        let mean = rows.iter().map(|r| r.accuracy()).sum::<f64>() / n as f64;
         chart.draw_series(DashedLineSeries::new(
-            vec![(mean, 0.0), (mean, n as f64)],
+            vec![
+                (mean, SegmentValue::Exact(0)),
+                (mean, SegmentValue::Exact(n as i32)),
+            ],
             5,
             4,
             colour(VAL).stroke_width(2),
@@ -350,4 +364,39 @@ pub fn write_figures(
             .save_png(&dir.confusion(&h.head, test.map_or(0, |t| t.len())))?;
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::train::predict::ObjectAccuracy;
+
+    /// Bars are as long as the accuracies: the 100 % bar is twice the 50 % one.
+    #[test]
+    fn per_object_bars_scale_with_accuracy() {
+        let rows = [("mug", 10, 10), ("sponge", 5, 10)].map(|(o, c, n)| ObjectAccuracy {
+            object: o.into(),
+            correct: c,
+            samples: n,
+        });
+        let img = per_object_chart(&rows, "outcome").unwrap();
+        if let Ok(dir) = std::env::var("VITAC_KEEP_FIGURES") {
+            img.save_png(&std::path::Path::new(&dir).join("per_object.png"))
+                .unwrap();
+        }
+        // Longest run of bar-coloured pixels in each pixel row, per bar.
+        let (w, h) = (img.w as i64, img.h as i64);
+        let mut runs: Vec<(i64, i64)> = Vec::new();
+        for y in 0..h {
+            let len = (0..w).filter(|&x| img.get(x, y) == Some(TRAIN)).count() as i64;
+            if len > 0 {
+                runs.push((y, len));
+            }
+        }
+        let top = runs.first().map(|r| r.1).unwrap_or(0);
+        let bottom = runs.last().map(|r| r.1).unwrap_or(0);
+        assert!(top > 100, "no bar drawn ({top} px)");
+        let ratio = top as f64 / bottom as f64;
+        assert!((ratio - 2.0).abs() < 0.05, "{top} vs {bottom} px");
+    }
 }
