@@ -102,6 +102,9 @@ pub struct RowResult {
     pub class: Option<(f64, f64, f64)>,
     /// None for the reference row.
     pub against_reference: Option<PairedDifference>,
+    /// Accuracy per object of the test samples, mean over the row's runs
+    /// (empty where the predictions do not name objects).
+    pub per_object: Vec<(String, f64)>,
 }
 
 /// A comparison table.
@@ -236,7 +239,9 @@ pub fn compare(
                     .map(|(a, b)| (correct(a), correct(b)));
                 paired(pairs)
             });
+            let per_object = per_object_means(runs);
             RowResult {
+                per_object,
                 name: row.name.clone(),
                 runs: row
                     .runs
@@ -265,6 +270,21 @@ pub fn compare(
         samples: first.samples.len(),
         rows: results,
     })
+}
+
+/// Accuracy per object, mean over runs (objects in name order).
+fn per_object_means(runs: &[(SamplePredictions, usize)]) -> Vec<(String, f64)> {
+    let mut sums: std::collections::BTreeMap<String, (f64, usize)> = Default::default();
+    for (p, h) in runs {
+        for o in p.per_object(*h) {
+            let e = sums.entry(o.object.clone()).or_default();
+            e.0 += o.accuracy();
+            e.1 += 1;
+        }
+    }
+    sums.into_iter()
+        .map(|(o, (sum, n))| (o, sum / n.max(1) as f64))
+        .collect()
 }
 
 /// Metrics of one run's head, with its class names where the file has them.
@@ -402,7 +422,40 @@ impl Comparison {
                 pct(r.macro_f1)
             );
         }
+        self.per_object_markdown(&mut md);
         md
+    }
+
+    /// Rows by objects, where every row's predictions name the same few objects.
+    fn per_object_markdown(&self, md: &mut String) {
+        let Some(first) = self.rows.first() else {
+            return;
+        };
+        let objects: Vec<&String> = first.per_object.iter().map(|(o, _)| o).collect();
+        let same = self.rows.iter().all(|r| {
+            r.per_object
+                .iter()
+                .map(|(o, _)| o)
+                .eq(objects.iter().copied())
+        });
+        if objects.is_empty() || objects.len() > 30 || !same {
+            return;
+        }
+        let names: Vec<&str> = objects.iter().map(|o| o.as_str()).collect();
+        let _ = writeln!(
+            md,
+            "\naccuracy per object (mean over runs)\n\n| row | {} |\n|---|{}",
+            names.join(" | "),
+            "---|".repeat(names.len())
+        );
+        for r in &self.rows {
+            let cells: Vec<String> = r
+                .per_object
+                .iter()
+                .map(|(_, a)| format!("{:.1} %", 100.0 * a))
+                .collect();
+            let _ = writeln!(md, "| {} | {} |", r.name, cells.join(" | "));
+        }
     }
 
     /// The table as CSV (fractions, not percentages).
@@ -463,5 +516,31 @@ mod tests {
         assert_eq!((d.reference_only, d.row_only), (0, 2));
         assert!((d.difference - 0.4).abs() < 1e-12);
         assert!(d.interval.0 < 0.4 && d.interval.1 > 0.4);
+    }
+
+    /// Run 1: mug 2 of 2, cup 0 of 1; run 2: mug 1 of 2, cup 1 of 1.
+    /// Means: cup (0 + 1) / 2 = 0.5, mug (1 + 0.5) / 2 = 0.75.
+    #[test]
+    fn per_object_accuracy_averages_runs_object_by_object() {
+        let run = |predicted: Vec<usize>| SamplePredictions {
+            samples: (0..3).map(|i| (format!("ep{i}"), 1.0)).collect(),
+            objects: vec!["mug".into(), "cup".into(), "mug".into()],
+            heads: vec![crate::train::predict::HeadRecord {
+                head: "outcome".into(),
+                classes: vec![],
+                labels: vec![1, 0, 1],
+                predicted,
+            }],
+        };
+        let runs = [(run(vec![1, 1, 1]), 0), (run(vec![1, 0, 0]), 0)];
+        let one = runs[0].0.per_object(0);
+        assert_eq!(
+            (one[1].object.as_str(), one[1].correct, one[1].samples),
+            ("mug", 2, 2)
+        );
+        assert_eq!(
+            per_object_means(&runs),
+            vec![("cup".to_string(), 0.5), ("mug".to_string(), 0.75)]
+        );
     }
 }
