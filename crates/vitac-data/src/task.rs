@@ -209,6 +209,10 @@ pub enum InputKind {
         rows: usize,
         #[serde(default)]
         normalise: bool,
+        /// Median-filter each column with a window set by its sample
+        /// entropy (VTN's filtering), before standardising.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        filter: Option<crate::prep::AdaptiveMedian>,
     },
     /// Scalars `[P]` from the force parameters.
     Scalars {

@@ -305,14 +305,22 @@ impl Reader<'_> {
                     None,
                 ))
             }
-            InputKind::SeriesImage { streams, rows, .. } => {
+            InputKind::SeriesImage {
+                streams,
+                rows,
+                filter,
+                ..
+            } => {
                 let found = self.streams(streams)?;
                 let shift = self.aug.map(|a| a.series.shift).unwrap_or(0);
                 let idx = self.indices(found[0], Length::UpTo(*rows), shift)?;
                 if idx.len() < *rows {
                     return Err(self.too_few(idx.len(), format!("{rows} rows")));
                 }
-                let (c, values) = series_rows(&found, &idx);
+                let (c, mut values) = series_rows(&found, &idx);
+                if let Some(f) = filter {
+                    f.filter_image(&mut values, *rows, c);
+                }
                 Ok((
                     HostInput {
                         shape: vec![1, *rows, c],
@@ -604,6 +612,56 @@ mod tests {
         }
     }
 
+    /// VTN's filtering inside a series image: the last 5 force-array rows
+    /// (35..40) with a spike of 999 at row 37 of sensor 0. No two templates
+    /// of any column match (r = 0.25 x std is below every step), so each
+    /// column's entropy is the cap ln(3) and its window ceil(3 ln 3) = 4 ->
+    /// 5, shrinking at the ends: row 1 is the median of 35, 36, 999 (36),
+    /// row 2 of all five (38), row 3 of 999, 38, 39 (39). The ramps of the
+    /// other sensors, symmetric about each sample, stay as they are.
+    #[test]
+    fn a_filtered_series_image_loses_its_spike_and_keeps_its_ramps() {
+        let mut ep = toy();
+        let fsr = ep
+            .streams
+            .iter_mut()
+            .find(|s| s.info.name == "fsr")
+            .unwrap();
+        if let StreamData::Array(v) = &mut fsr.data {
+            v[37 * 3] = 999.0;
+        }
+        let task = |filter| TaskSpec {
+            sampling: Sampling::PerEpisode {
+                window: Window::All,
+            },
+            inputs: vec![InputSpec::new(
+                "tactile_image",
+                InputKind::SeriesImage {
+                    streams: StreamSel::kind(StreamKind::ForceArray),
+                    rows: 5,
+                    normalise: false,
+                    filter,
+                },
+            )],
+            heads: vec![HeadSpec::new("outcome", LabelSource::Outcome)],
+        };
+        let read = |t: &TaskSpec| {
+            let span = t.sampling.spans(&ep)[0];
+            make_sample(&ep, t, span, &Normalisation::new(), None)
+                .unwrap()
+                .inputs[0]
+                .values
+                .clone()
+        };
+        let raw = read(&task(None));
+        assert_eq!(raw[2 * 3], 999.0);
+        let filtered = read(&task(Some(vitac_data::prep::AdaptiveMedian::default())));
+        let sensor = |v: &[f32], j: usize| (0..5).map(|t| v[t * 3 + j]).collect::<Vec<_>>();
+        assert_eq!(sensor(&filtered, 0), vec![35.0, 36.0, 38.0, 39.0, 39.0]);
+        assert_eq!(sensor(&filtered, 1), sensor(&raw, 1));
+        assert_eq!(sensor(&filtered, 2), sensor(&raw, 2));
+    }
+
     #[test]
     fn before_during_pairs_and_series_images_have_the_documented_shapes_and_values() {
         let ep = toy();
@@ -626,6 +684,7 @@ mod tests {
                         streams: StreamSel::kind(StreamKind::ForceArray),
                         rows: 5,
                         normalise: false,
+                        filter: None,
                     },
                 ),
                 InputSpec::new(

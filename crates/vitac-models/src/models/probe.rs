@@ -128,6 +128,7 @@ impl ProbeConfig {
                     streams: StreamSel::kind(StreamKind::ForceArray),
                     rows: 50,
                     normalise: true,
+                    filter: None,
                 },
             )],
             heads: vec![
