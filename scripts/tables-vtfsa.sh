@@ -1,11 +1,12 @@
 #!/usr/bin/env bash
-# VTFSA's Table I (DF and VTFSA with inputs I1, I2, I3) and Table III
+# VTFSA's Table I (DF and VTFSA with inputs I1, I2, I3), its D1 rows (DF and
+# VTFSA on 50 taxel readings instead of tactile images) and Table III
 # (fusion ablations: DF, VTFSA_noec, VTFSA_nosa, VTFSA) on simulated
 # grasp-outcome episodes with whole objects held out: every row trained with
 # the same K seeds on one fixed split (--split-seed), so `vitac compare`
 # pairs them episode by episode.
 #   scripts/tables-vtfsa.sh OUT [EPISODES] [EPOCHS] [SEEDS] [TABLES]
-# TABLES: "1 3" (default), "1" or "3". Extra train flags via $TRAIN_FLAGS.
+# TABLES: any of 1, d1, 3 (default "1 3"). Extra train flags via $TRAIN_FLAGS.
 # Finished rows are kept: rerun to resume.
 set -euo pipefail
 # shellcheck disable=SC2086 # $split, $baselines and $TRAIN_FLAGS are lists of flags
@@ -51,6 +52,16 @@ for t in $tables; do
       "$bin" compare --row df-I1="$out/df-I1" --row df-I2="$out/df-I2" --row df-I3="$out/df-I3" \
         --row vtfsa-I1="$out/vtfsa-I1" --row vtfsa-I2="$out/vtfsa-I2" --row vtfsa-I3="$out/vtfsa-I3" \
         $baselines --reference vtfsa-I3 --out "$out/table1"
+      ;;
+    d1)
+      if [ ! -d "$data/episodes/ep00000/taxel_left" ]; then
+        echo "$data has no taxel streams (simulated by an older vitac): remove it to simulate again" >&2
+        exit 1
+      fi
+      row df-taxels --preset taxels --set fusion=direct
+      row vtfsa-taxels --preset taxels
+      "$bin" compare --row DF-taxels="$out/df-taxels" --row VTFSA-taxels="$out/vtfsa-taxels" \
+        $baselines --reference VTFSA-taxels --out "$out/table1-d1"
       ;;
     3)
       row df-I3 --preset df --set inputs=I3
