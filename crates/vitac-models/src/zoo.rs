@@ -221,6 +221,7 @@ use crate::models::mult::{Mult, MultConfig};
 use crate::models::probe::{Probe, ProbeConfig};
 use crate::models::str_cmfnet::{StrCmfNet, StrCmfNetConfig};
 use crate::models::vtfsa::{Vtfsa, VtfsaConfig};
+use crate::models::vtn::{Vtn, VtnConfig};
 
 registry! {
     "str-cmfnet" => StrCmfnet(StrCmfNetConfig, StrCmfNet),
@@ -228,6 +229,7 @@ registry! {
     "gvt" => Gvt(GvtConfig, Gvt),
     "mult" => Mult(MultConfig, Mult),
     "vtfsa" => Vtfsa(VtfsaConfig, Vtfsa),
+    "vtn" => Vtn(VtnConfig, Vtn),
 }
 
 #[cfg(test)]

@@ -5,3 +5,4 @@ pub mod mult;
 pub mod probe;
 pub mod str_cmfnet;
 pub mod vtfsa;
+pub mod vtn;

@@ -1,0 +1,709 @@
+//! VTN ("Adaptive visual-tactile fusion recognition for robotic operation of
+//! multi-material system", Ding et al., Front. Neurorobot. 2023): the
+//! object and its hardness (soft / medium / hard) from a camera image and a
+//! three-finger hand's force sensors, staying accurate when the camera is
+//! occluded or the tactile data is noisy.
+//!
+//! The network, as the paper's section 3 reads:
+//! 1. the tactile image: the last 50 samples of the 10 force sensors as a
+//!    50 x 10 image (time down, sensors across), each sensor column median
+//!    filtered with a window set by its sample entropy (`vitac_data::prep::entropy`);
+//! 2. a visual branch of 3 convolutions and 3 poolings, a tactile branch of
+//!    2 and 2; each branch's output L2-normalised, then concatenated (eq. 15);
+//! 3. three fully connected layers, then two heads: object class and hardness;
+//! 4. quality judgers, one per modality: a CNN of its branch's shape and a
+//!    classifier of good / medium / poor; lambda in [0, 1] is the expected
+//!    score (good 1, medium 0.5, poor 0), detached from the gradient;
+//! 5. adaptive dropout on the fusion layer's inputs (eq. 16-17), each
+//!    modality's features by its own lambda.
+//!
+//! Choices the paper leaves open or states inconsistently, and why:
+//! - Dropout probability of feature i of modality m: p_i = (1 - lambda_m)
+//!   exp(-Z_i), Z_i = s_i / max_j s_j with s_i = sum_k |W_ki| the feature's
+//!   outgoing connection strength in the fusion layer (so 0 < Z_i <= 1: the
+//!   strongest feature of a modality is dropped least). As printed, Z sums to
+//!   1 (so p is about 1 - lambda in training) while Algorithm 1 sets Z_i = 1
+//!   at test; one definition for both keeps training and test consistent.
+//! - No 1 / (1 - p) rescaling: it would restore each feature's expectation
+//!   and undo the point, that low-quality input contributes less. Training
+//!   draws Bernoulli keep masks; inference multiplies by the keep
+//!   probability 1 - p (the expectation).
+//! - Judgers and recognition branches are separate networks of one shape.
+//!   The paper trains the judgers first and initialises the recognition
+//!   branches from their CNN weights: here a training stage freezes a part
+//!   (`judgers`, `recognition`) and can copy one part's weights into
+//!   another when it starts (`vitac train --stage ...,copy=...`), so the
+//!   weights are copied, not shared, and the frozen judgers keep scoring
+//!   quality while the copies learn to recognise.
+//! - Quality labels are the dataset's (`quality` of each episode: the
+//!   simulator's occlusion level for vision, its injected noise level for
+//!   touch), not the paper's entropy-derived tactile labels.
+//! - Both heads' cross-entropies and both judgers' are summed in one loss;
+//!   the stages decide which parts they move.
+
+use burn::module::Module;
+use burn::nn::conv::{Conv2d, Conv2dConfig};
+use burn::nn::pool::{AdaptiveAvgPool2d, AdaptiveAvgPool2dConfig, MaxPool2d, MaxPool2dConfig};
+use burn::nn::{Initializer, Linear, LinearConfig, PaddingConfig2d};
+use burn::tensor::activation::{relu, softmax};
+use burn::tensor::{Device, Distribution, Tensor};
+use serde::{Deserialize, Serialize};
+use vitac_data::episode::Phase;
+use vitac_data::prep::{AdaptiveMedian, Window};
+use vitac_data::task::{
+    HeadSpec, InputKind, InputSpec, LabelSource, Moment, Sampling, StreamSel, TaskSpec,
+};
+use vitac_data::StreamKind;
+
+use crate::io::{InputError, Inputs, Outputs};
+use crate::models::str_cmfnet::Modality;
+use crate::zoo::{DataFacts, ModelSpec, Network, TrainDefaults};
+
+/// VTN configuration; Table 4's ablations and the single-modality rows are fields.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct VtnConfig {
+    /// Camera images resized to (width, height).
+    pub vision_size: (usize, usize),
+    /// Samples per tactile image (the paper: 50, one per 20 ms).
+    pub tactile_rows: usize,
+    /// Entropy-driven median filtering of the tactile image (Table 4).
+    pub filter: bool,
+    /// Quality-driven adaptive dropout on the fusion layer (Table 4).
+    pub adaptive_dropout: bool,
+    pub modality: Modality,
+    /// Channels of the visual branch's three convolutions.
+    pub vision_channels: Vec<usize>,
+    /// Channels of the tactile branch's two convolutions.
+    pub tactile_channels: Vec<usize>,
+    /// Widths of the three fully connected layers (the first is the fusion layer).
+    pub fc: Vec<usize>,
+    /// Object classes, set from the data.
+    #[serde(default)]
+    pub object_classes: usize,
+    pub lr: f64,
+    pub batch_size: usize,
+}
+
+/// Each branch's map is averaged to this grid (rows, columns) before flattening.
+const VISION_GRID: [usize; 2] = [3, 4];
+const TACTILE_GRID: [usize; 2] = [4, 2];
+
+impl VtnConfig {
+    /// The paper's network at sizes for this machine: 64 x 48 camera images,
+    /// the 50 x 10 tactile image, convolutions of 16-32-64 and 16-32
+    /// channels, FC 256-128-64, batch 8 (the paper's).
+    pub fn paper() -> Self {
+        VtnConfig {
+            vision_size: (64, 48),
+            tactile_rows: 50,
+            filter: true,
+            adaptive_dropout: true,
+            modality: Modality::Both,
+            vision_channels: vec![16, 32, 64],
+            tactile_channels: vec![16, 32],
+            fc: vec![256, 128, 64],
+            object_classes: 0,
+            lr: 1e-3,
+            batch_size: 8,
+        }
+    }
+
+    /// For tests: 32 x 24 images, narrow layers.
+    pub fn micro() -> Self {
+        VtnConfig {
+            vision_size: (32, 24),
+            tactile_rows: 20,
+            vision_channels: vec![4, 4, 8],
+            tactile_channels: vec![4, 8],
+            fc: vec![16, 16, 8],
+            ..Self::paper()
+        }
+    }
+
+    fn vision_features(&self) -> usize {
+        self.vision_channels.last().copied().unwrap_or(0) * VISION_GRID[0] * VISION_GRID[1]
+    }
+
+    fn tactile_features(&self) -> usize {
+        self.tactile_channels.last().copied().unwrap_or(0) * TACTILE_GRID[0] * TACTILE_GRID[1]
+    }
+}
+
+impl ModelSpec for VtnConfig {
+    type Network = Vtn;
+
+    fn presets() -> Vec<(&'static str, Self)> {
+        vec![("paper", Self::paper()), ("micro", Self::micro())]
+    }
+
+    fn validate(&self) -> Result<(), String> {
+        if self.vision_channels.len() != 3 || self.tactile_channels.len() != 2 {
+            return Err(format!(
+                "the visual branch has 3 convolutions and the tactile one 2 (section 3), found {} and {}",
+                self.vision_channels.len(),
+                self.tactile_channels.len()
+            ));
+        }
+        if self.fc.len() != 3 {
+            return Err(format!(
+                "VTN has 3 fully connected layers, found {}",
+                self.fc.len()
+            ));
+        }
+        let widths = self
+            .vision_channels
+            .iter()
+            .chain(&self.tactile_channels)
+            .chain(&self.fc);
+        if widths.clone().any(|&w| w == 0) {
+            return Err("every width must be positive".into());
+        }
+        // Two 2 x 2 poolings need at least 4 rows and columns of tactile image.
+        if self.tactile_rows < 4 {
+            return Err(format!(
+                "tactile_rows {} must be at least 4",
+                self.tactile_rows
+            ));
+        }
+        if self.vision_size.0 < 8 || self.vision_size.1 < 8 {
+            return Err(format!(
+                "vision_size {:?} must be at least 8 x 8",
+                self.vision_size
+            ));
+        }
+        Ok(())
+    }
+
+    fn task(&self) -> TaskSpec {
+        let mut inputs = Vec::new();
+        if self.modality.vision() {
+            inputs.push(InputSpec::new(
+                "vision",
+                InputKind::Moments {
+                    streams: StreamSel::kind(StreamKind::Rgb),
+                    moments: vec![Moment {
+                        phase: Phase::Hold,
+                        end: false,
+                    }],
+                    size: self.vision_size,
+                },
+            ));
+        }
+        if self.modality.tactile() {
+            inputs.push(InputSpec::new(
+                "tactile",
+                InputKind::SeriesImage {
+                    streams: StreamSel::kind(StreamKind::ForceArray),
+                    rows: self.tactile_rows,
+                    normalise: true,
+                    filter: self.filter.then(AdaptiveMedian::default),
+                },
+            ));
+        }
+        let mut heads = vec![
+            HeadSpec::new("object", LabelSource::ObjectClass),
+            HeadSpec::new("hardness", LabelSource::Hardness),
+        ];
+        if self.adaptive_dropout && self.modality == Modality::Both {
+            for m in ["vision", "tactile"] {
+                heads.push(HeadSpec::new(
+                    &format!("{m}_quality"),
+                    LabelSource::Quality(m.into()),
+                ));
+            }
+        }
+        TaskSpec {
+            sampling: Sampling::PerEpisode {
+                window: Window::All,
+            },
+            inputs,
+            heads,
+        }
+    }
+
+    fn init(&self, device: &Device) -> Vtn {
+        Vtn::new(self, device)
+    }
+
+    fn flops(&self) -> f64 {
+        let conv = |cin: usize, cout: usize, px: usize| 2.0 * 9.0 * (cin * cout * px) as f64;
+        let (w, h) = self.vision_size;
+        let mut f = 0.0;
+        let mut branch = |channels: &[usize], mut px: usize| {
+            let mut cin = if px == w * h { 3 } else { 1 };
+            for &c in channels {
+                f += conv(cin, c, px);
+                px /= 4;
+                cin = c;
+            }
+        };
+        let judgers = if self.adaptive_dropout { 2 } else { 1 };
+        for _ in 0..judgers {
+            if self.modality.vision() {
+                branch(&self.vision_channels, w * h);
+            }
+            if self.modality.tactile() {
+                branch(&self.tactile_channels, self.tactile_rows * 10);
+            }
+        }
+        let mut cin = self.vision_features() + self.tactile_features();
+        for &c in &self.fc {
+            f += 2.0 * (cin * c) as f64;
+            cin = c;
+        }
+        f
+    }
+
+    fn fit_to_data(&mut self, facts: &DataFacts) {
+        if let Some(&n) = facts.head_classes.first() {
+            self.object_classes = n;
+        }
+    }
+
+    fn train_defaults(&self) -> TrainDefaults {
+        TrainDefaults {
+            lr: Some(self.lr),
+            batch_size: Some(self.batch_size),
+            ..Default::default()
+        }
+    }
+
+    fn parts() -> &'static [&'static str] {
+        &["judgers", "recognition"]
+    }
+}
+
+/// Xavier initialisation (the paper's) for a linear layer.
+fn linear(i: usize, o: usize, device: &Device) -> Linear {
+    LinearConfig::new(i, o)
+        .with_initializer(Initializer::XavierUniform { gain: 1.0 })
+        .init(device)
+}
+
+/// Convolutions (3 x 3, ReLU, 2 x 2 max pool each), then an average to a
+/// fixed grid, flattened: `[B, C, H, W]` -> `[B, c_last * grid]`.
+#[derive(Module, Debug)]
+pub struct ConvBranch {
+    pub convs: Vec<Conv2d>,
+    pub pool: MaxPool2d,
+    pub grid: AdaptiveAvgPool2d,
+}
+
+impl ConvBranch {
+    fn new(cin: usize, channels: &[usize], grid: [usize; 2], device: &Device) -> Self {
+        let mut convs = Vec::new();
+        let mut i = cin;
+        for &c in channels {
+            convs.push(
+                Conv2dConfig::new([i, c], [3, 3])
+                    .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
+                    .with_initializer(Initializer::XavierUniform { gain: 1.0 })
+                    .init(device),
+            );
+            i = c;
+        }
+        ConvBranch {
+            convs,
+            pool: MaxPool2dConfig::new([2, 2]).with_strides([2, 2]).init(),
+            grid: AdaptiveAvgPool2dConfig::new(grid).init(),
+        }
+    }
+
+    fn forward(&self, x: Tensor<4>) -> Tensor<2> {
+        let mut x = x;
+        for conv in &self.convs {
+            x = self.pool.forward(relu(conv.forward(x))); // [B, c, H / 2, W / 2]
+        }
+        let x = self.grid.forward(x); // [B, c, g0, g1]
+        let [b, c, g0, g1] = x.dims();
+        x.reshape([b, c * g0 * g1])
+    }
+}
+
+/// A quality judger: a branch-shaped CNN and a good / medium / poor classifier.
+#[derive(Module, Debug)]
+pub struct Judger {
+    pub cnn: ConvBranch,
+    pub classifier: Linear,
+}
+
+impl Judger {
+    /// Quality logits `[B, 3]` and lambda `[B]` = P(good) + 0.5 P(medium), detached.
+    fn forward(&self, x: Tensor<4>) -> (Tensor<2>, Tensor<1>) {
+        let logits = self.classifier.forward(self.cnn.forward(x));
+        let [b, _] = logits.dims();
+        let p = softmax(logits.clone().detach(), 1);
+        let scores = Tensor::<1>::from_floats([1.0, 0.5, 0.0], &logits.device()).reshape([1, 3]);
+        let lambda = (p * scores).sum_dim(1).reshape([b]);
+        (logits, lambda)
+    }
+}
+
+/// `x` `[B, F]` scaled to unit L2 norm per row (eq. 15).
+fn l2_normalise(x: Tensor<2>) -> Tensor<2> {
+    let norm = x.clone().powi_scalar(2).sum_dim(1).sqrt().add_scalar(1e-8);
+    x / norm
+}
+
+/// Keep probabilities 1 - p of adaptive dropout (eq. 16-17 as chosen in the
+/// module doc): lambda `[B]` of a modality and the fusion-layer weights of
+/// its features `[F, out]` -> `[B, F]`.
+pub fn keep_probability(lambda: Tensor<1>, weights: Tensor<2>) -> Tensor<2> {
+    let [f, _] = weights.dims();
+    let [b] = lambda.dims();
+    let strength = weights.detach().abs().sum_dim(1).reshape([1, f]); // s_i
+    let max = strength.clone().max_dim(1).add_scalar(1e-12); // [1, 1]
+    let z = strength / max; // 0 < Z_i <= 1
+    let p = lambda.detach().neg().add_scalar(1.0).reshape([b, 1]) * z.neg().exp(); // [B, F]
+    p.neg().add_scalar(1.0)
+}
+
+#[derive(Module, Debug)]
+pub struct Vtn {
+    pub vision_branch: Option<ConvBranch>,
+    pub tactile_branch: Option<ConvBranch>,
+    pub vision_judger: Option<Judger>,
+    pub tactile_judger: Option<Judger>,
+    /// The fusion layer and the two after it.
+    pub fc: Vec<Linear>,
+    pub object_head: Linear,
+    pub hardness_head: Linear,
+    #[module(skip)]
+    pub config: VtnConfig,
+}
+
+impl Vtn {
+    fn new(c: &VtnConfig, device: &Device) -> Self {
+        let judged = c.adaptive_dropout && c.modality == Modality::Both;
+        let vision = |grid| ConvBranch::new(3, &c.vision_channels, grid, device);
+        let tactile = |grid| ConvBranch::new(1, &c.tactile_channels, grid, device);
+        let judger = |cnn: ConvBranch, features: usize| Judger {
+            cnn,
+            classifier: linear(features, 3, device),
+        };
+        let mut cin = 0;
+        if c.modality.vision() {
+            cin += c.vision_features();
+        }
+        if c.modality.tactile() {
+            cin += c.tactile_features();
+        }
+        let mut fc = Vec::new();
+        for &w in &c.fc {
+            fc.push(linear(cin, w, device));
+            cin = w;
+        }
+        Vtn {
+            vision_branch: c.modality.vision().then(|| vision(VISION_GRID)),
+            tactile_branch: c.modality.tactile().then(|| tactile(TACTILE_GRID)),
+            vision_judger: judged.then(|| judger(vision(VISION_GRID), c.vision_features())),
+            tactile_judger: judged.then(|| judger(tactile(TACTILE_GRID), c.tactile_features())),
+            fc,
+            object_head: linear(cin, c.object_classes.max(1), device),
+            hardness_head: linear(cin, 3, device),
+            config: c.clone(),
+        }
+    }
+
+    /// Each present modality's normalised features `[B, F_m]`, and each
+    /// judger's (logits, lambda).
+    fn features(&self, x: &Inputs) -> Result<Features, InputError> {
+        let mut f = Features::default();
+        if let Some(branch) = &self.vision_branch {
+            let img = x.clip("vision")?;
+            let [b, _, ch, h, w] = img.dims();
+            let img = img.reshape([b, ch, h, w]);
+            f.vision = Some(l2_normalise(branch.forward(img.clone())));
+            f.vision_judged = self.vision_judger.as_ref().map(|j| j.forward(img));
+        }
+        if let Some(branch) = &self.tactile_branch {
+            let img = x.image("tactile")?;
+            f.tactile = Some(l2_normalise(branch.forward(img.clone())));
+            f.tactile_judged = self.tactile_judger.as_ref().map(|j| j.forward(img));
+        }
+        Ok(f)
+    }
+
+    /// The fusion layer's input with adaptive dropout: `[B, F_v + F_t]`.
+    /// `lambdas` override the judgers' (for tests and what-if analyses).
+    pub fn fusion_input(
+        &self,
+        vision: Option<(Tensor<2>, Option<Tensor<1>>)>,
+        tactile: Option<(Tensor<2>, Option<Tensor<1>>)>,
+    ) -> Tensor<2> {
+        let w = self.fc[0].weight.val(); // [F_v + F_t, out]
+        let mut parts = Vec::new();
+        let mut offset = 0;
+        for (feat, lambda) in [vision, tactile].into_iter().flatten() {
+            let [b, n] = feat.dims();
+            let dropped = match lambda {
+                Some(lambda) if self.config.adaptive_dropout => {
+                    let keep = keep_probability(lambda, w.clone().narrow(0, offset, n));
+                    if feat.device().is_autodiff() {
+                        // Training: a Bernoulli keep mask, no rescaling.
+                        let u = Tensor::<2>::random(
+                            [b, n],
+                            Distribution::Uniform(0.0, 1.0),
+                            &feat.device(),
+                        );
+                        feat * u.lower(keep).float()
+                    } else {
+                        feat * keep
+                    }
+                }
+                _ => feat,
+            };
+            parts.push(dropped);
+            offset += n;
+        }
+        Tensor::cat(parts, 1)
+    }
+}
+
+#[derive(Default)]
+struct Features {
+    vision: Option<Tensor<2>>,
+    tactile: Option<Tensor<2>>,
+    vision_judged: Option<(Tensor<2>, Tensor<1>)>,
+    tactile_judged: Option<(Tensor<2>, Tensor<1>)>,
+}
+
+impl Network for Vtn {
+    fn task(&self) -> TaskSpec {
+        self.config.task()
+    }
+
+    fn with_frozen(self, frozen: &[&str]) -> Self {
+        fn set<M: Module>(m: M, freeze: bool) -> M {
+            if freeze {
+                m.freeze()
+            } else {
+                m.unfreeze()
+            }
+        }
+        let judgers = frozen.contains(&"judgers");
+        let recognition = frozen.contains(&"recognition");
+        Vtn {
+            vision_branch: self.vision_branch.map(|m| set(m, recognition)),
+            tactile_branch: self.tactile_branch.map(|m| set(m, recognition)),
+            vision_judger: self.vision_judger.map(|m| set(m, judgers)),
+            tactile_judger: self.tactile_judger.map(|m| set(m, judgers)),
+            fc: self.fc.into_iter().map(|m| set(m, recognition)).collect(),
+            object_head: set(self.object_head, recognition),
+            hardness_head: set(self.hardness_head, recognition),
+            config: self.config,
+        }
+    }
+
+    /// vision `[B, 1, 3, H, W]`, tactile `[B, 1, rows, sensors]` -> logits
+    /// of object `[B, classes]`, hardness `[B, 3]`, and with the judgers
+    /// vision and tactile quality `[B, 3]` each.
+    fn forward(&self, x: &Inputs) -> Outputs {
+        let f = self
+            .features(x)
+            .expect("inputs are checked against the task before the forward");
+        let lambda = |j: &Option<(Tensor<2>, Tensor<1>)>| j.as_ref().map(|(_, l)| l.clone());
+        let mut h = self.fusion_input(
+            f.vision.map(|v| (v, lambda(&f.vision_judged))),
+            f.tactile.map(|t| (t, lambda(&f.tactile_judged))),
+        );
+        for layer in &self.fc {
+            h = relu(layer.forward(h));
+        }
+        let mut logits = vec![
+            self.object_head.forward(h.clone()),
+            self.hardness_head.forward(h),
+        ];
+        for (judged, _) in [f.vision_judged, f.tactile_judged].into_iter().flatten() {
+            logits.push(judged);
+        }
+        Outputs::logits(logits)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::io::Values;
+
+    fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+        t.into_data().convert::<f32>().try_to_vec().unwrap()
+    }
+
+    fn fitted(c: VtnConfig) -> VtnConfig {
+        let mut c = c;
+        c.fit_to_data(&DataFacts {
+            shapes: Default::default(),
+            head_classes: vec![5, 3, 3, 3],
+        });
+        c
+    }
+
+    fn inputs(c: &VtnConfig, b: usize, device: &Device) -> Inputs {
+        let (w, h) = c.vision_size;
+        Inputs::new()
+            .with(
+                "vision",
+                Values::R5(Tensor::random(
+                    [b, 1, 3, h, w],
+                    Distribution::Uniform(0.0, 1.0),
+                    device,
+                )),
+                None,
+            )
+            .with(
+                "tactile",
+                Values::R4(Tensor::random(
+                    [b, 1, c.tactile_rows, 10],
+                    Distribution::Normal(0.0, 1.0),
+                    device,
+                )),
+                None,
+            )
+    }
+
+    #[test]
+    fn keep_probabilities_follow_lambda_and_connection_strength() {
+        let device = Device::flex();
+        // Feature 0 connects with |w| sum 2, feature 1 with 1: Z = 1, 0.5.
+        let w = Tensor::<1>::from_floats([1.0, -1.0, 0.5, 0.5], &device).reshape([2, 2]);
+        let lambda = Tensor::<1>::from_floats([1.0, 0.0, 0.5], &device);
+        let keep = values(keep_probability(lambda, w));
+        let e = |z: f32| (-z).exp();
+        let expected = [
+            1.0,
+            1.0, // good quality: nothing dropped
+            1.0 - e(1.0),
+            1.0 - e(0.5), // poor: p = exp(-Z)
+            1.0 - 0.5 * e(1.0),
+            1.0 - 0.5 * e(0.5),
+        ];
+        for (k, x) in keep.iter().zip(expected) {
+            assert!((k - x).abs() < 1e-6, "{keep:?}");
+        }
+    }
+
+    /// The property the mechanism exists for: with the tactile lambda at 0
+    /// (poor) rather than 1, the fusion layer's input depends measurably less
+    /// on the tactile features, at inference and (on average) in training.
+    #[test]
+    fn a_low_quality_modality_contributes_less_in_training_and_at_test() {
+        for autodiff in [false, true] {
+            let device = if autodiff {
+                Device::flex().autodiff()
+            } else {
+                Device::flex()
+            };
+            let m = fitted(VtnConfig::micro()).init(&device);
+            let c = &m.config;
+            let b = 256;
+            let vis = Tensor::<2>::ones([b, c.vision_features()], &device);
+            let tac = Tensor::<2>::ones([b, c.tactile_features()], &device);
+            let lam = |v: f32| Tensor::<1>::full([b], v, &device);
+            // Mean magnitude of the tactile part of the fusion input.
+            let tactile_share = |lt: f32| {
+                let x = m.fusion_input(
+                    Some((vis.clone(), Some(lam(1.0)))),
+                    Some((tac.clone(), Some(lam(lt)))),
+                );
+                let t = x.narrow(1, c.vision_features(), c.tactile_features());
+                values(t.abs().mean()).first().copied().unwrap_or(0.0)
+            };
+            let good = tactile_share(1.0);
+            let poor = tactile_share(0.0);
+            assert!(
+                (good - 1.0).abs() < 1e-6,
+                "lambda 1 keeps everything ({good})"
+            );
+            // Keep 1 - exp(-Z) with Z in (0, 1]: at most 0.63 of the features on average.
+            assert!(poor < 0.64 && poor > 0.0, "autodiff {autodiff}: {poor}");
+            // The visual part is untouched by the tactile lambda.
+            let x = m.fusion_input(
+                Some((vis.clone(), Some(lam(1.0)))),
+                Some((tac.clone(), Some(lam(0.0)))),
+            );
+            let v = values(x.narrow(1, 0, c.vision_features()).mean());
+            assert!((v[0] - 1.0).abs() < 1e-6);
+        }
+    }
+
+    #[test]
+    fn every_variant_gives_its_heads() {
+        let device = Device::flex();
+        for (modality, dropout, heads) in [
+            (Modality::Both, true, 4),
+            (Modality::Both, false, 2),
+            (Modality::Vision, true, 2),
+            (Modality::Tactile, true, 2),
+        ] {
+            let c = fitted(VtnConfig {
+                modality,
+                adaptive_dropout: dropout,
+                ..VtnConfig::micro()
+            });
+            c.validate().unwrap();
+            assert_eq!(c.task().heads.len(), heads);
+            let out = c.init(&device).forward(&inputs(&c, 2, &device));
+            assert_eq!(out.logits.len(), heads);
+            assert_eq!(out.logits[0].dims(), [2, 5]);
+            assert_eq!(out.logits[1].dims(), [2, 3]);
+        }
+    }
+
+    /// Real gradient flow: the micro model fits 32 samples' objects and hardness.
+    #[test]
+    fn micro_model_overfits_32_samples() {
+        use burn::nn::loss::CrossEntropyLossConfig;
+        use burn::optim::{AdamConfig, GradientsParams};
+        use burn::tensor::{Int, TensorData};
+        let device = Device::flex().autodiff();
+        let c = fitted(VtnConfig {
+            adaptive_dropout: false,
+            ..VtnConfig::micro()
+        });
+        let mut m = c.init(&device);
+        let n = 32;
+        let x = inputs(&c, n, &device);
+        let objects: Vec<i64> = (0..n as i64).map(|i| (i * 7) % 5).collect();
+        let hardness: Vec<i64> = (0..n as i64).map(|i| (i * 5 / 3) % 3).collect();
+        let y = |v: &[i64]| Tensor::<1, Int>::from_data(TensorData::new(v.to_vec(), [n]), &device);
+        let ce = CrossEntropyLossConfig::new().init(&device);
+        let mut optim = AdamConfig::new().init();
+        for _ in 0..150 {
+            let out = m.forward(&x);
+            let loss = ce.forward(out.logits[0].clone(), y(&objects))
+                + ce.forward(out.logits[1].clone(), y(&hardness));
+            let grads = GradientsParams::from_grads(loss.backward(), &m);
+            m = optim.step(1e-2, m, grads);
+        }
+        let out = m.valid().forward(
+            &Inputs::new()
+                .with(
+                    "vision",
+                    Values::R5(x.clip("vision").unwrap().inner()),
+                    None,
+                )
+                .with(
+                    "tactile",
+                    Values::R4(x.image("tactile").unwrap().inner()),
+                    None,
+                ),
+        );
+        let hits = |logits: Tensor<2>, y: &[i64]| {
+            let k = logits.dims()[1];
+            values(logits)
+                .chunks(k)
+                .zip(y)
+                .filter(|(l, &t)| {
+                    let best = l
+                        .iter()
+                        .enumerate()
+                        .fold(0, |b, (i, v)| if *v > l[b] { i } else { b });
+                    best as i64 == t
+                })
+                .count()
+        };
+        assert_eq!(hits(out.logits[0].clone(), &objects), n);
+        assert_eq!(hits(out.logits[1].clone(), &hardness), n);
+    }
+}
