@@ -31,11 +31,7 @@ impl std::str::FromStr for PartWeights {
         let (part, file) = s
             .split_once('=')
             .ok_or_else(|| format!("{s:?}: expected PART=FILE.safetensors"))?;
-        let valid = !part.is_empty()
-            && part
-                .chars()
-                .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '.');
-        if !valid {
+        if !is_path(part) {
             return Err(format!(
                 "{part:?}: a part is a module path of letters, digits, '_' and '.'"
             ));
@@ -128,4 +124,56 @@ pub fn load_part(model: Model, w: &PartWeights) -> Result<(Model, WeightsReport)
             unused: result.unused.iter().map(strip).collect(),
         },
     ))
+}
+
+/// Whether `part` is a module path (letters, digits, '_', '.'), so it can
+/// go into a regex with its dots escaped.
+fn is_path(part: &str) -> bool {
+    !part.is_empty()
+        && part
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '.')
+}
+
+/// Copies the weights of part `from` into part `to` of the same layout
+/// (a training stage's `copy`); the model is otherwise unchanged.
+pub fn copy_part(model: Model, from: &str, to: &str) -> Result<Model, TrainError> {
+    let invalid = |m: String| TrainError::Invalid(format!("copy {from} > {to}: {m}"));
+    if !is_path(from) || !is_path(to) {
+        return Err(invalid(
+            "parts are module paths of letters, digits, '_' and '.'".into(),
+        ));
+    }
+    let pattern = format!("^{}\\.", from.replace('.', "\\."));
+    let mut out = SafetensorsStore::from_bytes(None)
+        .skip_enum_variants(true)
+        .with_regex(&pattern);
+    model
+        .save_into(&mut out)
+        .map_err(|e| invalid(e.to_string()))?;
+    let bytes = out.get_bytes().map_err(|e| invalid(e.to_string()))?;
+    let mut back = SafetensorsStore::from_bytes(Some(bytes))
+        .skip_enum_variants(true)
+        .allow_partial(true)
+        .with_key_remapping(&pattern, format!("{to}."));
+    let mut model = model;
+    let result = model
+        .load_from(&mut back)
+        .map_err(|e| invalid(e.to_string()))?;
+    if !result.errors.is_empty() {
+        return Err(invalid(format!("the layouts differ: {:?}", result.errors)));
+    }
+    let applied = result
+        .applied
+        .iter()
+        .filter(|p| p.starts_with(&format!("{to}.")))
+        .count();
+    if applied == 0 || !result.unused.is_empty() {
+        return Err(invalid(format!(
+            "{applied} tensors copied, {} without a place ({}): no such parts, or parts of different layouts",
+            result.unused.len(),
+            result.unused.join(", ")
+        )));
+    }
+    Ok(model)
 }

@@ -117,3 +117,40 @@ fn a_torchvision_resnet_checkpoint_loads_into_the_named_part_only() {
     assert!("vision encoder=x".parse::<PartWeights>().is_err());
     assert!("vision_encoder".parse::<PartWeights>().is_err());
 }
+
+/// A stage's `copy`: VTN's judger CNN weights land in its recognition
+/// branch tensor for tensor (copied, not shared: the judger keeps its own);
+/// parts of different layouts are refused.
+#[test]
+fn copying_a_part_duplicates_its_weights_and_refuses_other_layouts() {
+    let dir = tempfile::tempdir().unwrap();
+    let device = Device::flex();
+    let mut cfg = ModelConfig::preset("vtn", "micro").unwrap();
+    cfg.fit_to_data(&vitac::models::DataFacts {
+        shapes: Default::default(),
+        head_classes: vec![4, 3, 3, 3],
+    });
+    let model = vitac::train::init_model(&cfg, &device, 3).unwrap();
+    let before = pytorch_tensors(&model, dir.path());
+    let copied = vitac::weights::copy_part(model, "vision_judger.cnn", "vision_branch").unwrap();
+    let after = pytorch_tensors(&copied, dir.path());
+    let branch: Vec<&String> = after
+        .keys()
+        .filter(|k| k.starts_with("vision_branch."))
+        .collect();
+    assert!(branch.len() >= 6, "{branch:?}");
+    for k in branch {
+        let from = k.replacen("vision_branch.", "vision_judger.cnn.", 1);
+        assert_eq!(after[k], before[&from], "{k}");
+        assert_ne!(before[k], before[&from], "{k} was equal before the copy");
+    }
+    for (k, v) in &after {
+        if !k.starts_with("vision_branch.") {
+            assert_eq!(v, &before[k], "{k} changed");
+        }
+    }
+    let e = vitac::weights::copy_part(copied, "vision_judger.cnn", "tactile_branch")
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("copy vision_judger.cnn > tactile_branch"), "{e}");
+}

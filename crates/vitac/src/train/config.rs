@@ -83,16 +83,20 @@ pub struct Stage {
     pub lr: f64,
     #[serde(default)]
     pub frozen: Vec<String>,
+    /// (from, to): parts whose weights are copied when the stage starts
+    /// (VTN: the judgers' CNNs into the recognition branches).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub copy: Vec<(String, String)>,
 }
 
 impl std::str::FromStr for Stage {
     type Err = String;
-    /// `EPOCHS,LR[,frozen=PART+PART]`, e.g. `10,1e-3,frozen=encoders`.
+    /// `EPOCHS,LR[,frozen=PART+PART][,copy=FROM>TO+FROM>TO]`, e.g.
+    /// `10,1e-3,frozen=encoders`, or VTN's second stage
+    /// `30,1e-2,frozen=judgers,copy=vision_judger.cnn>vision_branch`.
     fn from_str(s: &str) -> Result<Self, String> {
         let bad = || {
-            format!(
-                "stage {s:?}: expected EPOCHS,LR[,frozen=PART+PART], e.g. 10,1e-3,frozen=encoders"
-            )
+            format!("stage {s:?}: expected EPOCHS,LR[,frozen=PART+PART][,copy=FROM>TO+...], e.g. 10,1e-3,frozen=encoders")
         };
         let mut fields = s.split(',');
         let epochs = fields
@@ -103,21 +107,32 @@ impl std::str::FromStr for Stage {
             .next()
             .and_then(|f| f.trim().parse().ok())
             .ok_or_else(bad)?;
-        let frozen = match fields.next() {
-            None => vec![],
-            Some(f) => f
-                .trim()
-                .strip_prefix("frozen=")
-                .ok_or_else(bad)?
-                .split('+')
+        let list = |v: &str| -> Vec<String> {
+            v.split('+')
                 .map(|p| p.trim().to_string())
                 .filter(|p| !p.is_empty())
-                .collect(),
+                .collect()
         };
-        if fields.next().is_some() {
-            return Err(bad());
+        let (mut frozen, mut copy) = (vec![], vec![]);
+        for field in fields {
+            let field = field.trim();
+            if let Some(v) = field.strip_prefix("frozen=") {
+                frozen = list(v);
+            } else if let Some(v) = field.strip_prefix("copy=") {
+                for pair in list(v) {
+                    let (from, to) = pair.split_once('>').ok_or_else(bad)?;
+                    copy.push((from.trim().to_string(), to.trim().to_string()));
+                }
+            } else {
+                return Err(bad());
+            }
         }
-        Ok(Stage { epochs, lr, frozen })
+        Ok(Stage {
+            epochs,
+            lr,
+            frozen,
+            copy,
+        })
     }
 }
 
@@ -206,6 +221,18 @@ impl TrainConfig {
             end += st.epochs;
             epoch < end
         })
+    }
+
+    /// The stage that starts at epoch `epoch` (from 0), if one does.
+    pub fn stage_starting_at(&self, epoch: usize) -> Option<&Stage> {
+        let mut start = 0;
+        for st in &self.stages {
+            if start == epoch {
+                return Some(st);
+            }
+            start += st.epochs;
+        }
+        None
     }
 
     /// Learning rate at optimizer step `step`: the stage's, or linear
@@ -332,6 +359,14 @@ mod tests {
             .unwrap_err()
             .contains("its parts: encoders, fusion"));
         assert!("10,fast".parse::<Stage>().is_err());
+        let st: Stage = "5,1e-2,frozen=judgers,copy=a.cnn>b+c>d".parse().unwrap();
+        assert_eq!(st.frozen, ["judgers"]);
+        assert_eq!(
+            st.copy,
+            [("a.cnn".into(), "b".into()), ("c".into(), "d".into())]
+        );
+        assert_eq!(c.stage_starting_at(2).map(|s| s.lr), Some(1e-4));
+        assert_eq!(c.stage_starting_at(1), None);
         assert!("10,1e-3,encoders".parse::<Stage>().is_err());
     }
 
