@@ -12,6 +12,7 @@
 //! once per seed, so they speak for these test episodes, and the seeds' sd
 //! beside them says how much training noise adds.
 
+use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
@@ -102,9 +103,10 @@ pub struct RowResult {
     pub class: Option<(f64, f64, f64)>,
     /// None for the reference row.
     pub against_reference: Option<PairedDifference>,
-    /// Accuracy per object of the test samples, mean over the row's runs
-    /// (empty where the predictions do not name objects).
-    pub per_object: Vec<(String, f64)>,
+    /// Accuracy per value of each grouping of the test samples (`object`,
+    /// `hardness`, `vision_quality`, ...: see `SamplePredictions::groups`),
+    /// mean over the row's runs.
+    pub per_group: BTreeMap<String, Vec<(String, f64)>>,
 }
 
 /// A comparison table.
@@ -116,6 +118,8 @@ pub struct Comparison {
     pub reference: String,
     pub samples: usize,
     pub rows: Vec<RowResult>,
+    /// The groupings `markdown` breaks accuracy down by (default: `object`).
+    pub breakdowns: Vec<String>,
 }
 
 /// One run's test predictions for `head` (None: the first head).
@@ -239,9 +243,9 @@ pub fn compare(
                     .map(|(a, b)| (correct(a), correct(b)));
                 paired(pairs)
             });
-            let per_object = per_object_means(runs);
+            let per_group = per_group_means(runs);
             RowResult {
-                per_object,
+                per_group,
                 name: row.name.clone(),
                 runs: row
                     .runs
@@ -269,21 +273,33 @@ pub fn compare(
         reference: reference.to_string(),
         samples: first.samples.len(),
         rows: results,
+        breakdowns: vec![crate::train::predict::OBJECT_GROUP.to_string()],
     })
 }
 
-/// Accuracy per object, mean over runs (objects in name order).
-fn per_object_means(runs: &[(SamplePredictions, usize)]) -> Vec<(String, f64)> {
-    let mut sums: std::collections::BTreeMap<String, (f64, usize)> = Default::default();
-    for (p, h) in runs {
-        for o in p.per_object(*h) {
-            let e = sums.entry(o.object.clone()).or_default();
-            e.0 += o.accuracy();
-            e.1 += 1;
-        }
-    }
-    sums.into_iter()
-        .map(|(o, (sum, n))| (o, sum / n.max(1) as f64))
+/// Accuracy per value of every grouping, mean over runs (values in name order).
+fn per_group_means(runs: &[(SamplePredictions, usize)]) -> BTreeMap<String, Vec<(String, f64)>> {
+    let keys = runs
+        .first()
+        .map(|(p, _)| p.group_names())
+        .unwrap_or_default();
+    keys.into_iter()
+        .map(|key| {
+            let mut sums: BTreeMap<String, (f64, usize)> = Default::default();
+            for (p, h) in runs {
+                for o in p.per_group(&key, *h) {
+                    let e = sums.entry(o.object.clone()).or_default();
+                    e.0 += o.accuracy();
+                    e.1 += 1;
+                }
+            }
+            let means = sums
+                .into_iter()
+                .map(|(o, (sum, n))| (o, sum / n.max(1) as f64))
+                .collect();
+            (key, means)
+        })
+        .filter(|(_, means): &(String, Vec<(String, f64)>)| !means.is_empty())
         .collect()
 }
 
@@ -422,35 +438,37 @@ impl Comparison {
                 pct(r.macro_f1)
             );
         }
-        self.per_object_markdown(&mut md);
+        for key in &self.breakdowns {
+            self.breakdown_markdown(key, &mut md);
+        }
         md
     }
 
-    /// Rows by objects, where every row's predictions name the same few objects.
-    fn per_object_markdown(&self, md: &mut String) {
+    /// Rows by the values of grouping `key`, where every row has the same few values.
+    fn breakdown_markdown(&self, key: &str, md: &mut String) {
+        fn of<'a>(r: &'a RowResult, key: &str) -> &'a [(String, f64)] {
+            r.per_group.get(key).map_or(&[], |v| v.as_slice())
+        }
         let Some(first) = self.rows.first() else {
             return;
         };
-        let objects: Vec<&String> = first.per_object.iter().map(|(o, _)| o).collect();
-        let same = self.rows.iter().all(|r| {
-            r.per_object
-                .iter()
-                .map(|(o, _)| o)
-                .eq(objects.iter().copied())
-        });
-        if objects.is_empty() || objects.len() > 30 || !same {
+        let values: Vec<&String> = of(first, key).iter().map(|(o, _)| o).collect();
+        let same = self
+            .rows
+            .iter()
+            .all(|r| of(r, key).iter().map(|(o, _)| o).eq(values.iter().copied()));
+        if values.is_empty() || values.len() > 30 || !same {
             return;
         }
-        let names: Vec<&str> = objects.iter().map(|o| o.as_str()).collect();
+        let names: Vec<&str> = values.iter().map(|o| o.as_str()).collect();
         let _ = writeln!(
             md,
-            "\naccuracy per object (mean over runs)\n\n| row | {} |\n|---|{}",
+            "\naccuracy per {key} (mean over runs)\n\n| row | {} |\n|---|{}",
             names.join(" | "),
             "---|".repeat(names.len())
         );
         for r in &self.rows {
-            let cells: Vec<String> = r
-                .per_object
+            let cells: Vec<String> = of(r, key)
                 .iter()
                 .map(|(_, a)| format!("{:.1} %", 100.0 * a))
                 .collect();
@@ -525,6 +543,7 @@ mod tests {
         let run = |predicted: Vec<usize>| SamplePredictions {
             samples: (0..3).map(|i| (format!("ep{i}"), 1.0)).collect(),
             objects: vec!["mug".into(), "cup".into(), "mug".into()],
+            groups: Default::default(),
             heads: vec![crate::train::predict::HeadRecord {
                 head: "outcome".into(),
                 classes: vec![],

@@ -374,13 +374,15 @@ pub fn baseline_run(
     );
     let predicted: Vec<usize> = test_eps.iter().map(|e| model.predict(e)).collect();
     let test_samples = train::samples(source, &task, &split.test)?;
+    let (objects, groups) = train::predict::describe(test_eps.iter());
     let per_sample = train::SamplePredictions {
         samples: test_samples
             .iter()
             .zip(&test_eps)
             .map(|(r, e)| (e.id.clone(), r.span.1))
             .collect(),
-        objects: test_eps.iter().map(|e| e.object.name.clone()).collect(),
+        objects,
+        groups,
         heads: vec![train::predict::HeadRecord {
             head: head.name.clone(),
             classes: head.label.class_names(&classes),

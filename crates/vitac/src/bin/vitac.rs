@@ -100,6 +100,10 @@ enum Command {
         /// Also report this class's precision, recall and F1 (e.g. slip).
         #[arg(long)]
         class: Option<String>,
+        /// Break accuracy down by a grouping of the test samples: object (the
+        /// default), hardness, vision_quality (occlusion), tactile_quality; repeatable.
+        #[arg(long = "by")]
+        by: Vec<String>,
         /// Also write the table as FILE.md and FILE.csv.
         #[arg(long)]
         out: Option<PathBuf>,
@@ -430,8 +434,16 @@ fn run(cli: Cli) -> Result<()> {
             reference,
             head,
             class,
+            by,
             out,
-        } => compare(&rows, reference, head.as_deref(), class.as_deref(), out)?,
+        } => compare(
+            &rows,
+            reference,
+            head.as_deref(),
+            class.as_deref(),
+            &by,
+            out,
+        )?,
         Command::Baseline { features, args } => baseline(features, *args, cli.quiet)?,
         Command::Models => list_models()?,
         Command::Export {
@@ -683,6 +695,7 @@ fn compare(
     reference: Option<String>,
     head: Option<&str>,
     class: Option<&str>,
+    by: &[String],
     out: Option<PathBuf>,
 ) -> Result<()> {
     let rows = rows
@@ -690,7 +703,10 @@ fn compare(
         .map(|r| vitac::compare::Row::parse(r))
         .collect::<Result<Vec<_>, _>>()?;
     let reference = reference.unwrap_or_else(|| rows[0].name.clone());
-    let table = vitac::compare::compare(&rows, &reference, head, class)?;
+    let mut table = vitac::compare::compare(&rows, &reference, head, class)?;
+    if !by.is_empty() {
+        table.breakdowns = by.to_vec();
+    }
     let md = table.markdown();
     print!("{md}");
     if let Some(out) = out {

@@ -1,6 +1,8 @@
 //! Host batches into model inputs, and inference over a list of samples:
 //! predictions and losses per head.
 
+use std::collections::BTreeMap;
+
 use serde::{Deserialize, Serialize};
 use vitac_data::task::TaskSpec;
 use vitac_models::burn::module::Module;
@@ -129,10 +131,39 @@ pub struct SamplePredictions {
     /// The object of each sample's episode (empty in files written before they were kept).
     #[serde(default)]
     pub objects: Vec<String>,
+    /// Other groupings of the samples, each a value per sample: `hardness`,
+    /// and `<modality>_quality` where the episodes record it (the camera's
+    /// quality is its occlusion level: good none, medium 1/3, poor 2/3).
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub groups: BTreeMap<String, Vec<String>>,
     pub heads: Vec<HeadRecord>,
 }
 
-/// One object's test samples and how many a head got right.
+/// Each sample's object, and its other groupings (see [`SamplePredictions::groups`]),
+/// from the episodes the samples come from.
+pub fn describe<'a>(
+    episodes: impl ExactSizeIterator<Item = &'a vitac_data::Episode>,
+) -> (Vec<String>, BTreeMap<String, Vec<String>>) {
+    let n = episodes.len();
+    let mut objects = Vec::with_capacity(n);
+    let mut groups: BTreeMap<String, Vec<String>> = BTreeMap::new();
+    for (k, ep) in episodes.enumerate() {
+        objects.push(ep.object.name.clone());
+        let mut put = |key: String, value: &str| {
+            groups.entry(key).or_insert_with(|| vec![String::new(); n])[k] = value.to_string();
+        };
+        put("hardness".into(), ep.object.hardness.name());
+        for (modality, q) in &ep.labels.quality {
+            put(format!("{modality}_quality"), q.name());
+        }
+    }
+    (objects, groups)
+}
+
+/// The grouping of samples by their episode's object.
+pub const OBJECT_GROUP: &str = "object";
+
+/// One object's (or group's) test samples and how many a head got right.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ObjectAccuracy {
     pub object: String,
@@ -164,15 +195,16 @@ impl SamplePredictions {
         task: &TaskSpec,
         p: &Predictions,
     ) -> Result<Self, TrainError> {
-        let mut objects = Vec::with_capacity(samples.len());
+        let metas = samples
+            .iter()
+            .map(|r| source.meta(r.episode))
+            .collect::<Result<Vec<_>, TrainError>>()?;
+        let (objects, groups) = describe(metas.iter().map(|m| m.as_ref()));
         let samples = samples
             .iter()
-            .map(|r| {
-                let meta = source.meta(r.episode)?;
-                objects.push(meta.object.name.clone());
-                Ok((meta.id.clone(), r.span.1))
-            })
-            .collect::<Result<Vec<_>, TrainError>>()?;
+            .zip(&metas)
+            .map(|(r, meta)| (meta.id.clone(), r.span.1))
+            .collect();
         let heads = task
             .heads
             .iter()
@@ -187,6 +219,7 @@ impl SamplePredictions {
         Ok(SamplePredictions {
             samples,
             objects,
+            groups,
             heads,
         })
     }
@@ -194,11 +227,31 @@ impl SamplePredictions {
     /// Accuracy of head `head` per object, objects by name (empty without
     /// objects or the head).
     pub fn per_object(&self, head: usize) -> Vec<ObjectAccuracy> {
+        self.per_group(OBJECT_GROUP, head)
+    }
+
+    /// The names a breakdown can be by: `object` and the keys of `groups`.
+    pub fn group_names(&self) -> Vec<String> {
+        let mut names = vec![OBJECT_GROUP.to_string()];
+        names.extend(self.groups.keys().cloned());
+        names
+    }
+
+    /// Accuracy of head `head` per value of grouping `key` (`object` or a
+    /// key of `groups`), values in name order (empty without the grouping or the head).
+    pub fn per_group(&self, key: &str, head: usize) -> Vec<ObjectAccuracy> {
+        let values = match key {
+            OBJECT_GROUP => &self.objects,
+            other => match self.groups.get(other) {
+                Some(v) => v,
+                None => return vec![],
+            },
+        };
         let Some(h) = self.heads.get(head) else {
             return vec![];
         };
-        let mut by: std::collections::BTreeMap<&str, (usize, usize)> = Default::default();
-        for ((object, y), p) in self.objects.iter().zip(&h.labels).zip(&h.predicted) {
+        let mut by: BTreeMap<&str, (usize, usize)> = Default::default();
+        for ((object, y), p) in values.iter().zip(&h.labels).zip(&h.predicted) {
             let e = by.entry(object.as_str()).or_default();
             e.0 += (y == p) as usize;
             e.1 += 1;
