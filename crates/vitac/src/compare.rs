@@ -558,7 +558,7 @@ mod tests {
             ("mug", 2, 2)
         );
         assert_eq!(
-            per_object_means(&runs),
+            per_group_means(&runs)["object"],
             vec![("cup".to_string(), 0.5), ("mug".to_string(), 0.75)]
         );
     }
