@@ -43,6 +43,7 @@
 
 use burn::module::Module;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
+use burn::nn::lstm::{Lstm, LstmConfig};
 use burn::nn::pool::{AdaptiveAvgPool2d, AdaptiveAvgPool2dConfig, MaxPool2d, MaxPool2dConfig};
 use burn::nn::{Initializer, Linear, LinearConfig, PaddingConfig2d};
 use burn::tensor::activation::{relu, softmax};
@@ -77,9 +78,17 @@ pub struct VtnConfig {
     pub tactile_channels: Vec<usize>,
     /// Widths of the three fully connected layers (the first is the fusion layer).
     pub fc: Vec<usize>,
+    /// 0: the tactile CNN; otherwise an LSTM of this width over the tactile
+    /// rows instead (the paper's Fig. 8-10 baseline, `lstm` preset: tactile
+    /// only, on the unfiltered series), its last state the tactile feature.
+    #[serde(default)]
+    pub lstm_hidden: usize,
     /// Object classes, set from the data.
     #[serde(default)]
     pub object_classes: usize,
+    /// Force sensors (tactile image columns), set from the data.
+    #[serde(default)]
+    pub sensors: usize,
     pub lr: f64,
     pub batch_size: usize,
 }
@@ -102,9 +111,23 @@ impl VtnConfig {
             vision_channels: vec![16, 32, 64],
             tactile_channels: vec![16, 32],
             fc: vec![256, 128, 64],
+            lstm_hidden: 0,
             object_classes: 0,
+            sensors: 10,
             lr: 1e-3,
             batch_size: 8,
+        }
+    }
+
+    /// The LSTM-on-raw-series tactile baseline (the paper's Fig. 8-10): the
+    /// unfiltered 50 x 10 series through an LSTM of 64 units, no camera.
+    pub fn lstm() -> Self {
+        VtnConfig {
+            modality: Modality::Tactile,
+            filter: false,
+            adaptive_dropout: false,
+            lstm_hidden: 64,
+            ..Self::paper()
         }
     }
 
@@ -125,6 +148,13 @@ impl VtnConfig {
     }
 
     fn tactile_features(&self) -> usize {
+        match self.lstm_hidden {
+            0 => self.tactile_cnn_features(),
+            h => h,
+        }
+    }
+
+    fn tactile_cnn_features(&self) -> usize {
         self.tactile_channels.last().copied().unwrap_or(0) * TACTILE_GRID[0] * TACTILE_GRID[1]
     }
 }
@@ -133,7 +163,11 @@ impl ModelSpec for VtnConfig {
     type Network = Vtn;
 
     fn presets() -> Vec<(&'static str, Self)> {
-        vec![("paper", Self::paper()), ("micro", Self::micro())]
+        vec![
+            ("paper", Self::paper()),
+            ("lstm", Self::lstm()),
+            ("micro", Self::micro()),
+        ]
     }
 
     fn validate(&self) -> Result<(), String> {
@@ -237,14 +271,21 @@ impl ModelSpec for VtnConfig {
                 cin = c;
             }
         };
-        let judgers = if self.adaptive_dropout { 2 } else { 1 };
-        for _ in 0..judgers {
+        let judged = self.adaptive_dropout && self.modality == Modality::Both;
+        let copies = if judged { 2 } else { 1 };
+        let sensors = self.sensors.max(1);
+        for k in 0..copies {
             if self.modality.vision() {
                 branch(&self.vision_channels, w * h);
             }
-            if self.modality.tactile() {
-                branch(&self.tactile_channels, self.tactile_rows * 10);
+            // The recognition branch may be an LSTM; a judger is always a CNN.
+            if self.modality.tactile() && (self.lstm_hidden == 0 || k == 1) {
+                branch(&self.tactile_channels, self.tactile_rows * sensors);
             }
+        }
+        let (hid, rows) = (self.lstm_hidden as f64, self.tactile_rows as f64);
+        if self.modality.tactile() && self.lstm_hidden > 0 {
+            f += 2.0 * 4.0 * hid * (sensors as f64 + hid) * rows;
         }
         let mut cin = self.vision_features() + self.tactile_features();
         for &c in &self.fc {
@@ -257,6 +298,9 @@ impl ModelSpec for VtnConfig {
     fn fit_to_data(&mut self, facts: &DataFacts) {
         if let Some(&n) = facts.head_classes.first() {
             self.object_classes = n;
+        }
+        if let Some(&c) = facts.shapes.get("tactile").and_then(|s| s.last()) {
+            self.sensors = c;
         }
     }
 
@@ -362,6 +406,8 @@ pub fn keep_probability(lambda: Tensor<1>, weights: Tensor<2>) -> Tensor<2> {
 pub struct Vtn {
     pub vision_branch: Option<ConvBranch>,
     pub tactile_branch: Option<ConvBranch>,
+    /// The LSTM baseline's tactile encoder (`lstm_hidden` > 0).
+    pub tactile_lstm: Option<Lstm>,
     pub vision_judger: Option<Judger>,
     pub tactile_judger: Option<Judger>,
     /// The fusion layer and the two after it.
@@ -395,9 +441,12 @@ impl Vtn {
         }
         Vtn {
             vision_branch: c.modality.vision().then(|| vision(VISION_GRID)),
-            tactile_branch: c.modality.tactile().then(|| tactile(TACTILE_GRID)),
+            tactile_branch: (c.modality.tactile() && c.lstm_hidden == 0)
+                .then(|| tactile(TACTILE_GRID)),
+            tactile_lstm: (c.modality.tactile() && c.lstm_hidden > 0)
+                .then(|| LstmConfig::new(c.sensors.max(1), c.lstm_hidden, true).init(device)),
             vision_judger: judged.then(|| judger(vision(VISION_GRID), c.vision_features())),
-            tactile_judger: judged.then(|| judger(tactile(TACTILE_GRID), c.tactile_features())),
+            tactile_judger: judged.then(|| judger(tactile(TACTILE_GRID), c.tactile_cnn_features())),
             fc,
             object_head: linear(cin, c.object_classes.max(1), device),
             hardness_head: linear(cin, 3, device),
@@ -416,9 +465,18 @@ impl Vtn {
             f.vision = Some(l2_normalise(branch.forward(img.clone())));
             f.vision_judged = self.vision_judger.as_ref().map(|j| j.forward(img));
         }
-        if let Some(branch) = &self.tactile_branch {
-            let img = x.image("tactile")?;
-            f.tactile = Some(l2_normalise(branch.forward(img.clone())));
+        if self.config.modality.tactile() {
+            let img = x.image("tactile")?; // [B, 1, rows, sensors]
+            let features = match (&self.tactile_branch, &self.tactile_lstm) {
+                (Some(branch), _) => branch.forward(img.clone()),
+                (None, Some(lstm)) => {
+                    let [b, _, rows, sensors] = img.dims();
+                    let (_, state) = lstm.forward(img.clone().reshape([b, rows, sensors]), None);
+                    state.hidden // [B, hidden]
+                }
+                (None, None) => return Err(InputError::Missing("tactile".into())),
+            };
+            f.tactile = Some(l2_normalise(features));
             f.tactile_judged = self.tactile_judger.as_ref().map(|j| j.forward(img));
         }
         Ok(f)
@@ -486,6 +544,7 @@ impl Network for Vtn {
         Vtn {
             vision_branch: self.vision_branch.map(|m| set(m, recognition)),
             tactile_branch: self.tactile_branch.map(|m| set(m, recognition)),
+            tactile_lstm: self.tactile_lstm.map(|m| set(m, recognition)),
             vision_judger: self.vision_judger.map(|m| set(m, judgers)),
             tactile_judger: self.tactile_judger.map(|m| set(m, judgers)),
             fc: self.fc.into_iter().map(|m| set(m, recognition)).collect(),
@@ -635,10 +694,13 @@ mod tests {
             (Modality::Both, false, 2),
             (Modality::Vision, true, 2),
             (Modality::Tactile, true, 2),
+            (Modality::Tactile, false, 2),
         ] {
             let c = fitted(VtnConfig {
                 modality,
                 adaptive_dropout: dropout,
+                // The last row: the LSTM baseline.
+                lstm_hidden: if dropout { 0 } else { 6 },
                 ..VtnConfig::micro()
             });
             c.validate().unwrap();
