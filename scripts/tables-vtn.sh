@@ -1,0 +1,65 @@
+#!/usr/bin/env bash
+# VTN's Table 2 (tactile only, vision only, fusion), Table 3 (accuracy by
+# occlusion: none, 1/3, 2/3, from the same runs) and Table 4 (filtering x
+# adaptive dropout) on the simulated `material` set, with the paper's
+# within-object split (every object in every part), K seeds on one split.
+# Runs with quality judgers train them first, then copy their CNNs into the
+# recognition branches and train those with the judgers frozen.
+#   scripts/tables-vtn.sh OUT [EPISODES] [JUDGER_EPOCHS] [EPOCHS] [SEEDS] [TABLES]
+# TABLES: any of 2, 4 (default "2 4"; Table 3 comes with 2). Finished rows are kept.
+set -euo pipefail
+# shellcheck disable=SC2086 # $split and $TRAIN_FLAGS are lists of flags
+out=${1:?usage: $0 OUT [EPISODES] [JUDGER_EPOCHS] [EPOCHS] [SEEDS] [TABLES]}
+episodes=${2:-540}
+judger_epochs=${3:-15}
+epochs=${4:-25}
+seeds=${5:-3}
+tables=${6:-2 4}
+bin=${VITAC:-target/debug/vitac}
+mkdir -p "$out"
+data="$out/material-$episodes"
+[ -d "$data" ] || "$bin" --quiet simulate --preset material --episodes "$episodes" --seed 0 --out "$data"
+split="--split within-object --split-seed 0"
+copy="vision_judger.cnn>vision_branch+tactile_judger.cnn>tactile_branch"
+staged="--stage $judger_epochs,1e-3,frozen=recognition --stage $epochs,1e-3,frozen=judgers,copy=$copy"
+
+row() { # NAME, then train flags
+  local name=$1; shift
+  if [ -f "$out/$name/seed-$((seeds - 1))/test_predictions.json" ]; then
+    return
+  fi
+  rm -rf "$out/$name"
+  local start
+  start=$(date +%s)
+  "$bin" --quiet train --model vtn --data "$data" $split --patience 0 --seeds "$seeds" \
+    ${TRAIN_FLAGS:-} "$@" --out "$out/$name" | tee "$out/$name.log"
+  echo "$name: $(( $(date +%s) - start )) s" | tee -a "$out/times.txt"
+}
+single="--epochs $((judger_epochs + epochs))"
+
+for t in $tables; do
+  case $t in
+    2)
+      row fusion $staged
+      row tactile-only --set modality=tactile $single
+      row vision-only --set modality=vision $single
+      row lstm --preset lstm $single
+      for head in object hardness; do
+        "$bin" compare --head $head --row fusion="$out/fusion" --row tactile-only="$out/tactile-only" \
+          --row vision-only="$out/vision-only" --row lstm="$out/lstm" --reference fusion \
+          --by vision_quality --by tactile_quality --out "$out/table2-$head"
+      done
+      ;;
+    4)
+      row fusion $staged
+      row no-filter --set filter=false $staged
+      row no-dropout --set adaptive_dropout=false $single
+      row neither --set filter=false --set adaptive_dropout=false $single
+      for head in object hardness; do
+        "$bin" compare --head $head --row filter+dropout="$out/fusion" --row dropout-only="$out/no-filter" \
+          --row filter-only="$out/no-dropout" --row neither="$out/neither" --reference filter+dropout \
+          --by vision_quality --out "$out/table4-$head"
+      done
+      ;;
+  esac
+done
