@@ -214,6 +214,19 @@ pub enum InputKind {
         #[serde(default, skip_serializing_if = "Option::is_none")]
         filter: Option<crate::prep::AdaptiveMedian>,
     },
+    /// A series on a clip's clock, for early fusion: at each sample time of
+    /// the clip input `follow`, the `per_step` most recent samples of the
+    /// selected streams at or before that time, concatenated: `[L, per_step * C]`
+    /// with L and the mask the clip's (`length` must be the clip's). Before
+    /// the stream's first sample, its first sample is repeated.
+    Stacked {
+        streams: StreamSel,
+        follow: String,
+        per_step: usize,
+        length: Length,
+        #[serde(default)]
+        normalise: bool,
+    },
     /// Scalars `[P]` from the force parameters.
     Scalars {
         fields: Vec<Scalar>,
@@ -247,6 +260,9 @@ impl InputSpec {
             } | InputKind::Series {
                 length: Length::UpTo(_),
                 ..
+            } | InputKind::Stacked {
+                length: Length::UpTo(_),
+                ..
             }
         )
     }
@@ -255,6 +271,7 @@ impl InputSpec {
         match &self.kind {
             InputKind::Series { normalise, .. }
             | InputKind::SeriesImage { normalise, .. }
+            | InputKind::Stacked { normalise, .. }
             | InputKind::Scalars { normalise, .. } => *normalise,
             _ => false,
         }
@@ -483,9 +500,9 @@ impl TaskSpec {
                 InputKind::Clip { streams, .. } | InputKind::Moments { streams, .. } => {
                     (true, Some(streams))
                 }
-                InputKind::Series { streams, .. } | InputKind::SeriesImage { streams, .. } => {
-                    (false, Some(streams))
-                }
+                InputKind::Series { streams, .. }
+                | InputKind::SeriesImage { streams, .. }
+                | InputKind::Stacked { streams, .. } => (false, Some(streams)),
                 InputKind::Scalars { .. } => (false, None),
             };
             if let Some(sel) = streams {
@@ -541,6 +558,29 @@ impl TaskSpec {
                 InputKind::SeriesImage { rows, .. } => {
                     if *rows == 0 {
                         return Err(format!("input {:?}: zero rows", i.name));
+                    }
+                }
+                InputKind::Stacked {
+                    follow,
+                    per_step,
+                    length,
+                    ..
+                } => {
+                    if *per_step == 0 {
+                        return Err(format!("input {:?}: zero samples per step", i.name));
+                    }
+                    match self.input(follow).map(|o| &o.kind) {
+                        Some(InputKind::Clip {
+                            clock: Clock::Own,
+                            length: l,
+                            ..
+                        }) if l == length => {}
+                        _ => {
+                            return Err(format!(
+                                "input {:?} follows {follow:?}, which must be a clip of the same length on its own clock",
+                                i.name
+                            ))
+                        }
                     }
                 }
                 InputKind::Scalars { fields, .. } => {

@@ -155,7 +155,9 @@ pub fn expected_shape(kind: &InputKind) -> Vec<Dim> {
             stacked(streams.count(), *size),
             Dim::Is(size.0),
         ],
-        InputKind::Series { length, .. } => vec![len(length), Dim::Any],
+        InputKind::Series { length, .. } | InputKind::Stacked { length, .. } => {
+            vec![len(length), Dim::Any]
+        }
         InputKind::SeriesImage { rows, .. } => vec![Dim::Is(1), Dim::Is(*rows), Dim::Any],
         InputKind::Scalars { fields, .. } => vec![Dim::Is(fields.len())],
     }

@@ -164,7 +164,7 @@ pub fn make_inputs(
                 InputKind::Clip {
                     clock: Clock::Follow(_),
                     ..
-                }
+                } | InputKind::Stacked { .. }
             );
             if (pass == 0) == follows {
                 continue;
@@ -184,7 +184,9 @@ pub fn make_inputs(
             // force the labels are relative to) never are.
             let series = matches!(
                 input.kind,
-                InputKind::Series { .. } | InputKind::SeriesImage { .. }
+                InputKind::Series { .. }
+                    | InputKind::SeriesImage { .. }
+                    | InputKind::Stacked { .. }
             );
             if let (Some(a), true) = (aug, series && input.normalised()) {
                 a.series.apply(&mut host.values);
@@ -324,6 +326,43 @@ impl Reader<'_> {
                 Ok((
                     HostInput {
                         shape: vec![1, *rows, c],
+                        values,
+                    },
+                    None,
+                ))
+            }
+            InputKind::Stacked {
+                streams,
+                follow,
+                per_step,
+                ..
+            } => {
+                let found = self.streams(streams)?;
+                let t = times
+                    .get(follow.as_str())
+                    .ok_or_else(|| BatchError::Shape {
+                        input: self.input.name.clone(),
+                        message: format!("follows {follow:?}, which was not read"),
+                    })?;
+                let first = found[0];
+                if first.is_empty() {
+                    return Err(self.too_few(0, format!("{per_step} a step")));
+                }
+                let mut values = Vec::new();
+                let mut c = 0;
+                for &tf in t {
+                    // The per_step samples up to tf, the first repeated before the stream starts.
+                    let past = first.t.partition_point(|&ts| ts <= tf + TIME_EPS).max(1);
+                    let idx: Vec<usize> = (0..*per_step)
+                        .map(|k| (past + k).saturating_sub(*per_step))
+                        .collect();
+                    let (width, rows) = series_rows(&found, &idx);
+                    c = width;
+                    values.extend(rows);
+                }
+                Ok((
+                    HostInput {
+                        shape: vec![t.len(), per_step * c],
                         values,
                     },
                     None,
@@ -610,6 +649,58 @@ mod tests {
             ],
             hidden: Default::default(),
         }
+    }
+
+    /// A stacked series on the camera's clock: at frame f (t = 0.1 f), the
+    /// 2 most recent force samples at or before it (sample i at 0.025 +
+    /// 0.05 i holds i, 10 + i, 20 + i), the first repeated before it starts.
+    #[test]
+    fn stacked_series_take_the_samples_up_to_each_frame() {
+        let ep = toy();
+        let task = TaskSpec {
+            sampling: Sampling::PerEpisode {
+                window: Window::All,
+            },
+            inputs: vec![
+                InputSpec::new(
+                    "vision",
+                    InputKind::Clip {
+                        streams: StreamSel::kind(StreamKind::Rgb),
+                        length: Length::Fixed(20),
+                        size: (4, 3),
+                        clock: Clock::Own,
+                    },
+                ),
+                InputSpec::new(
+                    "tactile",
+                    InputKind::Stacked {
+                        streams: StreamSel::kind(StreamKind::ForceArray),
+                        follow: "vision".into(),
+                        per_step: 2,
+                        length: Length::Fixed(20),
+                        normalise: false,
+                    },
+                ),
+            ],
+            heads: vec![HeadSpec::new("outcome", LabelSource::Outcome)],
+        };
+        task.validate().unwrap();
+        let span = task.sampling.spans(&ep)[0];
+        let s = make_sample(&ep, &task, span, &Normalisation::new(), None).unwrap();
+        let x = &s.inputs[1];
+        assert_eq!(x.shape, vec![20, 6]);
+        let row = |f: usize| x.values[f * 6..(f + 1) * 6].to_vec();
+        // t = 0: no sample yet, the first twice; t = 0.1: samples 0 and 1.
+        assert_eq!(row(0), vec![0.0, 10.0, 20.0, 0.0, 10.0, 20.0]);
+        assert_eq!(row(1), vec![0.0, 10.0, 20.0, 1.0, 11.0, 21.0]);
+        // t = 1.7: samples with 0.025 + 0.05 i <= 1.7 end at i = 33.
+        assert_eq!(row(17), vec![32.0, 42.0, 52.0, 33.0, 43.0, 53.0]);
+        // A stacked series must follow a clip of its own length.
+        let mut bad = task.clone();
+        if let InputKind::Stacked { length, .. } = &mut bad.inputs[1].kind {
+            *length = Length::Fixed(5);
+        }
+        assert!(bad.validate().unwrap_err().contains("same length"));
     }
 
     /// VTN's filtering inside a series image: the last 5 force-array rows

@@ -40,8 +40,27 @@ pub fn statistics(
     }
     // Only the normalised inputs are read (no frames decoded for them), all samples for
     // scalars (metadata only), a spread-out subset otherwise.
+    // A stacked series is read on its clip's clock, so that clip is read too.
+    let followed: Vec<&str> = normalised
+        .iter()
+        .filter_map(|i| match &i.kind {
+            vitac_data::task::InputKind::Stacked { follow, .. } => Some(follow.as_str()),
+            _ => None,
+        })
+        .collect();
+    let read: Vec<_> = task
+        .inputs
+        .iter()
+        .filter(|i| i.normalised() || followed.contains(&i.name.as_str()))
+        .cloned()
+        .collect();
+    // Position in `normalised` of each read input (None: read for its clock only).
+    let slot: Vec<Option<usize>> = read
+        .iter()
+        .map(|i| normalised.iter().position(|n| n.name == i.name))
+        .collect();
     let only = TaskSpec {
-        inputs: normalised.clone(),
+        inputs: read,
         heads: vec![],
         ..task.clone()
     };
@@ -70,7 +89,8 @@ pub fn statistics(
             let ep = source.meta(r.episode)?;
             crate::batch::make_sample(&ep, &only, r.span, &empty, None)?
         };
-        for (k, x) in s.inputs.iter().enumerate() {
+        for (x, k) in s.inputs.iter().zip(&slot) {
+            let Some(k) = *k else { continue };
             let c = x.shape.last().copied().unwrap_or(1).max(1);
             let (sum, sq, n) = &mut sums[k];
             if sum.is_empty() {
@@ -149,7 +169,8 @@ pub fn data_facts(
         if spec.variable_length() {
             if let Some(cap) = match &spec.kind {
                 vitac_data::task::InputKind::Clip { length, .. }
-                | vitac_data::task::InputKind::Series { length, .. } => Some(length.max()),
+                | vitac_data::task::InputKind::Series { length, .. }
+                | vitac_data::task::InputKind::Stacked { length, .. } => Some(length.max()),
                 _ => None,
             } {
                 shape[0] = cap;
