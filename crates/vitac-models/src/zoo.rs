@@ -216,6 +216,7 @@ impl ModelConfig {
     }
 }
 
+use crate::models::early_fusion::{EarlyFusion, EarlyFusionConfig};
 use crate::models::gvt::{Gvt, GvtConfig};
 use crate::models::mult::{Mult, MultConfig};
 use crate::models::probe::{Probe, ProbeConfig};
@@ -228,6 +229,7 @@ registry! {
     "probe" => Probe(ProbeConfig, Probe),
     "gvt" => Gvt(GvtConfig, Gvt),
     "mult" => Mult(MultConfig, Mult),
+    "early-fusion" => EarlyFusion(EarlyFusionConfig, EarlyFusion),
     "vtfsa" => Vtfsa(VtfsaConfig, Vtfsa),
     "vtn" => Vtn(VtnConfig, Vtn),
 }

@@ -455,7 +455,7 @@ pub struct SelfBlock {
 }
 
 impl SelfBlock {
-    fn new(d: usize, heads: usize, dropout: f64, device: &Device) -> Self {
+    pub(crate) fn new(d: usize, heads: usize, dropout: f64, device: &Device) -> Self {
         SelfBlock {
             norm1: LayerNormConfig::new(d).init(device),
             attention: MultiHeadAttention::new(d, heads, device),
@@ -466,7 +466,7 @@ impl SelfBlock {
     }
 
     /// x `[B, L, d]`, mask `[B, L]` -> `[B, L, d]`.
-    fn forward(&self, x: Tensor<3>, mask: Option<Tensor<2>>) -> Tensor<3> {
+    pub(crate) fn forward(&self, x: Tensor<3>, mask: Option<Tensor<2>>) -> Tensor<3> {
         let h = self.norm1.forward(x.clone());
         let a = self.attention.forward_masked(h.clone(), h, mask, false);
         let x = x + self.dropout.forward(a.context);
