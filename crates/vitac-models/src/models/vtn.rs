@@ -719,8 +719,11 @@ mod tests {
         use burn::optim::{AdamConfig, GradientsParams};
         use burn::tensor::{Int, TensorData};
         let device = Device::flex().autodiff();
+        // Wider layers than `micro`: 32 arbitrary labels from random inputs
+        // under any initialisation the shared generator gives.
         let c = fitted(VtnConfig {
             adaptive_dropout: false,
+            fc: vec![64, 64, 32],
             ..VtnConfig::micro()
         });
         let mut m = c.init(&device);
@@ -731,12 +734,12 @@ mod tests {
         let y = |v: &[i64]| Tensor::<1, Int>::from_data(TensorData::new(v.to_vec(), [n]), &device);
         let ce = CrossEntropyLossConfig::new().init(&device);
         let mut optim = AdamConfig::new().init();
-        for _ in 0..150 {
+        for _ in 0..400 {
             let out = m.forward(&x);
             let loss = ce.forward(out.logits[0].clone(), y(&objects))
                 + ce.forward(out.logits[1].clone(), y(&hardness));
             let grads = GradientsParams::from_grads(loss.backward(), &m);
-            m = optim.step(1e-2, m, grads);
+            m = optim.step(3e-3, m, grads);
         }
         let out = m.valid().forward(
             &Inputs::new()
