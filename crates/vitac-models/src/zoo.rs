@@ -46,6 +46,27 @@ pub struct TrainDefaults {
     pub select_macro_f1: bool,
 }
 
+impl TrainDefaults {
+    /// A preset's learning rate and batch size, the engine's other defaults.
+    pub fn recipe(lr: f64, batch_size: usize) -> Self {
+        TrainDefaults {
+            lr: Some(lr),
+            batch_size: Some(batch_size),
+            ..Default::default()
+        }
+    }
+}
+
+/// `m` frozen (no gradients; BatchNorm, dropout off) or trainable, for
+/// [`Network::with_frozen`].
+pub fn frozen_if<M: Module>(m: M, frozen: bool) -> M {
+    if frozen {
+        m.freeze()
+    } else {
+        m.unfreeze()
+    }
+}
+
 /// A model's configuration: its presets, its task, its constructor.
 pub trait ModelSpec: Clone + PartialEq + std::fmt::Debug + Serialize + DeserializeOwned {
     type Network: Network;

@@ -60,7 +60,7 @@ use vitac_data::StreamKind;
 use crate::io::{AttentionMap, InputError, Inputs, Outputs};
 use crate::nn::resnet::{ResNet, ResNetConfig};
 use crate::nn::sequence::last_step;
-use crate::zoo::{DataFacts, ModelSpec, Network, TrainDefaults};
+use crate::zoo::{frozen_if, DataFacts, ModelSpec, Network, TrainDefaults};
 
 /// Which images enter the encoders (section V.B).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -420,11 +420,7 @@ impl ModelSpec for VtfsaConfig {
     }
 
     fn train_defaults(&self) -> TrainDefaults {
-        TrainDefaults {
-            lr: Some(self.lr),
-            batch_size: Some(self.batch_size),
-            ..Default::default()
-        }
+        TrainDefaults::recipe(self.lr, self.batch_size)
     }
 
     fn parts() -> &'static [&'static str] {
@@ -687,33 +683,22 @@ impl Vtfsa {
     }
 
     /// The parts of [`VtfsaPart`] as the module's submodules are grouped.
-    pub fn with_frozen_parts(mut self, frozen: &[VtfsaPart]) -> Self {
+    pub fn with_frozen_parts(self, frozen: &[VtfsaPart]) -> Self {
         let encoders = frozen.contains(&VtfsaPart::Encoders);
         let fusion = frozen.contains(&VtfsaPart::Fusion);
-        fn set<M: Module>(m: M, freeze: bool) -> M {
-            if freeze {
-                m.freeze()
-            } else {
-                m.unfreeze()
-            }
+        Vtfsa {
+            vision_encoder: frozen_if(self.vision_encoder, encoders),
+            tactile_encoder: self.tactile_encoder.map(|m| frozen_if(m, encoders)),
+            taxel_encoder: self.taxel_encoder.map(|m| frozen_if(m, encoders)),
+            attention: self
+                .attention
+                .into_iter()
+                .map(|a| frozen_if(a, fusion))
+                .collect(),
+            fc1: frozen_if(self.fc1, fusion),
+            fc2: frozen_if(self.fc2, fusion),
+            config: self.config,
         }
-        self.vision_encoder = set(self.vision_encoder, encoders);
-        self.tactile_encoder = self.tactile_encoder.map(|m| set(m, encoders));
-        self.taxel_encoder = self.taxel_encoder.map(|m| set(m, encoders));
-        let (fc1, fc2) = (self.fc1, self.fc2);
-        let (fc1, fc2) = if fusion {
-            (fc1.freeze(), fc2.freeze())
-        } else {
-            (fc1.unfreeze(), fc2.unfreeze())
-        };
-        self.fc1 = fc1;
-        self.fc2 = fc2;
-        self.attention = self
-            .attention
-            .into_iter()
-            .map(|a| if fusion { a.freeze() } else { a.unfreeze() })
-            .collect();
-        self
     }
 }
 

@@ -58,7 +58,7 @@ use vitac_data::StreamKind;
 
 use crate::io::{InputError, Inputs, Outputs};
 use crate::models::str_cmfnet::Modality;
-use crate::zoo::{DataFacts, ModelSpec, Network, TrainDefaults};
+use crate::zoo::{frozen_if, DataFacts, ModelSpec, Network, TrainDefaults};
 
 /// VTN configuration; Table 4's ablations and the single-modality rows are fields.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -305,11 +305,7 @@ impl ModelSpec for VtnConfig {
     }
 
     fn train_defaults(&self) -> TrainDefaults {
-        TrainDefaults {
-            lr: Some(self.lr),
-            batch_size: Some(self.batch_size),
-            ..Default::default()
-        }
+        TrainDefaults::recipe(self.lr, self.batch_size)
     }
 
     fn parts() -> &'static [&'static str] {
@@ -532,24 +528,21 @@ impl Network for Vtn {
     }
 
     fn with_frozen(self, frozen: &[&str]) -> Self {
-        fn set<M: Module>(m: M, freeze: bool) -> M {
-            if freeze {
-                m.freeze()
-            } else {
-                m.unfreeze()
-            }
-        }
         let judgers = frozen.contains(&"judgers");
         let recognition = frozen.contains(&"recognition");
         Vtn {
-            vision_branch: self.vision_branch.map(|m| set(m, recognition)),
-            tactile_branch: self.tactile_branch.map(|m| set(m, recognition)),
-            tactile_lstm: self.tactile_lstm.map(|m| set(m, recognition)),
-            vision_judger: self.vision_judger.map(|m| set(m, judgers)),
-            tactile_judger: self.tactile_judger.map(|m| set(m, judgers)),
-            fc: self.fc.into_iter().map(|m| set(m, recognition)).collect(),
-            object_head: set(self.object_head, recognition),
-            hardness_head: set(self.hardness_head, recognition),
+            vision_branch: self.vision_branch.map(|m| frozen_if(m, recognition)),
+            tactile_branch: self.tactile_branch.map(|m| frozen_if(m, recognition)),
+            tactile_lstm: self.tactile_lstm.map(|m| frozen_if(m, recognition)),
+            vision_judger: self.vision_judger.map(|m| frozen_if(m, judgers)),
+            tactile_judger: self.tactile_judger.map(|m| frozen_if(m, judgers)),
+            fc: self
+                .fc
+                .into_iter()
+                .map(|m| frozen_if(m, recognition))
+                .collect(),
+            object_head: frozen_if(self.object_head, recognition),
+            hardness_head: frozen_if(self.hardness_head, recognition),
             config: self.config,
         }
     }
