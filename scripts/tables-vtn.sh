@@ -21,7 +21,7 @@ data="$out/material-$episodes"
 [ -d "$data" ] || "$bin" --quiet simulate --preset material --episodes "$episodes" --seed 0 --out "$data"
 split="--split within-object --split-seed 0"
 copy="vision_judger.cnn>vision_branch+tactile_judger.cnn>tactile_branch"
-staged="--stage $judger_epochs,1e-3,frozen=recognition --stage $epochs,1e-3,frozen=judgers,copy=$copy"
+staged="--stage $judger_epochs,1e-2,frozen=recognition --stage $epochs,1e-2,frozen=judgers,copy=$copy"
 
 row() { # NAME, then train flags
   local name=$1; shift

@@ -44,6 +44,8 @@ pub struct TrainDefaults {
     pub weight_decay: Option<f64>,
     /// Select the best checkpoint by validation macro F1 (a rare class).
     pub select_macro_f1: bool,
+    /// Train with SGD at this momentum (the paper's optimiser) instead of AdamW.
+    pub sgd_momentum: Option<f64>,
 }
 
 impl TrainDefaults {

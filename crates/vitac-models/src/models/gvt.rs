@@ -383,10 +383,9 @@ impl ModelSpec for GvtConfig {
     /// The paper trains with Adam: the engine's AdamW without weight decay.
     fn train_defaults(&self) -> TrainDefaults {
         TrainDefaults {
-            lr: Some(self.lr),
-            batch_size: Some(self.batch_size),
             weight_decay: Some(0.0),
             select_macro_f1: true,
+            ..TrainDefaults::recipe(self.lr, self.batch_size)
         }
     }
 }

@@ -100,7 +100,8 @@ const TACTILE_GRID: [usize; 2] = [4, 2];
 impl VtnConfig {
     /// The paper's network at sizes for this machine: 64 x 48 camera images,
     /// the 50 x 10 tactile image, convolutions of 16-32-64 and 16-32
-    /// channels, FC 256-128-64, batch 8 (the paper's).
+    /// channels, FC 256-128-64; the paper's recipe: SGD at lr 0.01, momentum
+    /// 0.9, batch 8.
     pub fn paper() -> Self {
         VtnConfig {
             vision_size: (64, 48),
@@ -114,7 +115,7 @@ impl VtnConfig {
             lstm_hidden: 0,
             object_classes: 0,
             sensors: 10,
-            lr: 1e-3,
+            lr: 1e-2,
             batch_size: 8,
         }
     }
@@ -304,8 +305,13 @@ impl ModelSpec for VtnConfig {
         }
     }
 
+    /// The paper's: SGD with momentum 0.9, no weight decay.
     fn train_defaults(&self) -> TrainDefaults {
-        TrainDefaults::recipe(self.lr, self.batch_size)
+        TrainDefaults {
+            weight_decay: Some(0.0),
+            sgd_momentum: Some(0.9),
+            ..TrainDefaults::recipe(self.lr, self.batch_size)
+        }
     }
 
     fn parts() -> &'static [&'static str] {

@@ -146,6 +146,13 @@ enum Command {
     },
 }
 
+/// Optimisers of `--optimizer`.
+#[derive(Clone, Copy, Debug, ValueEnum)]
+enum OptimizerName {
+    Adamw,
+    Sgd,
+}
+
 /// Compute devices (GPU backends need the matching Cargo feature).
 #[derive(Clone, Copy, Debug, ValueEnum)]
 enum DeviceName {
@@ -285,6 +292,12 @@ struct TrainArgs {
     /// Stop after this many epochs without a better validation figure (0: never).
     #[arg(long)]
     patience: Option<usize>,
+    /// The optimiser (default: the model's recommendation, else AdamW).
+    #[arg(long, value_enum)]
+    optimizer: Option<OptimizerName>,
+    /// SGD's momentum.
+    #[arg(long, default_value_t = 0.9)]
+    momentum: f64,
     /// A stage of a staged schedule, `EPOCHS,LR[,frozen=PART+PART]`,
     /// repeatable, run in order at a constant lr each (e.g. VTFSA's
     /// `--stage 10,1e-3,frozen=encoders --stage 10,1e-4,frozen=fusion
@@ -651,6 +664,15 @@ impl TrainArgs {
         }
         if let Some(v) = a.patience {
             cfg.patience = v;
+        }
+        match a.optimizer {
+            Some(OptimizerName::Adamw) => cfg.optimizer = vitac::train::OptimizerKind::AdamW,
+            Some(OptimizerName::Sgd) => {
+                cfg.optimizer = vitac::train::OptimizerKind::Sgd {
+                    momentum: a.momentum,
+                }
+            }
+            None => {}
         }
         if !a.stages.is_empty() {
             cfg.stages = a.stages.clone();

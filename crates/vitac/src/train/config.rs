@@ -74,6 +74,17 @@ impl Default for SplitKind {
     }
 }
 
+/// The optimiser of a run.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case", tag = "kind")]
+pub enum OptimizerKind {
+    /// AdamW with the run's weight decay (the engine's default).
+    #[default]
+    AdamW,
+    /// SGD with momentum, the run's weight decay as an L2 penalty (VTN's).
+    Sgd { momentum: f64 },
+}
+
 /// One stage of a staged schedule (VTFSA's, for encoders with imported
 /// weights): a constant learning rate for `epochs` epochs, with the named
 /// parts of the model frozen (`vitac models` lists each model's parts).
@@ -168,6 +179,8 @@ pub struct TrainConfig {
     /// loss for `val-loss`, the first head for `val-accuracy`).
     #[serde(default)]
     pub select_head: Option<String>,
+    #[serde(default)]
+    pub optimizer: OptimizerKind,
     /// A staged schedule (empty: one stage, everything trainable, under the
     /// warm-up and cosine schedule); `epochs` is then the stages' sum.
     #[serde(default)]
@@ -188,6 +201,9 @@ impl TrainConfig {
         c.weight_decay = d.weight_decay.unwrap_or(c.weight_decay);
         if d.select_macro_f1 {
             c.selection = Selection::ValMacroF1;
+        }
+        if let Some(momentum) = d.sgd_momentum {
+            c.optimizer = OptimizerKind::Sgd { momentum };
         }
         c
     }
@@ -210,6 +226,7 @@ impl TrainConfig {
             selection: Selection::ValLoss,
             select_head: None,
             stages: vec![],
+            optimizer: OptimizerKind::AdamW,
             norm: Normalisation::new(),
         }
     }

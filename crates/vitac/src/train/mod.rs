@@ -42,7 +42,7 @@ use vitac_models::{Model, ModelConfig};
 
 use crate::batch::{HostBatch, SampleRef};
 use crate::progress;
-pub use config::{Selection, SplitKind, Stage, TrainConfig};
+pub use config::{OptimizerKind, Selection, SplitKind, Stage, TrainConfig};
 pub use data::Source;
 pub use error::TrainError;
 pub use predict::{host_logits, predict, to_inputs, HeadMetrics, Predictions, SamplePredictions};
@@ -150,13 +150,28 @@ pub fn init_model(cfg: &ModelConfig, device: &Device, seed: u64) -> Result<Model
 }
 
 fn optimizer(cfg: &TrainConfig) -> ModuleOptimizer {
-    let mut c = AdamWConfig::new().with_weight_decay(cfg.weight_decay as f32);
-    if let Some(clip) = cfg.grad_clip {
-        c = c.with_grad_clipping(Some(
-            vitac_models::burn::optim::grad_clipping::GradientClippingConfig::Norm(clip),
-        ));
+    use vitac_models::burn::optim::decay::WeightDecayConfig;
+    use vitac_models::burn::optim::grad_clipping::GradientClippingConfig;
+    use vitac_models::burn::optim::momentum::MomentumConfig;
+    use vitac_models::burn::optim::SgdConfig;
+    let clip = cfg.grad_clip.map(GradientClippingConfig::Norm);
+    match cfg.optimizer {
+        OptimizerKind::AdamW => AdamWConfig::new()
+            .with_weight_decay(cfg.weight_decay as f32)
+            .with_grad_clipping(clip)
+            .init(),
+        OptimizerKind::Sgd { momentum } => SgdConfig::new()
+            .with_momentum(Some(MomentumConfig {
+                momentum,
+                dampening: 0.0,
+                nesterov: false,
+            }))
+            .with_weight_decay((cfg.weight_decay > 0.0).then(|| WeightDecayConfig {
+                penalty: cfg.weight_decay as f32,
+            }))
+            .with_gradient_clipping(clip)
+            .init(),
     }
-    c.init()
 }
 
 /// The samples of a run's three parts.
