@@ -166,7 +166,7 @@ fn optimizer(cfg: &TrainConfig) -> ModuleOptimizer {
                 dampening: 0.0,
                 nesterov: false,
             }))
-            .with_weight_decay((cfg.weight_decay > 0.0).then(|| WeightDecayConfig {
+            .with_weight_decay((cfg.weight_decay > 0.0).then_some(WeightDecayConfig {
                 penalty: cfg.weight_decay as f32,
             }))
             .with_gradient_clipping(clip)
