@@ -356,6 +356,15 @@ mod tests {
     use super::*;
 
     #[test]
+    fn a_model_s_recipe_sets_the_optimiser() {
+        let vtn = TrainConfig::new(ModelConfig::preset("vtn", "paper").unwrap());
+        assert_eq!(vtn.optimizer, OptimizerKind::Sgd { momentum: 0.9 });
+        assert_eq!((vtn.lr, vtn.batch_size, vtn.weight_decay), (1e-2, 8, 0.0));
+        let vtfsa = TrainConfig::new(ModelConfig::preset("vtfsa", "small").unwrap());
+        assert_eq!(vtfsa.optimizer, OptimizerKind::AdamW);
+    }
+
+    #[test]
     fn stages_set_the_learning_rate_and_are_checked_against_the_model() {
         let model = ModelConfig::preset("vtfsa", "micro").unwrap();
         let mut c = TrainConfig::new(model);
