@@ -7,8 +7,10 @@
 # recognition branches and train those with the judgers frozen.
 #   scripts/tables-vtn.sh OUT [EPISODES] [JUDGER_EPOCHS] [EPOCHS] [SEEDS] [TABLES]
 # TABLES: any of 2, 4 (default "2 4"; Table 3 comes with 2). Finished rows are kept.
+# SET=bottle runs them on the `bottle` set (GelSight gripper: the `gelsight`
+# preset, no filtering rows, no LSTM row).
 set -euo pipefail
-# shellcheck disable=SC2086 # $split and $TRAIN_FLAGS are lists of flags
+# shellcheck disable=SC2086 # $split, $p, $lstm and $TRAIN_FLAGS are lists of flags
 out=${1:?usage: $0 OUT [EPISODES] [JUDGER_EPOCHS] [EPOCHS] [SEEDS] [TABLES]}
 episodes=${2:-540}
 judger_epochs=${3:-15}
@@ -17,8 +19,11 @@ seeds=${5:-3}
 tables=${6:-2 4}
 bin=${VITAC:-target/debug/vitac}
 mkdir -p "$out"
-data="$out/material-$episodes"
-[ -d "$data" ] || "$bin" --quiet simulate --preset material --episodes "$episodes" --seed 0 --out "$data"
+set_name=${SET:-material}
+data="$out/$set_name-$episodes"
+[ -d "$data" ] || "$bin" --quiet simulate --preset "$set_name" --episodes "$episodes" --seed 0 --out "$data"
+preset=paper
+[ "$set_name" = bottle ] && preset=gelsight
 split="--split within-object --split-seed 0"
 copy="vision_judger.cnn>vision_branch+tactile_judger.cnn>tactile_branch"
 staged="--stage $judger_epochs,1e-2,frozen=recognition --stage $epochs,1e-2,frozen=judgers,copy=$copy"
@@ -29,9 +34,10 @@ row() { # NAME, then train flags
     return
   fi
   rm -rf "$out/$name"
-  local start
+  local start p="--preset $preset"
+  for a in "$@"; do [ "$a" = --preset ] && p=""; done
   start=$(date +%s)
-  "$bin" --quiet train --model vtn --data "$data" $split --patience 0 --seeds "$seeds" \
+  "$bin" --quiet train --model vtn $p --data "$data" $split --patience 0 --seeds "$seeds" \
     ${TRAIN_FLAGS:-} "$@" --out "$out/$name" | tee "$out/$name.log"
   echo "$name: $(( $(date +%s) - start )) s" | tee -a "$out/times.txt"
 }
@@ -43,14 +49,22 @@ for t in $tables; do
       row fusion $staged
       row tactile-only --set modality=tactile $single
       row vision-only --set modality=vision $single
-      row lstm --preset lstm $single
+      lstm=""
+      if [ "$set_name" = material ]; then
+        row lstm --preset lstm $single
+        lstm="--row lstm=$out/lstm"
+      fi
       for head in object hardness; do
         "$bin" compare --head $head --row fusion="$out/fusion" --row tactile-only="$out/tactile-only" \
-          --row vision-only="$out/vision-only" --row lstm="$out/lstm" --reference fusion \
+          --row vision-only="$out/vision-only" $lstm --reference fusion \
           --by vision_quality --by tactile_quality --out "$out/table2-$head"
       done
       ;;
     4)
+      if [ "$set_name" = bottle ]; then
+        echo "Table 4 filters force-sensor series: run it on material" >&2
+        continue
+      fi
       row fusion $staged
       row no-filter --set filter=false $staged
       row no-dropout --set adaptive_dropout=false $single

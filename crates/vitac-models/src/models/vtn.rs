@@ -65,6 +65,12 @@ use crate::zoo::{frozen_if, DataFacts, ModelSpec, Network, TrainDefaults};
 pub struct VtnConfig {
     /// Camera images resized to (width, height).
     pub vision_size: (usize, usize),
+    #[serde(default)]
+    pub tactile_source: TactileSource,
+    /// When the camera (and GelSight) image is taken: the start of the hold
+    /// (`material`), or the end of the lift where the hold may be a shake (`bottle`).
+    #[serde(default = "hold_start")]
+    pub image_moment: Moment,
     /// Samples per tactile image (the paper: 50, one per 20 ms).
     pub tactile_rows: usize,
     /// Entropy-driven median filtering of the tactile image (Table 4).
@@ -93,6 +99,25 @@ pub struct VtnConfig {
     pub batch_size: usize,
 }
 
+/// Where the tactile branch reads from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum TactileSource {
+    /// The force sensors' series as a tactile image (the paper's, `material`).
+    #[default]
+    ForceArray,
+    /// The GelSight image at the hold, resized to `vision_size` (`bottle`,
+    /// whose gripper carries a GelSight); filtering does not apply.
+    Gelsight,
+}
+
+fn hold_start() -> Moment {
+    Moment {
+        phase: Phase::Hold,
+        end: false,
+    }
+}
+
 /// Each branch's map is averaged to this grid (rows, columns) before flattening.
 const VISION_GRID: [usize; 2] = [3, 4];
 const TACTILE_GRID: [usize; 2] = [4, 2];
@@ -105,6 +130,8 @@ impl VtnConfig {
     pub fn paper() -> Self {
         VtnConfig {
             vision_size: (64, 48),
+            tactile_source: TactileSource::ForceArray,
+            image_moment: hold_start(),
             tactile_rows: 50,
             filter: true,
             adaptive_dropout: true,
@@ -117,6 +144,20 @@ impl VtnConfig {
             sensors: 10,
             lr: 1e-2,
             batch_size: 8,
+        }
+    }
+
+    /// The paper's network on a GelSight gripper (the `bottle` set): the
+    /// GelSight image at the hold in place of the force sensors.
+    pub fn gelsight() -> Self {
+        VtnConfig {
+            tactile_source: TactileSource::Gelsight,
+            image_moment: Moment {
+                phase: Phase::Lift,
+                end: true,
+            },
+            filter: false,
+            ..Self::paper()
         }
     }
 
@@ -166,6 +207,7 @@ impl ModelSpec for VtnConfig {
     fn presets() -> Vec<(&'static str, Self)> {
         vec![
             ("paper", Self::paper()),
+            ("gelsight", Self::gelsight()),
             ("lstm", Self::lstm()),
             ("micro", Self::micro()),
         ]
@@ -194,6 +236,11 @@ impl ModelSpec for VtnConfig {
             return Err("every width must be positive".into());
         }
         // Two 2 x 2 poolings need at least 4 rows and columns of tactile image.
+        if self.tactile_source == TactileSource::Gelsight && self.lstm_hidden > 0 {
+            return Err(
+                "the LSTM baseline reads the force sensors' series, not GelSight images".into(),
+            );
+        }
         if self.tactile_rows < 4 {
             return Err(format!(
                 "tactile_rows {} must be at least 4",
@@ -211,27 +258,25 @@ impl ModelSpec for VtnConfig {
 
     fn task(&self) -> TaskSpec {
         let mut inputs = Vec::new();
+        let at_hold = |kind| InputKind::Moments {
+            streams: StreamSel::kind(kind),
+            moments: vec![self.image_moment],
+            size: self.vision_size,
+        };
         if self.modality.vision() {
-            inputs.push(InputSpec::new(
-                "vision",
-                InputKind::Moments {
-                    streams: StreamSel::kind(StreamKind::Rgb),
-                    moments: vec![Moment {
-                        phase: Phase::Hold,
-                        end: false,
-                    }],
-                    size: self.vision_size,
-                },
-            ));
+            inputs.push(InputSpec::new("vision", at_hold(StreamKind::Rgb)));
         }
         if self.modality.tactile() {
             inputs.push(InputSpec::new(
                 "tactile",
-                InputKind::SeriesImage {
-                    streams: StreamSel::kind(StreamKind::ForceArray),
-                    rows: self.tactile_rows,
-                    normalise: true,
-                    filter: self.filter.then(AdaptiveMedian::default),
+                match self.tactile_source {
+                    TactileSource::ForceArray => InputKind::SeriesImage {
+                        streams: StreamSel::kind(StreamKind::ForceArray),
+                        rows: self.tactile_rows,
+                        normalise: true,
+                        filter: self.filter.then(AdaptiveMedian::default),
+                    },
+                    TactileSource::Gelsight => at_hold(StreamKind::TactileImage),
                 },
             ));
         }
@@ -264,8 +309,7 @@ impl ModelSpec for VtnConfig {
         let conv = |cin: usize, cout: usize, px: usize| 2.0 * 9.0 * (cin * cout * px) as f64;
         let (w, h) = self.vision_size;
         let mut f = 0.0;
-        let mut branch = |channels: &[usize], mut px: usize| {
-            let mut cin = if px == w * h { 3 } else { 1 };
+        let mut branch = |channels: &[usize], mut px: usize, mut cin: usize| {
             for &c in channels {
                 f += conv(cin, c, px);
                 px /= 4;
@@ -277,11 +321,16 @@ impl ModelSpec for VtnConfig {
         let sensors = self.sensors.max(1);
         for k in 0..copies {
             if self.modality.vision() {
-                branch(&self.vision_channels, w * h);
+                branch(&self.vision_channels, w * h, 3);
             }
             // The recognition branch may be an LSTM; a judger is always a CNN.
             if self.modality.tactile() && (self.lstm_hidden == 0 || k == 1) {
-                branch(&self.tactile_channels, self.tactile_rows * sensors);
+                match self.tactile_source {
+                    TactileSource::ForceArray => {
+                        branch(&self.tactile_channels, self.tactile_rows * sensors, 1)
+                    }
+                    TactileSource::Gelsight => branch(&self.tactile_channels, w * h, 3),
+                }
             }
         }
         let (hid, rows) = (self.lstm_hidden as f64, self.tactile_rows as f64);
@@ -424,7 +473,11 @@ impl Vtn {
     fn new(c: &VtnConfig, device: &Device) -> Self {
         let judged = c.adaptive_dropout && c.modality == Modality::Both;
         let vision = |grid| ConvBranch::new(3, &c.vision_channels, grid, device);
-        let tactile = |grid| ConvBranch::new(1, &c.tactile_channels, grid, device);
+        let tactile_channels = match c.tactile_source {
+            TactileSource::ForceArray => 1,
+            TactileSource::Gelsight => 3,
+        };
+        let tactile = |grid| ConvBranch::new(tactile_channels, &c.tactile_channels, grid, device);
         let judger = |cnn: ConvBranch, features: usize| Judger {
             cnn,
             classifier: linear(features, 3, device),
@@ -468,7 +521,14 @@ impl Vtn {
             f.vision_judged = self.vision_judger.as_ref().map(|j| j.forward(img));
         }
         if self.config.modality.tactile() {
-            let img = x.image("tactile")?; // [B, 1, rows, sensors]
+            let img = match self.config.tactile_source {
+                TactileSource::ForceArray => x.image("tactile")?, // [B, 1, rows, sensors]
+                TactileSource::Gelsight => {
+                    let clip = x.clip("tactile")?; // [B, 1, 3, H, W]
+                    let [b, _, ch, h, w] = clip.dims();
+                    clip.reshape([b, ch, h, w])
+                }
+            };
             let features = match (&self.tactile_branch, &self.tactile_lstm) {
                 (Some(branch), _) => branch.forward(img.clone()),
                 (None, Some(lstm)) => {
@@ -709,6 +769,36 @@ mod tests {
             assert_eq!(out.logits[0].dims(), [2, 5]);
             assert_eq!(out.logits[1].dims(), [2, 3]);
         }
+    }
+
+    #[test]
+    fn the_gelsight_variant_reads_an_image_at_the_hold() {
+        let device = Device::flex();
+        let c = fitted(VtnConfig {
+            tactile_source: TactileSource::Gelsight,
+            ..VtnConfig::micro()
+        });
+        c.validate().unwrap();
+        let task = c.task();
+        let tactile = task.inputs.iter().find(|i| i.name == "tactile").unwrap();
+        assert!(
+            matches!(&tactile.kind, InputKind::Moments { streams, .. } if streams.kind == StreamKind::TactileImage)
+        );
+        let (w, h) = c.vision_size;
+        let image =
+            |d: &Device| Tensor::<5>::random([2, 1, 3, h, w], Distribution::Uniform(0.0, 1.0), d);
+        let x = Inputs::new()
+            .with("vision", Values::R5(image(&device)), None)
+            .with("tactile", Values::R5(image(&device)), None);
+        let out = c.init(&device).forward(&x);
+        assert_eq!(out.logits.len(), 4);
+        assert_eq!(out.logits[3].dims(), [2, 3]);
+        assert!(VtnConfig {
+            lstm_hidden: 8,
+            ..c
+        }
+        .validate()
+        .is_err());
     }
 
     /// Real gradient flow: the micro model fits 32 samples' objects and hardness.
