@@ -498,3 +498,21 @@ fn a_frozen_stage_keeps_the_encoders_and_the_next_stage_trains_them() {
         "stage 2 trains the encoders"
     );
 }
+
+/// A start that failed before its first epoch (its config written, no
+/// checkpoint) leaves nothing to keep: training there again starts afresh,
+/// while a folder with a finished epoch is refused.
+#[test]
+fn a_folder_whose_run_never_finished_an_epoch_starts_again() {
+    let src = recognition_set(4);
+    let mut cfg = TrainConfig::new(ModelConfig::Probe(ProbeConfig::recognition()));
+    cfg.epochs = 1;
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(dir.path().join("config.json"), "{}").unwrap();
+    let out = train::train(&cfg, &src, dir.path(), &quiet()).unwrap();
+    assert_eq!(out.history.len(), 1);
+    let e = train::train(&cfg, &src, dir.path(), &quiet())
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("already holds a run"), "{e}");
+}

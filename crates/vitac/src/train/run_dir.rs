@@ -80,9 +80,10 @@ impl RunDir {
     pub fn confusion(&self, head: &str, heads: usize) -> PathBuf {
         self.root.join(Self::confusion_name(head, heads))
     }
-    /// Whether a run was started here.
+    /// Whether a run has finished an epoch here (a start that failed before
+    /// its first checkpoint left nothing to keep, and may start again).
     pub fn holds_run(&self) -> bool {
-        self.config().exists()
+        self.config().exists() && self.last().exists()
     }
     pub fn read_config(&self) -> Result<super::TrainConfig, TrainError> {
         read_json(&self.config())
