@@ -239,6 +239,7 @@ impl ModelConfig {
     }
 }
 
+use crate::models::cnn_lstm::{CnnLstm, CnnLstmConfig};
 use crate::models::early_fusion::{EarlyFusion, EarlyFusionConfig};
 use crate::models::gvt::{Gvt, GvtConfig};
 use crate::models::mult::{Mult, MultConfig};
@@ -253,6 +254,7 @@ registry! {
     "gvt" => Gvt(GvtConfig, Gvt),
     "mult" => Mult(MultConfig, Mult),
     "early-fusion" => EarlyFusion(EarlyFusionConfig, EarlyFusion),
+    "cnn-lstm" => CnnLstm(CnnLstmConfig, CnnLstm),
     "vtfsa" => Vtfsa(VtfsaConfig, Vtfsa),
     "vtn" => Vtn(VtnConfig, Vtn),
 }

@@ -1,5 +1,6 @@
 //! One file per model.
 
+pub mod cnn_lstm;
 pub mod early_fusion;
 pub mod gvt;
 pub mod mult;
