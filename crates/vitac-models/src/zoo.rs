@@ -245,6 +245,7 @@ use crate::models::gvt::{Gvt, GvtConfig};
 use crate::models::mult::{Mult, MultConfig};
 use crate::models::probe::{Probe, ProbeConfig};
 use crate::models::str_cmfnet::{StrCmfNet, StrCmfNetConfig};
+use crate::models::timesformer::{Timesformer, TimesformerConfig};
 use crate::models::vtfsa::{Vtfsa, VtfsaConfig};
 use crate::models::vtn::{Vtn, VtnConfig};
 
@@ -255,6 +256,7 @@ registry! {
     "mult" => Mult(MultConfig, Mult),
     "early-fusion" => EarlyFusion(EarlyFusionConfig, EarlyFusion),
     "cnn-lstm" => CnnLstm(CnnLstmConfig, CnnLstm),
+    "timesformer" => Timesformer(TimesformerConfig, Timesformer),
     "vtfsa" => Vtfsa(VtfsaConfig, Vtfsa),
     "vtn" => Vtn(VtnConfig, Vtn),
 }

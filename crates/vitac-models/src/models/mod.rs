@@ -6,5 +6,6 @@ pub mod gvt;
 pub mod mult;
 pub mod probe;
 pub mod str_cmfnet;
+pub mod timesformer;
 pub mod vtfsa;
 pub mod vtn;

@@ -1,0 +1,360 @@
+//! TimeSformer ("Is Space-Time Attention All You Need for Video
+//! Understanding?", Bertasius et al., ICML 2021) as a two-stream
+//! visual-tactile baseline of STR-CMFNet's Table 1: each stream's frames cut
+//! into patches, linearly embedded, with learned space and time position
+//! embeddings, then blocks of divided space-time attention (attention over
+//! each frame's tokens, then over time at each token position, then the
+//! MLP: `nn::space_time::SpaceTimeBlock`); each stream's summary,
+//! concatenated (with the force parameters on the grasp-state task), through
+//! a linear head.
+//!
+//! The summary (`summary`): a CLS token per frame, which takes part in its
+//! frame's space attention and, as one more token position, in the time
+//! attention, averaged over frames; or the mean of all tokens. TimeSformer's
+//! single CLS token, replicated into every frame's space attention and
+//! averaged back, is not built yet. Runs on STR-CMFNet's samples
+//! (`inputs`) so the comparison is on the same clips.
+
+use burn::module::{Module, Param};
+use burn::nn::conv::{Conv2d, Conv2dConfig};
+use burn::nn::{Initializer, LayerNorm, LayerNormConfig, Linear, LinearConfig};
+use burn::tensor::{Device, Tensor};
+use serde::{Deserialize, Serialize};
+use vitac_data::task::TaskSpec;
+
+use crate::io::{InputError, Inputs, Outputs};
+use crate::models::str_cmfnet::StrCmfNetConfig;
+use crate::nn::patch::patch_linear;
+use crate::nn::space_time::SpaceTimeBlock;
+use crate::zoo::{ModelSpec, Network, TrainDefaults};
+
+/// How a stream's tokens are summarised for the head.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Summary {
+    /// A learned CLS token per frame, averaged over frames.
+    FrameCls,
+    /// The mean of every token.
+    Mean,
+}
+
+/// An input's name, its frames' (width, height) and its patches'.
+type StreamShape = (&'static str, (usize, usize), (usize, usize));
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TimesformerConfig {
+    /// The task side: STR-CMFNet's clips (frames, sizes, patch sizes,
+    /// modality, force parameters, window); its network fields are unused.
+    pub inputs: StrCmfNetConfig,
+    pub dim: usize,
+    pub depth: usize,
+    pub heads: usize,
+    pub mlp_ratio: usize,
+    pub summary: Summary,
+    pub lr: f64,
+    pub batch_size: usize,
+}
+
+impl TimesformerConfig {
+    /// On STR-CMFNet's small clips: width 96, 4 blocks, 4 heads, lr 5e-4
+    /// (the micro model stays at chance at 3e-3 and fits at 1e-3).
+    pub fn small() -> Self {
+        TimesformerConfig {
+            inputs: StrCmfNetConfig::small(),
+            dim: 96,
+            depth: 4,
+            heads: 4,
+            mlp_ratio: 2,
+            summary: Summary::FrameCls,
+            lr: 5e-4,
+            batch_size: 8,
+        }
+    }
+
+    /// Test size on STR-CMFNet's micro clips.
+    pub fn micro() -> Self {
+        TimesformerConfig {
+            inputs: StrCmfNetConfig::micro(),
+            dim: 16,
+            depth: 1,
+            heads: 2,
+            ..Self::small()
+        }
+    }
+
+    /// (input name, frame size, patch size) of each present stream.
+    fn streams(&self) -> Vec<StreamShape> {
+        let c = &self.inputs;
+        let mut s = Vec::new();
+        if c.modality.vision() {
+            s.push(("vision", c.vision_size, c.vision_patch));
+        }
+        if c.modality.tactile() {
+            s.push(("tactile", c.tactile_size, c.tactile_patch));
+        }
+        s
+    }
+}
+
+impl ModelSpec for TimesformerConfig {
+    type Network = Timesformer;
+
+    fn presets() -> Vec<(&'static str, Self)> {
+        vec![("small", Self::small()), ("micro", Self::micro())]
+    }
+
+    fn validate(&self) -> Result<(), String> {
+        if self.heads == 0 || !self.dim.is_multiple_of(self.heads) {
+            return Err(format!(
+                "dim {} does not split into {} heads",
+                self.dim, self.heads
+            ));
+        }
+        if self.depth == 0 || self.mlp_ratio == 0 {
+            return Err("depth and mlp_ratio must be positive".into());
+        }
+        for (name, (w, h), (pw, ph)) in self.streams() {
+            if pw == 0 || ph == 0 || w < pw || h < ph {
+                return Err(format!(
+                    "{name}: patches {pw}x{ph} do not fit frames {w}x{h}"
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    fn task(&self) -> TaskSpec {
+        self.inputs.task()
+    }
+
+    fn init(&self, device: &Device) -> Timesformer {
+        Timesformer::new(self, device)
+    }
+
+    fn flops(&self) -> f64 {
+        let d = self.dim as f64;
+        let t = self.inputs.frames as f64;
+        let mut f = 0.0;
+        for (_, (w, h), (pw, ph)) in self.streams() {
+            let n =
+                ((w / pw) * (h / ph)) as f64 + (self.summary == Summary::FrameCls) as usize as f64;
+            f += 2.0 * t * n * (3 * pw * ph) as f64 * d;
+            // Per block: space and time attention (projections and scores), MLP.
+            let attn = |tokens: f64, len: f64| 2.0 * tokens * (4.0 * d * d + 2.0 * len * d);
+            f += self.depth as f64
+                * (attn(t * n, n)
+                    + attn(t * n, t)
+                    + 2.0 * t * n * 2.0 * d * d * self.mlp_ratio as f64);
+        }
+        f
+    }
+
+    fn train_defaults(&self) -> TrainDefaults {
+        TrainDefaults::recipe(self.lr, self.batch_size)
+    }
+}
+
+/// One stream: patch embedding, positions, CLS, blocks, final norm.
+#[derive(Module, Debug)]
+pub struct Stream {
+    pub embed: Conv2d,
+    /// `[1, 1, dim, 1, tokens]` and `[1, T, dim, 1, 1]`.
+    pub pos_space: Param<Tensor<5>>,
+    pub pos_time: Param<Tensor<5>>,
+    /// `[1, 1, dim, 1, 1]` (`frame-cls`).
+    pub cls: Option<Param<Tensor<5>>>,
+    pub blocks: Vec<SpaceTimeBlock>,
+    pub norm: LayerNorm,
+}
+
+impl Stream {
+    fn new(
+        c: &TimesformerConfig,
+        (w, h): (usize, usize),
+        (pw, ph): (usize, usize),
+        device: &Device,
+    ) -> Self {
+        let d = c.dim;
+        let cls = c.summary == Summary::FrameCls;
+        let tokens = (w / pw) * (h / ph) + cls as usize;
+        let init = Initializer::Normal {
+            mean: 0.0,
+            std: 0.02,
+        };
+        Stream {
+            embed: Conv2dConfig::new([3, d], [ph, pw])
+                .with_stride([ph, pw])
+                .init(device),
+            pos_space: init.init([1, 1, d, 1, tokens], device),
+            pos_time: init.init([1, c.inputs.frames, d, 1, 1], device),
+            cls: cls.then(|| init.init([1, 1, d, 1, 1], device)),
+            blocks: (0..c.depth)
+                .map(|_| SpaceTimeBlock::new(d, c.heads, c.mlp_ratio, device))
+                .collect(),
+            norm: LayerNormConfig::new(d).init(device),
+        }
+    }
+
+    /// clip `[B, T, 3, H, W]` -> summary `[B, dim]`.
+    fn forward(&self, clip: Tensor<5>) -> Tensor<2> {
+        let [b, t, ch, h, w] = clip.dims();
+        let patches = patch_linear(vec![clip.reshape([b * t, ch, h, w])], &[&self.embed]); // [BT, d, gh, gw]
+        let [_, d, gh, gw] = patches.dims();
+        // Tokens as a 1 x n grid: the blocks only flatten space, so a CLS
+        // token is one more spatial position.
+        let mut x = patches.reshape([b, t, d, 1, gh * gw]);
+        if let Some(cls) = &self.cls {
+            x = Tensor::cat(vec![cls.val().expand([b, t, d, 1, 1]), x], 4);
+        }
+        let mut x = x + self.pos_space.val() + self.pos_time.val();
+        for block in &self.blocks {
+            x = block.forward(x); // [B, T, d, 1, n]
+        }
+        let n = x.dims()[4];
+        let tokens = x.reshape([b, t, d, n]).swap_dims(2, 3); // [B, T, n, d]
+        let summary = match &self.cls {
+            Some(_) => tokens.narrow(2, 0, 1).reshape([b, t, d]).mean_dim(1), // [B, 1, d]
+            None => tokens.reshape([b, t * n, d]).mean_dim(1),
+        };
+        self.norm.forward(summary.reshape([b, d]))
+    }
+}
+
+#[derive(Module, Debug)]
+pub struct Timesformer {
+    pub vision: Option<Stream>,
+    pub tactile: Option<Stream>,
+    pub head: Linear,
+    #[module(skip)]
+    pub config: TimesformerConfig,
+}
+
+impl Timesformer {
+    fn new(c: &TimesformerConfig, device: &Device) -> Self {
+        let mut vision = None;
+        let mut tactile = None;
+        for (name, size, patch) in c.streams() {
+            let s = Some(Stream::new(c, size, patch, device));
+            match name {
+                "vision" => vision = s,
+                _ => tactile = s,
+            }
+        }
+        let width = c.streams().len() * c.dim + c.inputs.force_params;
+        Timesformer {
+            vision,
+            tactile,
+            head: LinearConfig::new(width, 3).init(device),
+            config: c.clone(),
+        }
+    }
+
+    fn summaries(&self, x: &Inputs) -> Result<Tensor<2>, InputError> {
+        let mut parts = Vec::new();
+        for (name, stream) in [("vision", &self.vision), ("tactile", &self.tactile)] {
+            if let Some(s) = stream {
+                parts.push(s.forward(x.clip(name)?));
+            }
+        }
+        parts.push(x.scalars("force")?);
+        Ok(Tensor::cat(parts, 1))
+    }
+}
+
+impl Network for Timesformer {
+    fn task(&self) -> TaskSpec {
+        self.config.task()
+    }
+
+    /// vision, tactile `[B, T, 3, H, W]`, force `[B, P]` -> grasp-state logits `[B, 3]`.
+    fn forward(&self, x: &Inputs) -> Outputs {
+        let z = self
+            .summaries(x)
+            .expect("inputs are checked against the task before the forward");
+        Outputs::logits(vec![self.head.forward(z)])
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::io::Values;
+    use burn::tensor::{Distribution, Int, TensorData};
+
+    fn inputs(c: &TimesformerConfig, n: usize, device: &Device) -> Inputs {
+        let s = &c.inputs;
+        let clip = |(w, h): (usize, usize)| {
+            Values::R5(Tensor::random(
+                [n, s.frames, 3, h, w],
+                Distribution::Uniform(0.0, 1.0),
+                device,
+            ))
+        };
+        Inputs::new()
+            .with("vision", clip(s.vision_size), None)
+            .with("tactile", clip(s.tactile_size), None)
+            .with(
+                "force",
+                Values::R2(Tensor::random(
+                    [n, s.force_params],
+                    Distribution::Normal(0.0, 1.0),
+                    device,
+                )),
+                None,
+            )
+    }
+
+    #[test]
+    fn both_summaries_give_three_logits() {
+        let device = Device::flex();
+        for summary in [Summary::FrameCls, Summary::Mean] {
+            let c = TimesformerConfig {
+                summary,
+                ..TimesformerConfig::micro()
+            };
+            c.validate().unwrap();
+            let out = c.init(&device).forward(&inputs(&c, 2, &device));
+            assert_eq!(out.logits[0].dims(), [2, 3]);
+        }
+        assert!(TimesformerConfig::small().validate().is_ok());
+    }
+
+    /// Real gradient flow through patches, blocks and CLS tokens: the micro
+    /// model fits 32 clips with arbitrary labels (at least 30 of them).
+    #[test]
+    fn micro_model_overfits_32_clips() {
+        use burn::nn::loss::CrossEntropyLossConfig;
+        use burn::optim::{AdamConfig, GradientsParams};
+        let device = Device::flex().autodiff();
+        let c = TimesformerConfig::micro();
+        let mut m = c.init(&device);
+        let n = 32;
+        let x = inputs(&c, n, &device);
+        let labels: Vec<i64> = (0..n as i64).map(|i| (i * 7 / 3) % 3).collect();
+        let y = Tensor::<1, Int>::from_data(TensorData::new(labels.clone(), [n]), &device);
+        let ce = CrossEntropyLossConfig::new().init(&device);
+        let mut optim = AdamConfig::new().init();
+        for _ in 0..400 {
+            let loss = ce.forward(m.forward(&x).logits[0].clone(), y.clone());
+            let grads = GradientsParams::from_grads(loss.backward(), &m);
+            // 3e-3 leaves it at chance: attention blocks want a gentler rate.
+            m = optim.step(1e-3, m, grads);
+        }
+        let logits: Vec<f32> = m.forward(&x).logits[0]
+            .clone()
+            .into_data()
+            .try_to_vec()
+            .unwrap();
+        let correct = logits
+            .chunks(3)
+            .zip(&labels)
+            .filter(|(l, &y)| {
+                let best = (0..3).fold(0, |b, i| if l[i] > l[b] { i } else { b });
+                best as i64 == y
+            })
+            .count();
+        // Chance is about 11 of 32; two left over tolerate an unlucky start
+        // from the generator the parallel tests share.
+        assert!(correct >= n - 2, "fits {correct} of {n}");
+    }
+}
