@@ -54,7 +54,7 @@ for t in $tables; do
         $baselines --reference vtfsa-I3 --out "$out/table1"
       ;;
     d1)
-      if [ ! -d "$data/episodes/ep00000/taxel_left" ]; then
+      if ! grep -q '"kind": *"taxel"' "$data/episodes/ep00000/meta.json"; then
         echo "$data has no taxel streams (simulated by an older vitac): remove it to simulate again" >&2
         exit 1
       fi
