@@ -168,11 +168,19 @@ pub fn copy_part(model: Model, from: &str, to: &str) -> Result<Model, TrainError
         .iter()
         .filter(|p| p.starts_with(&format!("{to}.")))
         .count();
-    if applied == 0 || !result.unused.is_empty() {
+    let unfilled: Vec<&str> = result
+        .missing
+        .iter()
+        .map(|(p, _)| p.as_str())
+        .filter(|p| p.starts_with(&format!("{to}.")))
+        .collect();
+    if applied == 0 || !result.unused.is_empty() || !unfilled.is_empty() {
         return Err(invalid(format!(
-            "{applied} tensors copied, {} without a place ({}): no such parts, or parts of different layouts",
+            "{applied} tensors copied, {} without a place ({}), {} of the target left as they were ({}): no such parts, or parts of different layouts",
             result.unused.len(),
-            result.unused.join(", ")
+            result.unused.join(", "),
+            unfilled.len(),
+            unfilled.join(", ")
         )));
     }
     Ok(model)

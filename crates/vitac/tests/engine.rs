@@ -516,3 +516,82 @@ fn a_folder_whose_run_never_finished_an_epoch_starts_again() {
         .to_string();
     assert!(e.contains("already holds a run"), "{e}");
 }
+
+/// VTN's two steps through the engine: the judgers train while the
+/// recognition part is frozen, then the second stage copies the judgers'
+/// CNNs into the recognition branches when it starts (at a learning rate too
+/// small to move them, so they must equal the frozen judgers' afterwards).
+#[test]
+fn a_stage_copies_one_part_into_another_when_it_starts() {
+    use std::collections::BTreeMap;
+    use vitac::models::burn::module::Module;
+    use vitac::models::burn::store::{ModuleSnapshot, SafetensorsStore};
+    use vitac::models::burn::tensor::Device;
+    let p = vitac::sim::Preset::by_name("material").unwrap();
+    let src = Source::Memory {
+        name: "sim".into(),
+        classes: p.class_names(),
+        episodes: vitac::sim::simulate(&p, 54, 2, &|| {}),
+        redraw: None,
+    };
+    let mut cfg = TrainConfig::new(ModelConfig::preset("vtn", "micro").unwrap());
+    cfg.stages = [
+        "1,1e-2,frozen=recognition",
+        "1,1e-12,frozen=judgers,copy=vision_judger.cnn>vision_branch+tactile_judger.cnn>tactile_branch",
+    ]
+    .iter()
+    .map(|s| s.parse().unwrap())
+    .collect();
+    cfg.epochs = 2;
+    cfg.split = SplitKind::Stratified {
+        head: Some("hardness".into()),
+        val: 0.15,
+        test: 0.2,
+    };
+    let dir = tempfile::tempdir().unwrap();
+    train::train(&cfg, &src, dir.path(), &quiet()).unwrap();
+    let run = vitac::train::RunDir::new(dir.path());
+    let stored: TrainConfig = run.read_config().unwrap();
+    let device = Device::flex();
+    let (model, _, _) = train::checkpoint::load(&run.last(), &stored, &device).unwrap();
+    let mut store = SafetensorsStore::from_bytes(None).skip_enum_variants(true);
+    model.valid().save_into(&mut store).unwrap();
+    let bytes = store.get_bytes().unwrap();
+    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    let t: BTreeMap<String, Vec<f32>> = st
+        .tensors()
+        .into_iter()
+        .map(|(k, v)| {
+            let f = v
+                .data()
+                .chunks_exact(4)
+                .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]));
+            (k, f.collect())
+        })
+        .collect();
+    let mut compared = 0;
+    for (k, v) in &t {
+        for (branch, judger) in [
+            ("vision_branch.", "vision_judger.cnn."),
+            ("tactile_branch.", "tactile_judger.cnn."),
+        ] {
+            if let Some(rest) = k.strip_prefix(branch) {
+                let j = &t[&format!("{judger}{rest}")];
+                let d = v
+                    .iter()
+                    .zip(j)
+                    .map(|(a, b)| (a - b).abs())
+                    .fold(0.0, f32::max);
+                assert!(d < 1e-5, "{k} differs from the judger's by {d}");
+                compared += 1;
+            }
+        }
+    }
+    assert!(compared >= 10, "{compared} tensors compared");
+    // A copy between parts of different layouts is refused before training.
+    cfg.stages[1].copy = vec![("vision_judger.cnn".into(), "tactile_branch".into())];
+    let e = train::train(&cfg, &src, tempfile::tempdir().unwrap().path(), &quiet())
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("copy vision_judger.cnn > tactile_branch"), "{e}");
+}

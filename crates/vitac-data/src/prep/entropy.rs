@@ -105,8 +105,9 @@ impl SampleEntropy {
     }
 
     /// SampEn of `x`, with r = `r_factor` x its standard deviation; 0 for a
-    /// constant series, [`cap`](Self::cap) where a count is 0 (or the series
-    /// is too short for two templates of length m + 1).
+    /// constant series, [`cap`](Self::cap) where a count is 0. A series too
+    /// short for two templates of length m + 1 (fewer than m + 3 samples)
+    /// gets `cap(n)`, which is 0 there: too short to measure, so never filtered.
     pub fn of(&self, x: &[f64]) -> f64 {
         let (n, m) = (x.len(), self.m);
         if n < m + 3 {

@@ -32,9 +32,11 @@
 //!   paper's text, C_F / 8 in its public code; a field.
 //! - The attention's scores are computed in query chunks within
 //!   `attention_budget_mib` (at 7 x 7 maps N = 2401, and a batch of 64's
-//!   full score matrix is 1.5 GB), at inference as in training: on the CPU
-//!   backend two matrix products per chunk beat its fused online-softmax
-//!   kernel at these sizes (`vitac bench attention`; figures in the README).
+//!   full score matrix is 1.5 GB): at inference one chunk's scores are
+//!   alive at a time; in training autodiff keeps every chunk's softmax for
+//!   the backward pass, so the budget bounds each product, not the step's
+//!   memory. On the CPU backend two matrix products per chunk beat its fused
+//!   online-softmax kernel at these sizes (`vitac bench attention`).
 //! - The head's hidden layer has a ReLU by default; the public code has
 //!   none (FC(1024, 64) then FC(64, 2)): `head_activation`.
 //! - Encoders start from random weights (nothing can be downloaded here);

@@ -37,7 +37,9 @@
 //!   quality while the copies learn to recognise.
 //! - Quality labels are the dataset's (`quality` of each episode: the
 //!   simulator's occlusion level for vision, its injected noise level for
-//!   touch), not the paper's entropy-derived tactile labels.
+//!   touch), not the paper's entropy-derived tactile labels. The tactile
+//!   judger reads the same (filtered, when `filter` is on) image as the
+//!   recognition branch, as the paper's pipeline filters before both.
 //! - Both heads' cross-entropies and both judgers' are summed in one loss;
 //!   the stages decide which parts they move.
 
@@ -235,16 +237,19 @@ impl ModelSpec for VtnConfig {
         if widths.clone().any(|&w| w == 0) {
             return Err("every width must be positive".into());
         }
-        // Two 2 x 2 poolings need at least 4 rows and columns of tactile image.
         if self.tactile_source == TactileSource::Gelsight && self.lstm_hidden > 0 {
             return Err(
                 "the LSTM baseline reads the force sensors' series, not GelSight images".into(),
             );
         }
-        if self.tactile_rows < 4 {
+        // Two 2 x 2 poolings need at least 4 rows and columns of tactile
+        // image; sample entropy needs m + 3 = 5 samples a column.
+        if self.tactile_source == TactileSource::ForceArray
+            && (self.tactile_rows < 5 || self.sensors < 4)
+        {
             return Err(format!(
-                "tactile_rows {} must be at least 4",
-                self.tactile_rows
+                "the tactile image needs at least 5 rows and 4 sensors, found {} x {}",
+                self.tactile_rows, self.sensors
             ));
         }
         if self.vision_size.0 < 8 || self.vision_size.1 < 8 {

@@ -298,10 +298,12 @@ struct TrainArgs {
     /// SGD's momentum.
     #[arg(long, default_value_t = 0.9)]
     momentum: f64,
-    /// A stage of a staged schedule, `EPOCHS,LR[,frozen=PART+PART]`,
+    /// A stage of a staged schedule, `EPOCHS,LR[,frozen=PART+PART][,copy=FROM>TO+...]`,
     /// repeatable, run in order at a constant lr each (e.g. VTFSA's
     /// `--stage 10,1e-3,frozen=encoders --stage 10,1e-4,frozen=fusion
-    /// --stage 10,1e-5`); --epochs becomes their sum.
+    /// --stage 10,1e-5`); `copy` copies one part's weights into another
+    /// when the stage starts (VTN: `copy=vision_judger.cnn>vision_branch`);
+    /// --epochs becomes their sum, and patience counts within the last stage.
     #[arg(long = "stage")]
     stages: Vec<vitac::train::Stage>,
     /// What picks the best checkpoint (default: the model's recommendation,

@@ -252,6 +252,10 @@ fn open_session(
         model = m;
         init_report = Some(r);
     }
+    // A stage's copy that cannot run fails now, not after the stages before it.
+    for (from, to) in cfg.stages.iter().flat_map(|st| &st.copy) {
+        crate::weights::copy_part(model.clone(), from, to)?;
+    }
     let mut weights = Vec::new();
     for w in &opts.init_weights {
         let (m, r) = crate::weights::load_part(model, w)?;
@@ -360,6 +364,21 @@ fn train_epoch(
 ) -> Result<TrainTally, TrainError> {
     let epoch = s.state.epochs_done;
     if !s.cfg.stages.is_empty() {
+        // A stage's copies run when it starts: a resume inside the stage
+        // finds them in its checkpoint already.
+        let copies = s
+            .cfg
+            .stage_starting_at(epoch)
+            .map(|st| st.copy.clone())
+            .unwrap_or_default();
+        for (from, to) in &copies {
+            s.model = crate::weights::copy_part(s.model.clone(), from, to)?;
+        }
+        if epoch > 0 && s.cfg.stage_starting_at(epoch).is_some() {
+            // Patience counts within a stage: a frozen stage's plateau says
+            // nothing about the next one.
+            s.state.since_best = 0;
+        }
         let frozen = s
             .cfg
             .stage_at(epoch)
@@ -396,7 +415,12 @@ fn train_epoch(
     };
     let mut step_in_epoch = 0usize;
     data::for_each_batch(source, &how, &order, |b| {
-        tally.lr = s.cfg.lr_at(s.state.global_step, steps_per_epoch);
+        tally.lr = match s.cfg.stage_at(epoch) {
+            // By epoch, so a redrawn epoch with more or fewer batches never
+            // runs one stage's lr with another's frozen parts.
+            Some(stage) => stage.lr,
+            None => s.cfg.lr_at(s.state.global_step, steps_per_epoch),
+        };
         let step_seed = mix(&[s.cfg.seed, epoch as u64, step_in_epoch as u64]);
         let (loss, logits) = step(s, &b, ad, tally.lr, step_seed)?;
         for (h, l) in logits.iter().enumerate() {
@@ -548,7 +572,9 @@ fn train_on_pool(
         } else {
             st.since_best += 1;
         }
-        if s.cfg.patience > 0 && st.since_best >= s.cfg.patience {
+        let last_stage = s.cfg.stages.is_empty()
+            || s.cfg.stages.last() == s.cfg.stage_at(epoch.saturating_sub(1));
+        if s.cfg.patience > 0 && st.since_best >= s.cfg.patience && last_stage {
             st.stopped_early = true;
         }
         st.history.push(rec.clone());
