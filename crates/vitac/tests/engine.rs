@@ -427,8 +427,6 @@ fn device_reaches_eval_predict_and_bench() {
 #[test]
 fn a_frozen_stage_keeps_the_encoders_and_the_next_stage_trains_them() {
     use std::collections::BTreeMap;
-    use vitac::models::burn::module::Module;
-    use vitac::models::burn::store::{ModuleSnapshot, SafetensorsStore};
     use vitac::models::burn::tensor::Device;
     let p = vitac::sim::Preset::by_name("grasp-outcome").unwrap();
     let src = Source::Memory {
@@ -447,23 +445,7 @@ fn a_frozen_stage_keeps_the_encoders_and_the_next_stage_trains_them() {
     cfg.selection = vitac::train::Selection::ValLoss;
     let dir = tempfile::tempdir().unwrap();
     let device = Device::flex();
-    // Every tensor (running statistics synchronised) by path.
-    let tensors = |m: &vitac::models::Model| -> BTreeMap<String, Vec<f32>> {
-        let mut store = SafetensorsStore::from_bytes(None).skip_enum_variants(true);
-        m.valid().save_into(&mut store).unwrap();
-        let bytes = store.get_bytes().unwrap();
-        let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
-        st.tensors()
-            .into_iter()
-            .map(|(k, v)| {
-                let f = v
-                    .data()
-                    .chunks_exact(4)
-                    .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]));
-                (k, f.collect())
-            })
-            .collect()
-    };
+    let tensors = snapshot;
     let initial = tensors(&train::init_model(&cfg.model, &device, cfg.seed).unwrap());
     let once = TrainOptions {
         stop_after: Some(1),
@@ -523,9 +505,6 @@ fn a_folder_whose_run_never_finished_an_epoch_starts_again() {
 /// small to move them, so they must equal the frozen judgers' afterwards).
 #[test]
 fn a_stage_copies_one_part_into_another_when_it_starts() {
-    use std::collections::BTreeMap;
-    use vitac::models::burn::module::Module;
-    use vitac::models::burn::store::{ModuleSnapshot, SafetensorsStore};
     use vitac::models::burn::tensor::Device;
     let p = vitac::sim::Preset::by_name("material").unwrap();
     let src = Source::Memory {
@@ -554,21 +533,7 @@ fn a_stage_copies_one_part_into_another_when_it_starts() {
     let stored: TrainConfig = run.read_config().unwrap();
     let device = Device::flex();
     let (model, _, _) = train::checkpoint::load(&run.last(), &stored, &device).unwrap();
-    let mut store = SafetensorsStore::from_bytes(None).skip_enum_variants(true);
-    model.valid().save_into(&mut store).unwrap();
-    let bytes = store.get_bytes().unwrap();
-    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
-    let t: BTreeMap<String, Vec<f32>> = st
-        .tensors()
-        .into_iter()
-        .map(|(k, v)| {
-            let f = v
-                .data()
-                .chunks_exact(4)
-                .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]));
-            (k, f.collect())
-        })
-        .collect();
+    let t = snapshot(&model);
     let mut compared = 0;
     for (k, v) in &t {
         for (branch, judger) in [
@@ -594,4 +559,24 @@ fn a_stage_copies_one_part_into_another_when_it_starts() {
         .unwrap_err()
         .to_string();
     assert!(e.contains("copy vision_judger.cnn > tactile_branch"), "{e}");
+}
+
+/// Every tensor of `m` by path (running statistics synchronised), in Burn's names.
+fn snapshot(m: &vitac::models::Model) -> std::collections::BTreeMap<String, Vec<f32>> {
+    use vitac::models::burn::module::Module;
+    use vitac::models::burn::store::{ModuleSnapshot, SafetensorsStore};
+    let mut store = SafetensorsStore::from_bytes(None).skip_enum_variants(true);
+    m.valid().save_into(&mut store).unwrap();
+    let bytes = store.get_bytes().unwrap();
+    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    st.tensors()
+        .into_iter()
+        .map(|(k, v)| {
+            let f = v
+                .data()
+                .chunks_exact(4)
+                .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]));
+            (k, f.collect())
+        })
+        .collect()
 }

@@ -2,6 +2,8 @@
 
 pub mod cnn_lstm;
 pub mod early_fusion;
+#[cfg(test)]
+pub(crate) mod fit_test;
 pub mod gvt;
 pub mod mult;
 pub mod probe;

@@ -279,7 +279,8 @@ impl Network for Timesformer {
 mod tests {
     use super::*;
     use crate::io::Values;
-    use burn::tensor::{Distribution, Int, TensorData};
+    use crate::models::fit_test::fit_first_head;
+    use burn::tensor::Distribution;
 
     fn inputs(c: &TimesformerConfig, n: usize, device: &Device) -> Inputs {
         let s = &c.inputs;
@@ -323,36 +324,13 @@ mod tests {
     /// model fits 32 clips with arbitrary labels (at least 30 of them).
     #[test]
     fn micro_model_overfits_32_clips() {
-        use burn::nn::loss::CrossEntropyLossConfig;
-        use burn::optim::{AdamConfig, GradientsParams};
         let device = Device::flex().autodiff();
         let c = TimesformerConfig::micro();
-        let mut m = c.init(&device);
         let n = 32;
-        let x = inputs(&c, n, &device);
         let labels: Vec<i64> = (0..n as i64).map(|i| (i * 7 / 3) % 3).collect();
-        let y = Tensor::<1, Int>::from_data(TensorData::new(labels.clone(), [n]), &device);
-        let ce = CrossEntropyLossConfig::new().init(&device);
-        let mut optim = AdamConfig::new().init();
-        for _ in 0..400 {
-            let loss = ce.forward(m.forward(&x).logits[0].clone(), y.clone());
-            let grads = GradientsParams::from_grads(loss.backward(), &m);
-            // 3e-3 leaves it at chance: attention blocks want a gentler rate.
-            m = optim.step(1e-3, m, grads);
-        }
-        let logits: Vec<f32> = m.forward(&x).logits[0]
-            .clone()
-            .into_data()
-            .try_to_vec()
-            .unwrap();
-        let correct = logits
-            .chunks(3)
-            .zip(&labels)
-            .filter(|(l, &y)| {
-                let best = (0..3).fold(0, |b, i| if l[i] > l[b] { i } else { b });
-                best as i64 == y
-            })
-            .count();
+        let x = inputs(&c, n, &device);
+        // 3e-3 leaves it at chance: attention blocks want a gentler rate.
+        let correct = fit_first_head(c.init(&device), &x, &labels, (400, 1e-3), &device);
         // Chance is about 11 of 32; two left over tolerate an unlucky start
         // from the generator the parallel tests share.
         assert!(correct >= n - 2, "fits {correct} of {n}");

@@ -1,0 +1,49 @@
+//! A test helper shared by the models' overfit tests: train a model on one
+//! batch with Adam and count the samples whose label it then predicts.
+
+use burn::module::Module;
+use burn::nn::loss::CrossEntropyLossConfig;
+use burn::optim::{AdamConfig, GradientsParams};
+use burn::tensor::{Device, Int, Tensor, TensorData};
+
+use crate::io::Inputs;
+use crate::zoo::Network;
+
+/// Trains `model` for `steps` Adam steps at `lr` on `x` with `labels` for
+/// its first head, and returns how many of `labels` the trained model gets.
+/// `device` is the autodiff device `model` and `x` live on.
+pub fn fit_first_head<M>(
+    mut model: M,
+    x: &Inputs,
+    labels: &[i64],
+    (steps, lr): (usize, f64),
+    device: &Device,
+) -> usize
+where
+    M: Network + Module,
+{
+    let n = labels.len();
+    let y = Tensor::<1, Int>::from_data(TensorData::new(labels.to_vec(), [n]), device);
+    let ce = CrossEntropyLossConfig::new().init(device);
+    let mut optim = AdamConfig::new().init();
+    for _ in 0..steps {
+        let loss = ce.forward(model.forward(x).logits[0].clone(), y.clone());
+        let grads = GradientsParams::from_grads(loss.backward(), &model);
+        model = optim.step(lr, model, grads);
+    }
+    let logits = model.forward(x).logits[0].clone();
+    let k = logits.dims()[1];
+    let values: Vec<f32> = logits
+        .into_data()
+        .convert::<f32>()
+        .try_to_vec()
+        .unwrap_or_default();
+    values
+        .chunks(k)
+        .zip(labels)
+        .filter(|(l, &y)| {
+            let best = (0..k).fold(0, |b, i| if l[i] > l[b] { i } else { b });
+            best as i64 == y
+        })
+        .count()
+}
