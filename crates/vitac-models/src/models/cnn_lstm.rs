@@ -281,33 +281,13 @@ impl Network for CnnLstm {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::io::Values;
-    use crate::models::fit_test::fit_first_head;
-    use burn::tensor::Distribution;
+    use crate::models::fit_test::{fit_first_head, grasp_state_inputs};
 
     fn inputs(c: &CnnLstmConfig, n: usize, device: &Device) -> Inputs {
         let SamplesOf::GraspState(s) = &c.samples else {
             unreachable!("grasp-state samples")
         };
-        let clip = |(w, h): (usize, usize)| {
-            Values::R5(Tensor::random(
-                [n, s.frames, 3, h, w],
-                Distribution::Uniform(0.0, 1.0),
-                device,
-            ))
-        };
-        Inputs::new()
-            .with("vision", clip(s.vision_size), None)
-            .with("tactile", clip(s.tactile_size), None)
-            .with(
-                "force",
-                Values::R2(Tensor::random(
-                    [n, s.force_params],
-                    Distribution::Normal(0.0, 1.0),
-                    device,
-                )),
-                None,
-            )
+        grasp_state_inputs(s, n, device)
     }
 
     #[test]

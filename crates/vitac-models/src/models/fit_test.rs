@@ -1,13 +1,34 @@
-//! A test helper shared by the models' overfit tests: train a model on one
-//! batch with Adam and count the samples whose label it then predicts.
+//! Test helpers shared by the models' tests: random grasp-state inputs, and
+//! training a model on one batch with Adam, counting the samples whose label
+//! it then predicts.
 
 use burn::module::Module;
 use burn::nn::loss::CrossEntropyLossConfig;
 use burn::optim::{AdamConfig, GradientsParams};
 use burn::tensor::{Device, Int, Tensor, TensorData};
 
-use crate::io::Inputs;
+use burn::tensor::Distribution;
+
+use crate::io::{Inputs, Values};
+use crate::models::str_cmfnet::StrCmfNetConfig;
 use crate::zoo::Network;
+
+/// `n` random samples of STR-CMFNet's grasp-state task at `s`'s sizes:
+/// camera and GelSight clips uniform in [0, 1], standard-normal force.
+pub fn grasp_state_inputs(s: &StrCmfNetConfig, n: usize, device: &Device) -> Inputs {
+    let clip = |(w, h): (usize, usize)| {
+        Values::R5(Tensor::random(
+            [n, s.frames, 3, h, w],
+            Distribution::Uniform(0.0, 1.0),
+            device,
+        ))
+    };
+    let force = Tensor::random([n, s.force_params], Distribution::Normal(0.0, 1.0), device);
+    Inputs::new()
+        .with("vision", clip(s.vision_size), None)
+        .with("tactile", clip(s.tactile_size), None)
+        .with("force", Values::R2(force), None)
+}
 
 /// Trains `model` for `steps` Adam steps at `lr` on `x` with `labels` for
 /// its first head, and returns how many of `labels` the trained model gets.
