@@ -8,7 +8,7 @@
 #   scripts/tables-vtn.sh OUT [EPISODES] [JUDGER_EPOCHS] [EPOCHS] [SEEDS] [TABLES]
 # TABLES: any of 2, 4 (default "2 4"; Table 3 comes with 2). Finished rows are kept.
 # SET=bottle runs them on the `bottle` set (GelSight gripper: the `gelsight`
-# preset, no filtering rows, no LSTM row).
+# preset; no filtering rows and no LSTM row, as there is no force series).
 set -euo pipefail
 # shellcheck disable=SC2086 # $split, $p, $lstm and $TRAIN_FLAGS are lists of flags
 out=${1:?usage: $0 OUT [EPISODES] [JUDGER_EPOCHS] [EPOCHS] [SEEDS] [TABLES]}
@@ -26,7 +26,11 @@ preset=paper
 [ "$set_name" = bottle ] && preset=gelsight
 split="--split within-object --split-seed 0"
 copy="vision_judger.cnn>vision_branch+tactile_judger.cnn>tactile_branch"
-staged="--stage $judger_epochs,1e-2,frozen=recognition --stage $epochs,1e-2,frozen=judgers,copy=$copy"
+# LR=1e-3 OPTIMIZER=adamw trains with the engine's AdamW (the paper's SGD
+# at 1e-2 needs far more epochs than two cores give a table).
+lr=${LR:-1e-2}
+optimizer="--optimizer ${OPTIMIZER:-sgd}"
+staged="$optimizer --stage $judger_epochs,$lr,frozen=recognition --stage $epochs,$lr,frozen=judgers,copy=$copy"
 
 row() { # NAME, then train flags
   local name=$1; shift
@@ -41,7 +45,7 @@ row() { # NAME, then train flags
     ${TRAIN_FLAGS:-} "$@" --out "$out/$name" | tee "$out/$name.log"
   echo "$name: $(( $(date +%s) - start )) s" | tee -a "$out/times.txt"
 }
-single="--epochs $((judger_epochs + epochs))"
+single="$optimizer --lr $lr --epochs $((judger_epochs + epochs))"
 
 for t in $tables; do
   case $t in
@@ -61,18 +65,22 @@ for t in $tables; do
       done
       ;;
     4)
+      row fusion $staged
+      row no-dropout --set adaptive_dropout=false $single
       if [ "$set_name" = bottle ]; then
-        echo "Table 4 filters force-sensor series: run it on material" >&2
+        # GelSight images are not filtered: the dropout half of the table only.
+        for head in object hardness; do
+          "$bin" compare --head $head --row dropout="$out/fusion" --row no-dropout="$out/no-dropout" \
+            --reference dropout --by vision_quality --out "$out/table4-$head"
+        done
         continue
       fi
-      row fusion $staged
       row no-filter --set filter=false $staged
-      row no-dropout --set adaptive_dropout=false $single
       row neither --set filter=false --set adaptive_dropout=false $single
       for head in object hardness; do
         "$bin" compare --head $head --row filter+dropout="$out/fusion" --row dropout-only="$out/no-filter" \
           --row filter-only="$out/no-dropout" --row neither="$out/neither" --reference filter+dropout \
-          --by vision_quality --out "$out/table4-$head"
+          --by vision_quality --by tactile_quality --out "$out/table4-$head"
       done
       ;;
   esac

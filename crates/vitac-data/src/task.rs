@@ -12,7 +12,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::episode::{Episode, Phase, Stream, StreamKind};
-use crate::prep::{window_of, Window};
+use crate::prep::{window_of, EntropyGrade, Window};
 
 /// Slack of time comparisons at span edges, seconds: window ends are sums
 /// of floats, and a sample stamped at the end must count as inside.
@@ -279,7 +279,7 @@ impl InputSpec {
 }
 
 /// Where a head's label comes from.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum LabelSource {
     /// Slip / safe / over-force.
@@ -293,8 +293,18 @@ pub enum LabelSource {
     ObjectClass,
     /// Soft / medium / hard.
     Hardness,
-    /// Good / medium / poor data quality of a named modality (`vision`, `tactile`).
+    /// Good / medium / poor data quality of a named modality (`vision`,
+    /// `tactile`), as the dataset records it.
     Quality(String),
+    /// Good / medium / poor tactile quality read from the data (VTN): the
+    /// mean sample entropy of the last `rows` samples before the span's end
+    /// of the selected series, each channel a column, graded by `grade`.
+    EntropyQuality {
+        streams: StreamSel,
+        rows: usize,
+        #[serde(default)]
+        grade: EntropyGrade,
+    },
 }
 
 impl LabelSource {
@@ -307,6 +317,9 @@ impl LabelSource {
             LabelSource::ObjectClass => "object_class".into(),
             LabelSource::Hardness => "hardness".into(),
             LabelSource::Quality(m) => format!("{m}_quality"),
+            LabelSource::EntropyQuality { streams, .. } => {
+                format!("entropy quality of {}", streams.describe())
+            }
         }
     }
     /// Class names, given the dataset's object classes.
@@ -318,7 +331,9 @@ impl LabelSource {
             LabelSource::SlipAtEnd => v(&["no_slip", "slip"]),
             LabelSource::ObjectClass => object_classes.to_vec(),
             LabelSource::Hardness => v(&["soft", "medium", "hard"]),
-            LabelSource::Quality(_) => v(&["good", "medium", "poor"]),
+            LabelSource::Quality(_) | LabelSource::EntropyQuality { .. } => {
+                v(&["good", "medium", "poor"])
+            }
         }
     }
     /// The label of `ep` for a window spanning `span`, read at its end
@@ -335,7 +350,27 @@ impl LabelSource {
             LabelSource::ObjectClass => Some(ep.object.class_id as usize),
             LabelSource::Hardness => Some(ep.object.hardness.index()),
             LabelSource::Quality(m) => ep.labels.quality.get(m).map(|q| q.index()),
+            LabelSource::EntropyQuality {
+                streams,
+                rows,
+                grade,
+            } => {
+                let mut total = 0.0;
+                let mut columns = 0;
+                for s in streams.find(ep) {
+                    let (image, n) = last_rows(s, span.1, *rows)?;
+                    let c = s.sample_len();
+                    total += grade.mean_entropy(&image, n, c) * c as f64;
+                    columns += c;
+                }
+                (columns > 0).then(|| grade.grade(total / columns as f64))
+            }
         }
+    }
+    /// Whether the label is read from the streams' samples (so an episode's
+    /// timeline alone does not give it).
+    pub fn reads_samples(&self) -> bool {
+        matches!(self, LabelSource::EntropyQuality { .. })
     }
     /// One label per episode (per-episode samples, stratified splits): for
     /// slip, whether the episode slips anywhere in `span`.
@@ -350,6 +385,18 @@ impl LabelSource {
             other => other.label(ep, span),
         }
     }
+}
+
+/// The last (at most) `rows` samples of `s` at or before `end`, row-major,
+/// and how many there are; None where the samples are not loaded.
+fn last_rows(s: &Stream, end: f64, rows: usize) -> Option<(Vec<f32>, usize)> {
+    let stop = s.t.partition_point(|&t| t <= end + TIME_EPS);
+    let start = stop.saturating_sub(rows);
+    let mut image = Vec::with_capacity((stop - start) * s.sample_len());
+    for i in start..stop {
+        image.extend_from_slice(s.sample(i)?);
+    }
+    Some((image, stop - start))
 }
 
 /// One named output of a task.

@@ -50,6 +50,12 @@ pub struct SampleEntropy {
     pub m: usize,
     /// Tolerance r as a multiple of the series' population standard deviation (VTN: 0.25).
     pub r_factor: f64,
+    /// Tolerance r in the series' own units, the same for every series, in
+    /// place of `r_factor` x std. Richman and Moorman compare groups at one
+    /// r for this reason: a per-series r judges each series against its own
+    /// spread, so a quiet hold reads as irregular as a noisy one.
+    #[serde(default)]
+    pub r_absolute: Option<f64>,
     #[serde(default)]
     pub templates: Templates,
     #[serde(default)]
@@ -62,6 +68,7 @@ impl Default for SampleEntropy {
         SampleEntropy {
             m: 2,
             r_factor: 0.25,
+            r_absolute: None,
             templates: Templates::Shared,
             matching: Matching::AtMost,
         }
@@ -117,7 +124,7 @@ impl SampleEntropy {
         if sd == 0.0 {
             return 0.0;
         }
-        let r = self.r_factor * sd;
+        let r = self.r_absolute.unwrap_or(self.r_factor * sd);
         let pairs = |t: usize| (t * (t - 1) / 2) as f64;
         let ratio = match self.templates {
             Templates::Shared => {
@@ -204,6 +211,85 @@ impl AdaptiveMedian {
     }
 }
 
+/// Tactile data quality judged from the data itself, as VTN does (section 2:
+/// noise makes a sensor's series irregular, and irregularity is what sample
+/// entropy measures): the mean sample entropy of a tactile image's columns,
+/// binned into good / medium / poor by two bounds.
+///
+/// The grade compares recordings with each other, so its tolerance is one
+/// absolute r for every series (`r_absolute`), not r = 0.25 x each column's
+/// own std: scaled to its own spread, a quiet, clean hold is as irregular
+/// as a noisy one, and a spike inflates the std until every template
+/// matches (on the simulated `material` set the relative reading ranks the
+/// noise levels backwards; the test in `vitac-sim/tests/tactile_quality.rs`
+/// shows both). The defaults suit the simulated FSR dividers (0 - 3.3 V):
+/// r = 0.08 V, bounds 0.15 and 0.85, where clean holds measure about 0.01,
+/// 0.05 V of noise 0.3 - 0.4 and 0.15 V with spikes 1.3 - 1.6. A real
+/// sensor's are set from a clean recording's noise and the distribution.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct EntropyGrade {
+    pub entropy: SampleEntropy,
+    /// Mean entropies at the good | medium and medium | poor boundaries.
+    pub bounds: [f64; 2],
+}
+
+impl Default for EntropyGrade {
+    fn default() -> Self {
+        EntropyGrade {
+            entropy: SampleEntropy {
+                r_absolute: Some(0.08),
+                ..SampleEntropy::default()
+            },
+            bounds: [0.15, 0.85],
+        }
+    }
+}
+
+impl EntropyGrade {
+    /// Bounds finite, non-negative and ascending; a positive absolute r.
+    pub fn validate(&self) -> Result<(), String> {
+        let [low, high] = self.bounds;
+        if !(low.is_finite() && high.is_finite() && 0.0 <= low && low <= high) {
+            return Err(format!(
+                "the entropy grade's bounds {:?} must be finite, non-negative and ascending",
+                self.bounds
+            ));
+        }
+        match self.entropy.r_absolute {
+            Some(r) if !(r.is_finite() && r > 0.0) => Err(format!(
+                "the entropy grade's r_absolute {r} must be a positive number"
+            )),
+            _ => Ok(()),
+        }
+    }
+
+    /// The mean sample entropy of the columns of a row-major `rows x cols` image.
+    pub fn mean_entropy(&self, image: &[f32], rows: usize, cols: usize) -> f64 {
+        assert_eq!(image.len(), rows * cols, "image is not rows x cols");
+        if cols == 0 {
+            return 0.0;
+        }
+        let total: f64 = (0..cols)
+            .map(|c| {
+                let column: Vec<f64> = (0..rows).map(|t| image[t * cols + c] as f64).collect();
+                self.entropy.of(&column)
+            })
+            .sum();
+        total / cols as f64
+    }
+
+    /// 0 good (below the first bound), 1 medium, 2 poor (at or above the second).
+    pub fn grade(&self, mean_entropy: f64) -> usize {
+        if mean_entropy < self.bounds[0] {
+            0
+        } else if mean_entropy < self.bounds[1] {
+            1
+        } else {
+            2
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -279,6 +365,28 @@ mod tests {
         };
         assert_eq!(at_most.matches(&alt, 2, 5, 1.0), 10);
         assert_eq!(below.matches(&alt, 2, 5, 1.0), 4);
+    }
+
+    #[test]
+    fn entropy_grade_averages_columns_and_bins_by_its_bounds() {
+        // Columns: constant (0), and the logistic map at r = 0.08 absolute.
+        let noise = logistic50();
+        let grade = EntropyGrade::default();
+        let alone = grade.entropy.of(&noise);
+        let img: Vec<f32> = (0..50).flat_map(|t| [0.5, noise[t] as f32]).collect();
+        let mean = grade.mean_entropy(&img, 50, 2);
+        assert!((mean - alone / 2.0).abs() < 1e-6, "{mean} vs {alone}");
+        // [0.15, 0.85): below good, between medium, at or above poor.
+        let g: Vec<usize> = [0.0, 0.149, 0.15, 0.849, 0.85, 9.0]
+            .iter()
+            .map(|&e| grade.grade(e))
+            .collect();
+        assert_eq!(g, vec![0, 0, 1, 1, 2, 2]);
+        let bad = EntropyGrade {
+            bounds: [1.0, 0.5],
+            ..grade
+        };
+        assert!(bad.validate().is_err() && grade.validate().is_ok());
     }
 
     #[test]

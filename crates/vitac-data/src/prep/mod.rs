@@ -10,7 +10,7 @@ pub mod resize;
 
 pub use align::{clip_indices, nearest_indices, window_of, Window};
 pub use augment::{Augment, ClipAugment, SeriesAugment};
-pub use entropy::{AdaptiveMedian, SampleEntropy};
+pub use entropy::{AdaptiveMedian, EntropyGrade, SampleEntropy};
 pub use resize::resize_rgb;
 
 /// Converts `[H, W, 3]` u8 frames to a `[3, H, W]` float plane in [0, 1],

@@ -35,11 +35,15 @@
 //!   another when it starts (`vitac train --stage ...,copy=...`), so the
 //!   weights are copied, not shared, and the frozen judgers keep scoring
 //!   quality while the copies learn to recognise.
-//! - Quality labels are the dataset's (`quality` of each episode: the
-//!   simulator's occlusion level for vision, its injected noise level for
-//!   touch), not the paper's entropy-derived tactile labels. The tactile
-//!   judger reads the same (filtered, when `filter` is on) image as the
-//!   recognition branch, as the paper's pipeline filters before both.
+//! - Quality labels: for vision the dataset's (`quality` of each episode:
+//!   the camera's occlusion level); for touch, as the paper, read from the
+//!   data: the mean sample entropy of the raw tactile image's columns,
+//!   graded good / medium / poor (`vitac_data::prep::EntropyGrade`), so a
+//!   real recording needs no noise annotation. `tactile_quality = "dataset"`
+//!   uses the dataset's label instead (the simulator's injected noise
+//!   level; the GelSight preset, whose images have no entropy grade). The
+//!   tactile judger reads the same (filtered, when `filter` is on) image as
+//!   the recognition branch, as the paper's pipeline filters before both.
 //! - Both heads' cross-entropies and both judgers' are summed in one loss;
 //!   the stages decide which parts they move.
 
@@ -52,7 +56,7 @@ use burn::tensor::activation::{relu, softmax};
 use burn::tensor::{Device, Distribution, Tensor};
 use serde::{Deserialize, Serialize};
 use vitac_data::episode::Phase;
-use vitac_data::prep::{AdaptiveMedian, Window};
+use vitac_data::prep::{AdaptiveMedian, EntropyGrade, Window};
 use vitac_data::task::{
     HeadSpec, InputKind, InputSpec, LabelSource, Moment, Sampling, StreamSel, TaskSpec,
 };
@@ -79,6 +83,15 @@ pub struct VtnConfig {
     pub filter: bool,
     /// Quality-driven adaptive dropout on the fusion layer (Table 4).
     pub adaptive_dropout: bool,
+    /// Where the tactile judger's good / medium / poor labels come from.
+    #[serde(default)]
+    pub tactile_quality: TactileQuality,
+    /// How the entropy grade reads the raw tactile image: its tolerance (in
+    /// the sensors' units) and bounds. A real sensor's differ from the
+    /// simulator's: set `tactile_grade.entropy.r_absolute` near the noise a
+    /// clean recording shows, and the bounds from the distribution.
+    #[serde(default)]
+    pub tactile_grade: EntropyGrade,
     pub modality: Modality,
     /// Channels of the visual branch's three convolutions.
     pub vision_channels: Vec<usize>,
@@ -113,6 +126,18 @@ pub enum TactileSource {
     Gelsight,
 }
 
+/// The tactile judger's labels.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum TactileQuality {
+    /// Read from the force sensors' series, as the paper: the mean sample
+    /// entropy of the raw (unfiltered) tactile image's columns, graded.
+    #[default]
+    Entropy,
+    /// The dataset's `tactile` quality label (the simulator's injected noise level).
+    Dataset,
+}
+
 fn hold_start() -> Moment {
     Moment {
         phase: Phase::Hold,
@@ -137,6 +162,8 @@ impl VtnConfig {
             tactile_rows: 50,
             filter: true,
             adaptive_dropout: true,
+            tactile_quality: TactileQuality::Entropy,
+            tactile_grade: EntropyGrade::default(),
             modality: Modality::Both,
             vision_channels: vec![16, 32, 64],
             tactile_channels: vec![16, 32],
@@ -159,6 +186,7 @@ impl VtnConfig {
                 end: true,
             },
             filter: false,
+            tactile_quality: TactileQuality::Dataset,
             ..Self::paper()
         }
     }
@@ -252,6 +280,7 @@ impl ModelSpec for VtnConfig {
                 self.tactile_rows, self.sensors
             ));
         }
+        self.tactile_grade.validate()?;
         if self.vision_size.0 < 8 || self.vision_size.1 < 8 {
             return Err(format!(
                 "vision_size {:?} must be at least 8 x 8",
@@ -290,12 +319,21 @@ impl ModelSpec for VtnConfig {
             HeadSpec::new("hardness", LabelSource::Hardness),
         ];
         if self.adaptive_dropout && self.modality == Modality::Both {
-            for m in ["vision", "tactile"] {
-                heads.push(HeadSpec::new(
-                    &format!("{m}_quality"),
-                    LabelSource::Quality(m.into()),
-                ));
-            }
+            heads.push(HeadSpec::new(
+                "vision_quality",
+                LabelSource::Quality("vision".into()),
+            ));
+            let from_entropy = self.tactile_quality == TactileQuality::Entropy
+                && self.tactile_source == TactileSource::ForceArray;
+            let tactile = match from_entropy {
+                true => LabelSource::EntropyQuality {
+                    streams: StreamSel::kind(StreamKind::ForceArray),
+                    rows: self.tactile_rows,
+                    grade: self.tactile_grade,
+                },
+                false => LabelSource::Quality("tactile".into()),
+            };
+            heads.push(HeadSpec::new("tactile_quality", tactile));
         }
         TaskSpec {
             sampling: Sampling::PerEpisode {

@@ -35,7 +35,10 @@ pub fn make_split(cfg: &TrainConfig, source: &Source) -> Result<RunSplit, TrainE
                 let label = &task.heads[h].label;
                 let mut y = Vec::with_capacity(n);
                 for i in 0..n {
-                    let ep = source.meta(i)?;
+                    let ep = match label.reads_samples() {
+                        true => source.get(i)?,
+                        false => source.meta(i)?,
+                    };
                     let span = task
                         .sampling
                         .episode_span(&ep)
