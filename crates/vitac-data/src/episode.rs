@@ -141,7 +141,9 @@ pub struct ObjectInfo {
     pub class_id: u32,
     /// Material name, e.g. `fruit flesh`, `foam`, `PET`.
     pub material: String,
-    pub hardness: Hardness,
+    /// None where the recording does not say (a real trial without that label).
+    #[serde(default)]
+    pub hardness: Option<Hardness>,
     /// `sphere`, `cylinder` or `box`.
     pub shape: String,
 }
@@ -149,8 +151,10 @@ pub struct ObjectInfo {
 /// Force parameters given to the gripper (STR-CMFNet's P_force).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct ForceParams {
-    /// Commanded normal force per finger, newtons.
-    pub force_threshold_n: f64,
+    /// Commanded normal force per finger, newtons (None where the setup
+    /// does not record it: models that read it then refuse the episode).
+    #[serde(default)]
+    pub force_threshold_n: Option<f64>,
     /// Commanded gripper opening, millimetres (None where the setup does not vary it).
     pub gripper_width_mm: Option<f64>,
 }
@@ -343,14 +347,15 @@ impl Episode {
                 self.object.class_id.to_string(),
             ));
         }
-        let f = self.force.force_threshold_n;
-        if !(f.is_finite() && f >= 0.0) {
-            return Err(DataError::invalid(
-                at,
-                "force.force_threshold_n",
-                "a finite force >= 0 N",
-                f.to_string(),
-            ));
+        if let Some(f) = self.force.force_threshold_n {
+            if !(f.is_finite() && f >= 0.0) {
+                return Err(DataError::invalid(
+                    at,
+                    "force.force_threshold_n",
+                    "a finite force >= 0 N",
+                    f.to_string(),
+                ));
+            }
         }
         if let Some(w) = self.force.gripper_width_mm {
             if !(w.is_finite() && w >= 0.0) {

@@ -158,10 +158,17 @@ pub enum Scalar {
 }
 
 impl Scalar {
-    pub fn of(self, ep: &Episode) -> f64 {
+    /// The value, None where the episode does not record the force.
+    pub fn of(self, ep: &Episode) -> Option<f64> {
         match self {
             Scalar::ForceThreshold => ep.force.force_threshold_n,
-            Scalar::GripperWidth => ep.force.gripper_width_mm.unwrap_or(0.0),
+            Scalar::GripperWidth => Some(ep.force.gripper_width_mm.unwrap_or(0.0)),
+        }
+    }
+    pub fn name(self) -> &'static str {
+        match self {
+            Scalar::ForceThreshold => "the commanded force threshold",
+            Scalar::GripperWidth => "the commanded gripper width",
         }
     }
 }
@@ -348,7 +355,7 @@ impl LabelSource {
                 .as_ref()
                 .map(|s| s.at(span.1 + TIME_EPS) as usize),
             LabelSource::ObjectClass => Some(ep.object.class_id as usize),
-            LabelSource::Hardness => Some(ep.object.hardness.index()),
+            LabelSource::Hardness => ep.object.hardness.map(|h| h.index()),
             LabelSource::Quality(m) => ep.labels.quality.get(m).map(|q| q.index()),
             LabelSource::EntropyQuality {
                 streams,
@@ -677,11 +684,11 @@ mod tests {
                 name: "cup".into(),
                 class_id: 0,
                 material: "PET".into(),
-                hardness: Hardness::Medium,
+                hardness: Some(Hardness::Medium),
                 shape: "cylinder".into(),
             },
             force: ForceParams {
-                force_threshold_n: 5.0,
+                force_threshold_n: Some(5.0),
                 gripper_width_mm: None,
             },
             labels: Labels {

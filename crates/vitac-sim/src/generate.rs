@@ -81,7 +81,7 @@ pub fn episode(preset: &Preset, seed: u64, index: usize) -> Episode {
         name: spec.name.to_string(),
         class_id: class_id as u32,
         material: spec.material.to_string(),
-        hardness: spec.hardness,
+        hardness: Some(spec.hardness),
         shape: spec.shape.name().to_string(),
     };
     let mut hidden_map = hidden.to_map();
@@ -149,7 +149,7 @@ pub fn episode(preset: &Preset, seed: u64, index: usize) -> Episode {
                 id: episode_id(index),
                 object,
                 force: ForceParams {
-                    force_threshold_n: force,
+                    force_threshold_n: Some(force),
                     gripper_width_mm: width.map(|w| w * 1e3),
                 },
                 labels: Labels {
@@ -409,11 +409,7 @@ fn three_finger_episode(
         id: episode_id(index),
         object,
         force: ForceParams {
-            force_threshold_n: preset
-                .force_array
-                .as_ref()
-                .map(|c| c.target_force)
-                .unwrap_or(0.0),
+            force_threshold_n: preset.force_array.as_ref().map(|c| c.target_force),
             gripper_width_mm: None,
         },
         labels: Labels {

@@ -97,8 +97,10 @@ pub struct LogisticRegression {
 const L2: f64 = 1e-3;
 
 fn raw_features(ep: &Episode, f: BaselineFeatures, n_objects: usize) -> Vec<f64> {
+    // An episode that does not record its commanded force reads 0 here:
+    // these baselines explain the simulator's force-set labels.
     let mut x = vec![
-        ep.force.force_threshold_n,
+        ep.force.force_threshold_n.unwrap_or(0.0),
         ep.force.gripper_width_mm.unwrap_or(0.0),
     ];
     let force = x[0];
@@ -244,11 +246,11 @@ mod tests {
                 name: "o".into(),
                 class_id,
                 material: "m".into(),
-                hardness: Hardness::Hard,
+                hardness: Some(Hardness::Hard),
                 shape: "sphere".into(),
             },
             force: ForceParams {
-                force_threshold_n: force,
+                force_threshold_n: Some(force),
                 gripper_width_mm: None,
             },
             labels: Labels::default(),
@@ -267,7 +269,8 @@ mod tests {
         let labels: Vec<usize> = eps
             .iter()
             .map(|e| {
-                (e.force.force_threshold_n >= [5.0, 10.0][e.object.class_id as usize]) as usize
+                (e.force.force_threshold_n.unwrap_or(0.0)
+                    >= [5.0, 10.0][e.object.class_id as usize]) as usize
             })
             .collect();
         let refs: Vec<&Episode> = eps.iter().collect();

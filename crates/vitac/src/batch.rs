@@ -36,6 +36,12 @@ pub struct SampleRef {
 pub enum BatchError {
     #[error("episode {id}: no {label} label (this dataset does not record it)")]
     MissingLabel { id: String, label: String },
+    #[error("episode {id}: input {input:?} reads {what}, which the episode does not record")]
+    MissingScalar {
+        id: String,
+        input: String,
+        what: &'static str,
+    },
     #[error("episode {id}: input {input:?} needs a {what}, the episode has none")]
     MissingStream {
         id: String,
@@ -368,13 +374,27 @@ impl Reader<'_> {
                     None,
                 ))
             }
-            InputKind::Scalars { fields, .. } => Ok((
-                HostInput {
-                    shape: vec![fields.len()],
-                    values: fields.iter().map(|f| f.of(self.ep) as f32).collect(),
-                },
-                None,
-            )),
+            InputKind::Scalars { fields, .. } => {
+                let values = fields
+                    .iter()
+                    .map(|f| {
+                        f.of(self.ep)
+                            .map(|v| v as f32)
+                            .ok_or_else(|| BatchError::MissingScalar {
+                                id: self.ep.id.clone(),
+                                input: self.input.name.clone(),
+                                what: f.name(),
+                            })
+                    })
+                    .collect::<Result<Vec<f32>, _>>()?;
+                Ok((
+                    HostInput {
+                        shape: vec![fields.len()],
+                        values,
+                    },
+                    None,
+                ))
+            }
         }
     }
 
@@ -615,11 +635,11 @@ mod tests {
                 name: "cube".into(),
                 class_id: 1,
                 material: "foam".into(),
-                hardness: Hardness::Soft,
+                hardness: Some(Hardness::Soft),
                 shape: "box".into(),
             },
             force: ForceParams {
-                force_threshold_n: 6.0,
+                force_threshold_n: Some(6.0),
                 gripper_width_mm: Some(40.0),
             },
             labels: Labels {

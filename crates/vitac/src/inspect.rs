@@ -218,7 +218,10 @@ fn count_labels(r: &mut InspectReport, h: &EpisodeHeader) {
         None => format!("#{} (not in dataset.json)", h.object.class_id),
     };
     bump(&mut r.object_class, &class);
-    bump(&mut r.hardness, h.object.hardness.name());
+    bump(
+        &mut r.hardness,
+        h.object.hardness.map_or("(none)", |h| h.name()),
+    );
     bump(&mut r.objects, &h.object.name);
     for (m, q) in &l.quality {
         bump(r.quality.entry(m.clone()).or_default(), q.name());
@@ -405,7 +408,7 @@ mod tests {
         eps[2].labels.outcome = None;
         eps[2].object.name = "plum".into();
         eps[2].object.class_id = 0;
-        eps[2].object.hardness = Hardness::Hard;
+        eps[2].object.hardness = Some(Hardness::Hard);
         // ep2's gripper stream holds only its first 10 samples.
         let g = &mut eps[2].streams[3];
         g.t.truncate(10);

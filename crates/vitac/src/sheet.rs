@@ -286,7 +286,7 @@ fn header_lines(ep: &Episode) -> Vec<(String, usize, Rgb)> {
             o.class_id,
             o.shape,
             o.material,
-            o.hardness.name()
+            o.hardness.map_or("unknown", |h| h.name())
         ),
         INK,
         &mut lines,
@@ -295,10 +295,13 @@ fn header_lines(ep: &Episode) -> Vec<(String, usize, Rgb)> {
         Some(w) => format!("   gripper width: {w:.1} mm"),
         None => String::new(),
     };
+    let force = match ep.force.force_threshold_n {
+        Some(f) => format!("{f:.2} N"),
+        None => "not recorded".into(),
+    };
     push(
         format!(
-            "force threshold: {:.2} N{width}   duration: {:.2} s",
-            ep.force.force_threshold_n,
+            "force threshold: {force}{width}   duration: {:.2} s",
             ep.duration()
         ),
         INK,
@@ -711,11 +714,11 @@ pub(crate) mod tests {
                 name: "apple".into(),
                 class_id: 1,
                 material: "fruit flesh".into(),
-                hardness: Hardness::Medium,
+                hardness: Some(Hardness::Medium),
                 shape: "sphere".into(),
             },
             force: ForceParams {
-                force_threshold_n: 7.5,
+                force_threshold_n: Some(7.5),
                 gripper_width_mm: Some(60.0),
             },
             labels: Labels {

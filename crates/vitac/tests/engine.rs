@@ -32,11 +32,11 @@ fn episode(id: String, object: String, class_id: u32, hardness: Hardness) -> Epi
             name: object,
             class_id,
             material: "foam".into(),
-            hardness,
+            hardness: Some(hardness),
             shape: "box".into(),
         },
         force: ForceParams {
-            force_threshold_n: 5.0,
+            force_threshold_n: Some(5.0),
             gripper_width_mm: None,
         },
         labels: Labels::default(),

@@ -12,11 +12,11 @@ fn tiny_episode(id: &str) -> Episode {
             name: "apple".into(),
             class_id: 1,
             material: "fruit".into(),
-            hardness: Hardness::Medium,
+            hardness: Some(Hardness::Medium),
             shape: "sphere".into(),
         },
         force: ForceParams {
-            force_threshold_n: 7.0,
+            force_threshold_n: Some(7.0),
             gripper_width_mm: Some(60.0),
         },
         labels: Labels {
@@ -129,6 +129,33 @@ fn round_trip_preserves_everything() {
         .filter(|e| e.file_name().to_string_lossy().starts_with('.'))
         .collect();
     assert!(leftovers.is_empty());
+}
+
+#[test]
+fn unrecorded_hardness_and_force_stay_unrecorded() {
+    // A real trial may carry neither; they read back as absent, not as a
+    // made-up value, and a hardness head then finds no label.
+    let dir = tempfile::tempdir().unwrap();
+    let w = DatasetWriter::create(dir.path()).unwrap();
+    let mut ep = tiny_episode("e0");
+    ep.object.hardness = None;
+    ep.force.force_threshold_n = None;
+    w.write_episode(&ep, 2).unwrap();
+    let ds = w.finish(&info(&["e0"])).unwrap();
+    let back = ds.load("e0").unwrap();
+    assert_eq!(back, ep);
+    let text = fs::read_to_string(ds.root().join("episodes/e0/meta.json")).unwrap();
+    assert!(text.contains("\"hardness\": null"), "{text}");
+    let span = (0.0, 1.0);
+    assert_eq!(crate::task::LabelSource::Hardness.label(&back, span), None);
+    // meta.json written before the fields were optional still reads.
+    let old = text
+        .replace("\"hardness\": null", "\"hardness\": \"soft\"")
+        .replace("\"force_threshold_n\": null", "\"force_threshold_n\": 4.5");
+    fs::write(ds.root().join("episodes/e0/meta.json"), old).unwrap();
+    let back = Dataset::open(ds.root()).unwrap().load("e0").unwrap();
+    assert_eq!(back.object.hardness, Some(Hardness::Soft));
+    assert_eq!(back.force.force_threshold_n, Some(4.5));
 }
 
 #[test]

@@ -152,7 +152,10 @@ pub fn describe<'a>(
         let mut put = |key: String, value: &str| {
             groups.entry(key).or_insert_with(|| vec![String::new(); n])[k] = value.to_string();
         };
-        put("hardness".into(), ep.object.hardness.name());
+        put(
+            "hardness".into(),
+            ep.object.hardness.map_or("unknown", |h| h.name()),
+        );
         for (modality, q) in &ep.labels.quality {
             put(format!("{modality}_quality"), q.name());
         }
