@@ -228,6 +228,13 @@ pub struct StreamInfo {
     pub rate_hz: f64,
     /// Shape of one sample: `[H, W, 3]` for images, `[taxels, 3]`, `[sensors]`, `[2]`.
     pub sample_shape: Vec<usize>,
+    /// Units of an array stream's values, e.g. `V`, `N`, `raw ADC counts`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub units: Option<String>,
+    /// How raw readings relate to `units`, as the recording states it
+    /// (free text: a gain and offset, a calibration file's name, ...).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub calibration: Option<String>,
 }
 
 /// Samples of a stream: `T` samples of `sample_shape` each, row-major.

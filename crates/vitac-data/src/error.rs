@@ -35,6 +35,8 @@ pub enum DataError {
     BadId { id: String, reason: String },
     #[error("{}: {what}", path.display())]
     Corrupt { path: PathBuf, what: String },
+    #[error("{}: {what}", path.display())]
+    Import { path: PathBuf, what: String },
     #[error("{}: already exists; choose a new output folder", path.display())]
     Exists { path: PathBuf },
 }

@@ -625,6 +625,8 @@ mod tests {
                 sensor: "test".into(),
                 rate_hz: 10.0,
                 sample_shape: shape,
+                units: None,
+                calibration: None,
             },
             t,
             data,

@@ -19,6 +19,8 @@ fn stream(name: &str, kind: StreamKind, shape: Vec<usize>, t: Vec<f64>, v: Vec<f
             sensor: "test".into(),
             rate_hz: 50.0,
             sample_shape: shape,
+            units: None,
+            calibration: None,
         },
         t,
         data: StreamData::Array(v),

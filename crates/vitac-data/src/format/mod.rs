@@ -17,6 +17,7 @@
 
 pub mod npy;
 pub mod png_io;
+pub mod trials;
 
 use std::collections::BTreeMap;
 use std::fs;

@@ -22,6 +22,44 @@ pub fn encode_rgb(width: usize, height: usize, rgb: &[u8]) -> Vec<u8> {
     out
 }
 
+/// Decodes a PNG of any colour type and bit depth (a real sensor's frames:
+/// grey, grey + alpha, RGB, RGBA, palette; 1 to 16 bits) to 8-bit RGB:
+/// alpha is dropped, 16-bit samples keep their high byte. Returns
+/// (width, height, `[h, w, 3]` bytes).
+pub fn decode_any(bytes: &[u8], path: &Path) -> Result<(usize, usize, Vec<u8>)> {
+    let mut dec = png::Decoder::new(bytes);
+    dec.set_transformations(png::Transformations::EXPAND | png::Transformations::STRIP_16);
+    let mut reader = dec
+        .read_info()
+        .map_err(|e| DataError::corrupt(path, format!("not a readable PNG: {e}")))?;
+    let mut buf = vec![0u8; reader.output_buffer_size()];
+    let frame = reader
+        .next_frame(&mut buf)
+        .map_err(|e| DataError::corrupt(path, format!("PNG data is corrupt: {e}")))?;
+    let (w, h) = (frame.width as usize, frame.height as usize);
+    let px = &buf[..frame.buffer_size()];
+    let channels = match frame.color_type {
+        png::ColorType::Grayscale => 1,
+        png::ColorType::GrayscaleAlpha => 2,
+        png::ColorType::Rgb => 3,
+        png::ColorType::Rgba => 4,
+        png::ColorType::Indexed => {
+            return Err(DataError::corrupt(path, "palette PNG was not expanded"));
+        }
+    };
+    let stride = frame.line_size;
+    let mut rgb = Vec::with_capacity(w * h * 3);
+    for row in px.chunks(stride).take(h) {
+        for p in row[..w * channels].chunks_exact(channels) {
+            match channels {
+                1 | 2 => rgb.extend_from_slice(&[p[0], p[0], p[0]]),
+                _ => rgb.extend_from_slice(&p[..3]),
+            }
+        }
+    }
+    Ok((w, h, rgb))
+}
+
 /// Decodes an 8-bit RGB PNG, checking it is `width x height`.
 pub fn decode_rgb(bytes: &[u8], path: &Path, width: usize, height: usize) -> Result<Vec<u8>> {
     let dec = png::Decoder::new(bytes);

@@ -97,6 +97,8 @@ mod tests {
                 sensor: "x".into(),
                 rate_hz: 10.0,
                 sample_shape: vec![2],
+                units: None,
+                calibration: None,
             },
             t,
             data: StreamData::Array(vec![0.0; 2 * n]),
