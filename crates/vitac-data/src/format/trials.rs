@@ -101,7 +101,9 @@ pub struct StreamSpec {
     #[serde(default)]
     pub time_column: Option<String>,
     /// The sensor's rate, Hz. Without timestamps, sample k of a frame
-    /// folder is at (frame number in its file name) / rate; of a series, k / rate.
+    /// folder is at (frame number in its file name) / rate; of a series,
+    /// k / rate. With them it is the rate recorded in the metadata (default:
+    /// 1 / the median interval; needed where a trial holds one sample).
     #[serde(default)]
     pub rate_hz: Option<f64>,
     #[serde(default)]
@@ -646,6 +648,12 @@ fn plan_stream(dir: &Path, spec: &StreamSpec) -> Result<StreamPlan> {
         },
     };
     check_times(&t, &path, "timestamps")?;
+    if spec.rate_hz.is_none() && t.len() < 2 {
+        return Err(import_err(
+            &path,
+            format!("stream {:?} holds {} sample(s), too few to tell its rate: give the sensor's rate_hz in the layout", spec.name, t.len()),
+        ));
+    }
     Ok(StreamPlan {
         spec: spec.clone(),
         t,
@@ -984,14 +992,14 @@ impl StreamPlan {
     }
 }
 
-/// 1 / the median sample interval (0 for fewer than two samples).
+/// 1 / the median sample interval, to 6 decimals (0 for fewer than two samples).
 fn median_rate(t: &[f64]) -> f64 {
     let mut dt: Vec<f64> = t.windows(2).map(|w| w[1] - w[0]).collect();
     if dt.is_empty() {
         return 0.0;
     }
     dt.sort_by(f64::total_cmp);
-    1.0 / dt[dt.len() / 2]
+    (1e6 / dt[dt.len() / 2]).round() / 1e6
 }
 
 fn enum_value<T: serde::de::DeserializeOwned>(v: &str) -> Option<T> {

@@ -6,6 +6,7 @@ use std::process::ExitCode;
 
 use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand, ValueEnum};
+use vitac::data::format::trials;
 
 #[derive(Parser)]
 #[command(
@@ -45,6 +46,19 @@ enum Command {
         episodes: usize,
         #[arg(long, default_value_t = 0)]
         seed: u64,
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Import recordings into a dataset folder (README: "Your own recordings").
+    Import {
+        /// The source layout: `trials` (one folder per trial).
+        #[arg(long, value_enum)]
+        layout: ImportLayout,
+        /// The recordings' folder.
+        src: PathBuf,
+        /// The layout file (default: SRC/vitac-layout.toml).
+        #[arg(long)]
+        layout_file: Option<PathBuf>,
         #[arg(long)]
         out: PathBuf,
     },
@@ -144,6 +158,13 @@ enum Command {
         #[arg(long, value_enum, default_value_t = DeviceName::Cpu)]
         device: DeviceName,
     },
+}
+
+/// Layouts of `vitac import`.
+#[derive(Debug, Clone, Copy, ValueEnum)]
+enum ImportLayout {
+    /// One folder per trial: frame folders, CSV / .npy series, a labels CSV.
+    Trials,
 }
 
 /// Optimisers of `--optimizer`.
@@ -419,6 +440,35 @@ fn run(cli: Cli) -> Result<()> {
                 out.display()
             );
         }
+        Command::Import {
+            layout,
+            src,
+            layout_file,
+            out,
+        } => match layout {
+            ImportLayout::Trials => {
+                let file = layout_file.unwrap_or_else(|| src.join(trials::LAYOUT_FILE));
+                let layout = trials::TrialsLayout::read(&file)?;
+                let pb = vitac::progress::bar(0, "import", cli.quiet);
+                let summary = trials::import(&src, &layout, &out, |done, total| {
+                    pb.set_length(total as u64);
+                    pb.set_position(done as u64);
+                })?;
+                pb.finish_and_clear();
+                let streams: Vec<String> = summary
+                    .streams
+                    .iter()
+                    .map(|s| format!("{} ({})", s.name, s.kind.name()))
+                    .collect();
+                println!(
+                    "wrote {} episodes of {} classes, streams {}, to {}",
+                    summary.episodes,
+                    summary.classes.len(),
+                    streams.join(", "),
+                    out.display()
+                );
+            }
+        },
         Command::Inspect { dir, quick } => {
             let report = vitac::inspect::inspect(&dir, !quick)?;
             println!("{report}");
