@@ -322,5 +322,55 @@ fn bad_input_gets_one_clear_line_and_nothing_half_written() {
         fs::remove_dir_all(src.join("mug/trial_01/camera")).unwrap();
         fs::write(src.join("mug/trial_01/camera"), b"").unwrap();
     });
-    assert!(e.contains("folder of PNG frames"), "{e}");
+    assert!(e.contains("folder of PNG or JPEG frames"), "{e}");
+}
+
+#[test]
+fn jpeg_frames_decode_close_to_what_was_encoded() {
+    // JPEG is lossy: a smooth 32 x 24 gradient at quality 100 comes back
+    // within a few levels per channel on average, at the frame's size.
+    let dir = tempfile::tempdir().unwrap();
+    let (src, out) = (dir.path().join("src"), dir.path().join("out"));
+    let trial = src.join("cup").join("t1");
+    fs::create_dir_all(trial.join("digit")).unwrap();
+    let (w, h) = (32usize, 24usize);
+    let rgb: Vec<u8> = (0..w * h)
+        .flat_map(|i| {
+            let (x, y) = (i % w, i / w);
+            [(x * 8) as u8, (y * 10) as u8, 128]
+        })
+        .collect();
+    let mut bytes = Vec::new();
+    jpeg_encoder::Encoder::new(&mut bytes, 100)
+        .encode(&rgb, w as u16, h as u16, jpeg_encoder::ColorType::Rgb)
+        .unwrap();
+    for k in 0..2 {
+        fs::write(trial.join(format!("digit/{k:03}.jpg")), &bytes).unwrap();
+    }
+    let layout: TrialsLayout = toml::from_str(
+        r#"
+        name = "digit"
+        levels = ["object", "trial"]
+        [[streams]]
+        name = "digit"
+        kind = "tactile_image"
+        sensor = "digit"
+        path = "digit"
+        rate_hz = 30.0
+        "#,
+    )
+    .unwrap();
+    import(&src, &layout, &out, |_, _| {}).unwrap();
+    let ep = Dataset::open(&out).unwrap().load("cup-t1").unwrap();
+    let s = ep.stream("digit").unwrap();
+    assert_eq!(s.info.sample_shape, vec![h, w, 3]);
+    assert_eq!(s.t, vec![0.0, 1.0 / 30.0]);
+    let back = s.frame(1).unwrap();
+    let mae = back
+        .iter()
+        .zip(&rgb)
+        .map(|(&a, &b)| (a as f64 - b as f64).abs())
+        .sum::<f64>()
+        / rgb.len() as f64;
+    assert!(mae < 3.0, "mean absolute error {mae}");
 }

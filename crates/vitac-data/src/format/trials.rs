@@ -7,7 +7,7 @@
 //!   labels.csv                  trial,outcome,slip_intervals,...
 //!   mug/
 //!     trial_01/
-//!       camera/000000.png ...   a frame folder (PNG, any bit depth / colour type)
+//!       camera/000000.png ...   a frame folder (PNG of any bit depth / colour type, or JPEG)
 //!       camera.t.csv            one timestamp per frame (or frame numbers + rate_hz)
 //!       gelsight_left/...
 //!       force.csv               t,f0,f1,...  (a time column and channels) or force.npy
@@ -587,14 +587,11 @@ fn plan_stream(dir: &Path, spec: &StreamSpec) -> Result<StreamPlan> {
         }
         let frames: Vec<(String, PathBuf)> = entries(&path)?
             .into_iter()
-            .filter(|(n, _, d)| !d && n.to_ascii_lowercase().ends_with(".png"))
+            .filter(|(n, _, d)| !d && is_frame_file(n))
             .map(|(n, p, _)| (n, p))
             .collect();
         if frames.is_empty() {
-            return Err(import_err(
-                &path,
-                "holds no PNG frame (JPEG frames are not read yet: convert them to PNG)",
-            ));
+            return Err(import_err(&path, "holds no frame (.png, .jpg or .jpeg)"));
         }
         let numbers: Option<Vec<u64>> = frames.iter().map(|(n, _)| frame_number(n)).collect();
         let mut order: Vec<usize> = (0..frames.len()).collect();
@@ -668,8 +665,13 @@ fn video_or_not(path: &Path) -> String {
         .map(|e| e.to_string_lossy().to_ascii_lowercase());
     match ext.as_deref() {
         Some("mp4" | "avi" | "mkv" | "mov" | "webm" | "mjpeg") => "a video file: this build reads frame folders only (e.g. `ffmpeg -i in.mp4 -vsync 0 frames/%06d.png` and its presentation times as the stream's timestamp file)".into(),
-        _ => "an image stream must be a folder of PNG frames".into(),
+        _ => "an image stream must be a folder of PNG or JPEG frames".into(),
     }
+}
+
+fn is_frame_file(name: &str) -> bool {
+    let lower = name.to_ascii_lowercase();
+    [".png", ".jpg", ".jpeg"].iter().any(|e| lower.ends_with(e))
 }
 
 /// The last run of digits in a file stem: `frame_000123.png` -> 123.
@@ -943,7 +945,7 @@ impl StreamPlan {
                 let mut size = None;
                 for f in files {
                     let bytes = fs::read(f).map_err(|e| DataError::io(f, e))?;
-                    let (w, h, rgb) = super::png_io::decode_any(&bytes, f)?;
+                    let (w, h, rgb) = super::jpeg_io::decode_frame(&bytes, f)?;
                     match size {
                         None => size = Some((w, h)),
                         Some(s) if s != (w, h) => {
