@@ -18,6 +18,7 @@
 pub mod jpeg_io;
 pub mod npy;
 pub mod png_io;
+pub mod ros;
 pub mod trials;
 
 use std::collections::BTreeMap;

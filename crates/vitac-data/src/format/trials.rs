@@ -52,6 +52,9 @@ pub struct TrialsLayout {
     pub labels: LabelSpec,
     #[serde(default)]
     pub time_origin: TimeOrigin,
+    /// What a trial is: a folder of files, or one MCAP file.
+    #[serde(default)]
+    pub recording: Recording,
     /// Free-form notes kept in the dataset's provenance (rig, operator, ...).
     #[serde(default)]
     pub notes: BTreeMap<String, String>,
@@ -69,6 +72,18 @@ pub enum Level {
     Skip,
     /// The trial folder itself; the last level.
     Trial,
+}
+
+/// What one trial is on disk.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Recording {
+    /// A folder: frame folders and series files (`path` of each stream).
+    #[default]
+    Folder,
+    /// An `.mcap` file (rosbag2): each stream a topic (`topic`), its
+    /// messages decoded as [`super::ros`] says; the trial's name is the file stem.
+    Mcap,
 }
 
 /// Where trial times start.
@@ -93,7 +108,11 @@ pub struct StreamSpec {
     pub sensor: String,
     /// Path inside the trial folder: a folder of frames for image streams,
     /// a `.csv` or `.npy` file for arrays.
+    #[serde(default)]
     pub path: String,
+    /// The topic of an MCAP recording.
+    #[serde(default)]
+    pub topic: Option<String>,
     /// A timestamp file inside the trial folder, one time per sample.
     #[serde(default)]
     pub timestamps: Option<String>,
@@ -220,7 +239,27 @@ impl TrialsLayout {
                     format!("stream {:?} is named twice", s.name),
                 ));
             }
-            if s.timestamps.is_none() && s.time_column.is_none() && s.rate_hz.is_none() {
+            match (self.recording, &s.topic, s.path.is_empty()) {
+                (Recording::Folder, _, true) => {
+                    return Err(import_err(
+                        at,
+                        format!("stream {:?} needs a `path`", s.name),
+                    ))
+                }
+                (Recording::Mcap, None, _) => {
+                    return Err(import_err(
+                        at,
+                        format!("stream {:?} needs a `topic`", s.name),
+                    ))
+                }
+                _ => {}
+            }
+            let timed_by_messages = self.recording == Recording::Mcap;
+            if !timed_by_messages
+                && s.timestamps.is_none()
+                && s.time_column.is_none()
+                && s.rate_hz.is_none()
+            {
                 return Err(import_err(
                     at,
                     format!(
@@ -252,7 +291,7 @@ pub fn import(
             path: out.to_path_buf(),
         });
     }
-    let trials = find_trials(src, &layout.levels)?;
+    let trials = find_trials(src, &layout.levels, layout.recording)?;
     if trials.is_empty() {
         return Err(import_err(
             src,
@@ -356,7 +395,7 @@ fn entries(dir: &Path) -> Result<Vec<(String, PathBuf, bool)>> {
     Ok(out)
 }
 
-fn find_trials(src: &Path, levels: &[Level]) -> Result<Vec<TrialRef>> {
+fn find_trials(src: &Path, levels: &[Level], recording: Recording) -> Result<Vec<TrialRef>> {
     let mut found = vec![TrialRef {
         rel: String::new(),
         dir: src.to_path_buf(),
@@ -366,9 +405,12 @@ fn find_trials(src: &Path, levels: &[Level]) -> Result<Vec<TrialRef>> {
         let mut next = Vec::new();
         for t in &found {
             for (name, path, is_dir) in entries(&t.dir)? {
-                if !is_dir {
-                    continue;
-                }
+                let is_trial_file = *level == Level::Trial && recording == Recording::Mcap;
+                let name = match (is_trial_file, is_dir, name.strip_suffix(".mcap")) {
+                    (false, true, _) => name,
+                    (true, false, Some(stem)) => stem.to_string(),
+                    _ => continue,
+                };
                 let mut child = TrialRef {
                     rel: match t.rel.is_empty() {
                         true => name.clone(),
@@ -507,6 +549,8 @@ struct StreamPlan {
 enum Source {
     /// Frame files in time order.
     Frames(Vec<PathBuf>),
+    /// A topic of an MCAP file, decoded again when written.
+    Topic { file: PathBuf, topic: String },
     /// Values `[T, C]` already read (CSV or .npy), C per sample.
     Array(Vec<f32>, usize),
 }
@@ -530,7 +574,10 @@ fn plan_trial(
 ) -> Result<TrialPlan> {
     let mut streams = Vec::with_capacity(layout.streams.len());
     for spec in &layout.streams {
-        streams.push(plan_stream(&t.dir, spec)?);
+        streams.push(match layout.recording {
+            Recording::Folder => plan_stream(&t.dir, spec)?,
+            Recording::Mcap => plan_topic(&t.dir, spec)?,
+        });
     }
     let first = |rated: bool| {
         streams
@@ -615,6 +662,7 @@ fn plan_stream(dir: &Path, spec: &StreamSpec) -> Result<StreamPlan> {
     let n = match &source {
         Source::Frames(f) => f.len(),
         Source::Array(v, c) => v.len() / (*c).max(1),
+        Source::Topic { .. } => 0,
     };
     let from_rate = spec.timestamps.is_none() && (spec.kind.is_image() || from_data.is_none());
     let t: Vec<f64> = match (from_data, &spec.timestamps) {
@@ -656,6 +704,31 @@ fn plan_stream(dir: &Path, spec: &StreamSpec) -> Result<StreamPlan> {
         t,
         from_rate,
         source,
+    })
+}
+
+/// A stream of an MCAP trial: its message times now, its samples when written.
+fn plan_topic(file: &Path, spec: &StreamSpec) -> Result<StreamPlan> {
+    let topic = spec.topic.clone().unwrap_or_default();
+    let t: Vec<f64> = super::ros::read_topic(file, &topic)?
+        .into_iter()
+        .map(|(t, _)| t)
+        .collect();
+    check_times(&t, file, &format!("{topic} stamps"))?;
+    if spec.rate_hz.is_none() && t.len() < 2 {
+        return Err(import_err(
+            file,
+            format!("topic {topic} holds one message, too few to tell its rate: give the sensor's rate_hz"),
+        ));
+    }
+    Ok(StreamPlan {
+        spec: spec.clone(),
+        t,
+        from_rate: false,
+        source: Source::Topic {
+            file: file.to_path_buf(),
+            topic,
+        },
     })
 }
 
@@ -963,6 +1036,7 @@ impl StreamPlan {
                 let (w, h) = size.unwrap_or((0, 0));
                 (StreamData::Frames(px), vec![h, w, 3])
             }
+            Source::Topic { file, topic } => topic_data(file, topic, spec)?,
             Source::Array(values, c) => {
                 let shape = spec.sample_shape.clone().unwrap_or_else(|| vec![*c]);
                 if shape.iter().product::<usize>() != *c {
@@ -991,6 +1065,62 @@ impl StreamPlan {
             t: self.t.iter().map(|t| t + shift).collect(),
             data,
         })
+    }
+}
+
+/// The samples of an MCAP topic as stream data and sample shape: frames of
+/// one size, or arrays of one length.
+fn topic_data(file: &Path, topic: &str, spec: &StreamSpec) -> Result<(StreamData, Vec<usize>)> {
+    use super::ros::Sample;
+    let messages = super::ros::read_topic(file, topic)?;
+    let mismatch = |k: usize, what: String| {
+        import_err(
+            file,
+            format!("topic {topic}, message {k}: {what}, unlike the first"),
+        )
+    };
+    match (&messages[0].1, spec.kind.is_image()) {
+        (Sample::Frame { width, height, .. }, true) => {
+            let (w, h) = (*width, *height);
+            let mut px = Vec::with_capacity(messages.len() * w * h * 3);
+            for (k, (_, m)) in messages.iter().enumerate() {
+                match m {
+                    Sample::Frame { width, height, rgb } if (*width, *height) == (w, h) => {
+                        px.extend_from_slice(rgb)
+                    }
+                    _ => return Err(mismatch(k, "another size or type".into())),
+                }
+            }
+            Ok((StreamData::Frames(px), vec![h, w, 3]))
+        }
+        (Sample::Values(first), false) => {
+            let c = first.len();
+            let shape = spec.sample_shape.clone().unwrap_or_else(|| vec![c]);
+            if shape.iter().product::<usize>() != c {
+                return Err(import_err(
+                    file,
+                    format!(
+                        "topic {topic}: sample_shape {shape:?} does not hold {c} values a message"
+                    ),
+                ));
+            }
+            let mut v = Vec::with_capacity(messages.len() * c);
+            for (k, (_, m)) in messages.iter().enumerate() {
+                match m {
+                    Sample::Values(x) if x.len() == c => v.extend_from_slice(x),
+                    _ => return Err(mismatch(k, format!("not {c} values"))),
+                }
+            }
+            Ok((StreamData::Array(v), shape))
+        }
+        (_, image) => Err(import_err(
+            file,
+            format!(
+                "topic {topic} carries {} for a stream of kind {}",
+                if image { "arrays" } else { "images" },
+                spec.kind.name()
+            ),
+        )),
     }
 }
 

@@ -51,7 +51,7 @@ enum Command {
     },
     /// Import recordings into a dataset folder (README: "Your own recordings").
     Import {
-        /// The source layout: `trials` (one folder per trial).
+        /// The source layout: `trials` (one folder per trial) or `mcap` (one .mcap file per trial).
         #[arg(long, value_enum)]
         layout: ImportLayout,
         /// The recordings' folder.
@@ -165,6 +165,9 @@ enum Command {
 enum ImportLayout {
     /// One folder per trial: frame folders, CSV / .npy series, a labels CSV.
     Trials,
+    /// One MCAP (rosbag2) file per trial, streams by topic; the same layout
+    /// file, with `recording = "mcap"` implied.
+    Mcap,
 }
 
 /// Optimisers of `--optimizer`.
@@ -445,30 +448,31 @@ fn run(cli: Cli) -> Result<()> {
             src,
             layout_file,
             out,
-        } => match layout {
-            ImportLayout::Trials => {
-                let file = layout_file.unwrap_or_else(|| src.join(trials::LAYOUT_FILE));
-                let layout = trials::TrialsLayout::read(&file)?;
-                let pb = vitac::progress::bar(0, "import", cli.quiet);
-                let summary = trials::import(&src, &layout, &out, |done, total| {
-                    pb.set_length(total as u64);
-                    pb.set_position(done as u64);
-                })?;
-                pb.finish_and_clear();
-                let streams: Vec<String> = summary
-                    .streams
-                    .iter()
-                    .map(|s| format!("{} ({})", s.name, s.kind.name()))
-                    .collect();
-                println!(
-                    "wrote {} episodes of {} classes, streams {}, to {}",
-                    summary.episodes,
-                    summary.classes.len(),
-                    streams.join(", "),
-                    out.display()
-                );
+        } => {
+            let file = layout_file.unwrap_or_else(|| src.join(trials::LAYOUT_FILE));
+            let mut spec = trials::TrialsLayout::read(&file)?;
+            if let ImportLayout::Mcap = layout {
+                spec.recording = trials::Recording::Mcap;
             }
-        },
+            let pb = vitac::progress::bar(0, "import", cli.quiet);
+            let summary = trials::import(&src, &spec, &out, |done, total| {
+                pb.set_length(total as u64);
+                pb.set_position(done as u64);
+            })?;
+            pb.finish_and_clear();
+            let streams: Vec<String> = summary
+                .streams
+                .iter()
+                .map(|s| format!("{} ({})", s.name, s.kind.name()))
+                .collect();
+            println!(
+                "wrote {} episodes of {} classes, streams {}, to {}",
+                summary.episodes,
+                summary.classes.len(),
+                streams.join(", "),
+                out.display()
+            );
+        }
         Command::Inspect { dir, quick } => {
             let report = vitac::inspect::inspect(&dir, !quick)?;
             println!("{report}");
