@@ -208,16 +208,18 @@ fn import_err(path: impl AsRef<Path>, what: impl Into<String>) -> DataError {
 }
 
 impl TrialsLayout {
-    /// Reads a layout file.
+    /// Reads a layout file ([`import`] checks it).
     pub fn read(path: &Path) -> Result<Self> {
         let text = fs::read_to_string(path).map_err(|e| DataError::io(path, e))?;
         let layout: TrialsLayout = toml::from_str(&text)
             .map_err(|e| import_err(path, format!("not a trials layout: {e}")))?;
-        layout.check(path)?;
         Ok(layout)
     }
 
-    fn check(&self, at: &Path) -> Result<()> {
+    /// Levels end with the trial; streams named once, each with a path
+    /// (folders) or a topic (MCAP) and a way to time it. `at` names the
+    /// layout in errors.
+    pub fn check(&self, at: &Path) -> Result<()> {
         if self.levels.last() != Some(&Level::Trial)
             || self.levels.iter().filter(|&&l| l == Level::Trial).count() != 1
         {
@@ -286,6 +288,7 @@ pub fn import(
     out: &Path,
     mut progress: impl FnMut(usize, usize),
 ) -> Result<ImportSummary> {
+    layout.check(src)?;
     if out.join("dataset.json").exists() || out.join("episodes").exists() {
         return Err(DataError::Exists {
             path: out.to_path_buf(),
