@@ -159,13 +159,19 @@ units = "N, N m"
 file = "labels.csv"
 "#;
 
-#[test]
-fn imports_an_mcap_recording_by_header_stamps() {
+/// SRC with one trial, `cup/t1.mcap`, and its label row; the output path.
+fn one_bag() -> (tempfile::TempDir, std::path::PathBuf, std::path::PathBuf) {
     let dir = tempfile::tempdir().unwrap();
     let (src, out) = (dir.path().join("src"), dir.path().join("out"));
     fs::create_dir_all(src.join("cup")).unwrap();
     write_bag(&src.join("cup/t1.mcap"));
     fs::write(src.join("labels.csv"), "trial,outcome\nt1,success\n").unwrap();
+    (dir, src, out)
+}
+
+#[test]
+fn imports_an_mcap_recording_by_header_stamps() {
+    let (_dir, src, out) = one_bag();
     let layout: TrialsLayout = toml::from_str(LAYOUT).unwrap();
     import(&src, &layout, &out, |_, _| {}).unwrap();
     let ep = Dataset::open(&out).unwrap().load("cup-t1").unwrap();
@@ -204,11 +210,7 @@ fn imports_an_mcap_recording_by_header_stamps() {
 
 #[test]
 fn a_missing_topic_is_named_with_the_topics_there() {
-    let dir = tempfile::tempdir().unwrap();
-    let (src, out) = (dir.path().join("src"), dir.path().join("out"));
-    fs::create_dir_all(src.join("cup")).unwrap();
-    write_bag(&src.join("cup/t1.mcap"));
-    fs::write(src.join("labels.csv"), "trial,outcome\nt1,success\n").unwrap();
+    let (_dir, src, out) = one_bag();
     let layout: TrialsLayout =
         toml::from_str(&LAYOUT.replace("/hand/taxels", "/hand/taxel_array")).unwrap();
     let e = import(&src, &layout, &out, |_, _| {})

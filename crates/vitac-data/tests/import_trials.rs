@@ -150,12 +150,23 @@ fn make_source(src: &Path) {
     fs::write(src.join("sponge/trial_03/DROPPED"), "").unwrap();
 }
 
-#[test]
-fn imports_frames_times_series_and_labels_exactly() {
+/// A temporary folder with the source made, its layout read, and the output path.
+fn prepared() -> (
+    tempfile::TempDir,
+    std::path::PathBuf,
+    TrialsLayout,
+    std::path::PathBuf,
+) {
     let dir = tempfile::tempdir().unwrap();
     let (src, out) = (dir.path().join("src"), dir.path().join("out"));
     make_source(&src);
     let layout = TrialsLayout::read(&src.join("vitac-layout.toml")).unwrap();
+    (dir, src, layout, out)
+}
+
+#[test]
+fn imports_frames_times_series_and_labels_exactly() {
+    let (_dir, src, layout, out) = prepared();
     let mut calls = Vec::new();
     let summary = import(&src, &layout, &out, |done, total| calls.push((done, total))).unwrap();
     assert_eq!(summary.episodes, 3);
@@ -214,10 +225,7 @@ fn imports_frames_times_series_and_labels_exactly() {
 
 #[test]
 fn labels_from_the_csv_and_the_marker_files() {
-    let dir = tempfile::tempdir().unwrap();
-    let (src, out) = (dir.path().join("src"), dir.path().join("out"));
-    make_source(&src);
-    let layout = TrialsLayout::read(&src.join("vitac-layout.toml")).unwrap();
+    let (_dir, src, layout, out) = prepared();
     import(&src, &layout, &out, |_, _| {}).unwrap();
     let ds = Dataset::open(&out).unwrap();
     let ep = ds.load("mug-trial_01").unwrap();
