@@ -865,85 +865,11 @@ fn read_csv_series(path: &Path, spec: &StreamSpec) -> Result<(Source, Option<Vec
 }
 
 impl TrialPlan {
-    fn parsed_labels(&self) -> Result<(Labels, ForceParams, Option<Hardness>, Vec<PhaseMarker>)> {
+    fn parsed_labels(&self) -> Result<TrialLabels> {
         let at = self.dir.as_path();
-        let mut labels = Labels::default();
-        let mut force = ForceParams {
-            force_threshold_n: None,
-            gripper_width_mm: None,
-        };
-        let mut hardness = None;
-        let mut phases: BTreeMap<Phase, (Option<f64>, Option<f64>)> = BTreeMap::new();
-        let mut slip_intervals: Option<Vec<(f64, f64)>> = None;
-        let mut slip_whole: Option<bool> = None;
+        let mut parts = LabelParts::default();
         for (key, value) in &self.labels {
-            let bad = |expected: &str| {
-                import_err(at, format!("label {key} = {value:?}: expected {expected}"))
-            };
-            let num = || value.parse::<f64>().map_err(|_| bad("a number"));
-            match key.as_str() {
-                "object" | "class" | "material" | "shape" => {}
-                "hardness" => {
-                    hardness = Some(enum_value(value).ok_or_else(|| bad("soft, medium or hard"))?)
-                }
-                "outcome" => {
-                    labels.outcome = Some(match value.as_str() {
-                        "1" | "true" => Outcome::Success,
-                        "0" | "false" => Outcome::Failure,
-                        v => enum_value(v).ok_or_else(|| bad("success, failure, 1 or 0"))?,
-                    })
-                }
-                "grasp_state" => {
-                    labels.grasp_state =
-                        Some(enum_value(value).ok_or_else(|| bad("slip, safe or over_force"))?)
-                }
-                "slip" => {
-                    slip_whole = Some(match value.as_str() {
-                        "1" | "true" => true,
-                        "0" | "false" => false,
-                        _ => return Err(bad("1 or 0")),
-                    })
-                }
-                "slip_intervals" => {
-                    slip_intervals = Some(
-                        parse_intervals(value)
-                            .ok_or_else(|| bad("START-END;START-END in seconds"))?,
-                    )
-                }
-                "force_n" => force.force_threshold_n = Some(num()?),
-                "width_mm" => force.gripper_width_mm = Some(num()?),
-                k if k.ends_with("_quality") => {
-                    let q: Quality =
-                        enum_value(value).ok_or_else(|| bad("good, medium or poor"))?;
-                    labels
-                        .quality
-                        .insert(k.trim_end_matches("_quality").to_string(), q);
-                }
-                k => {
-                    let phase = k
-                        .strip_suffix("_start")
-                        .map(|p| (p, true))
-                        .or_else(|| k.strip_suffix("_end").map(|p| (p, false)))
-                        .and_then(|(p, start)| enum_value::<Phase>(p).map(|p| (p, start)));
-                    match phase {
-                        Some((p, start)) => {
-                            let e = phases.entry(p).or_default();
-                            let v = Some(num()? - self.origin);
-                            if start {
-                                e.0 = v
-                            } else {
-                                e.1 = v
-                            }
-                        }
-                        None => {
-                            return Err(import_err(
-                                at,
-                                format!("unknown label column {k:?}; the columns: {LABEL_COLUMNS}"),
-                            ))
-                        }
-                    }
-                }
-            }
+            parts.set(key, value, self.origin, at)?;
         }
         let end = self
             .streams
@@ -956,34 +882,17 @@ impl TrialPlan {
                 })
             })
             .fold(0.0f64, f64::max);
-        labels.slip = match (slip_intervals, slip_whole) {
-            (Some(iv), _) => Some(slip_track(&iv, self.origin)),
-            (None, Some(whole)) => Some(SlipTrack {
-                t: vec![0.0],
-                slip: vec![whole as u8],
-            }),
-            (None, None) => None,
-        };
-        let mut markers = Vec::new();
-        for (phase, (start, stop)) in phases {
-            match (start, stop) {
-                (Some(s), Some(e)) => markers.push(PhaseMarker::new(phase, s, e)),
-                (Some(s), None) => markers.push(PhaseMarker::new(phase, s, end)),
-                _ => {
-                    return Err(import_err(
-                        at,
-                        format!("phase {} has an end but no start", phase.name()),
-                    ))
-                }
-            }
-        }
-        markers.sort_by(|a, b| a.start.total_cmp(&b.start));
-        Ok((labels, force, hardness, markers))
+        parts.finish(end, self.origin, at)
     }
 
     /// Reads every sample and builds the episode.
     fn load(&self, classes: &[String]) -> Result<Episode> {
-        let (labels, force, hardness, phases) = self.parsed_labels()?;
+        let TrialLabels {
+            labels,
+            force,
+            hardness,
+            phases,
+        } = self.parsed_labels()?;
         let mut streams = Vec::with_capacity(self.streams.len());
         for s in &self.streams {
             let shift = match s.from_rate {
@@ -1007,6 +916,127 @@ impl TrialPlan {
             phases,
             streams,
             hidden: BTreeMap::new(),
+        })
+    }
+}
+
+/// A trial's labels, parsed.
+struct TrialLabels {
+    labels: Labels,
+    force: ForceParams,
+    hardness: Option<Hardness>,
+    phases: Vec<PhaseMarker>,
+}
+
+/// Label columns as they are read, before the slip track and phases are built.
+#[derive(Default)]
+struct LabelParts {
+    labels: Labels,
+    force_n: Option<f64>,
+    width_mm: Option<f64>,
+    hardness: Option<Hardness>,
+    /// Phase -> (start, end), episode clock.
+    phases: BTreeMap<Phase, (Option<f64>, Option<f64>)>,
+    slip_intervals: Option<Vec<(f64, f64)>>,
+    slip_whole: Option<bool>,
+}
+
+impl LabelParts {
+    /// Reads one label column; times are shifted by `origin`.
+    fn set(&mut self, key: &str, value: &str, origin: f64, at: &Path) -> Result<()> {
+        let bad = |expected: &str| {
+            import_err(at, format!("label {key} = {value:?}: expected {expected}"))
+        };
+        let num = || value.parse::<f64>().map_err(|_| bad("a number"));
+        let flag = || match value {
+            "1" | "true" => Ok(true),
+            "0" | "false" => Ok(false),
+            _ => Err(bad("1 or 0")),
+        };
+        match key {
+            "object" | "class" | "material" | "shape" => {}
+            "hardness" => {
+                self.hardness = Some(enum_value(value).ok_or_else(|| bad("soft, medium or hard"))?)
+            }
+            "outcome" => {
+                self.labels.outcome = Some(match flag() {
+                    Ok(true) => Outcome::Success,
+                    Ok(false) => Outcome::Failure,
+                    Err(_) => enum_value(value).ok_or_else(|| bad("success, failure, 1 or 0"))?,
+                })
+            }
+            "grasp_state" => {
+                self.labels.grasp_state =
+                    Some(enum_value(value).ok_or_else(|| bad("slip, safe or over_force"))?)
+            }
+            "slip" => self.slip_whole = Some(flag()?),
+            "slip_intervals" => {
+                self.slip_intervals = Some(
+                    parse_intervals(value).ok_or_else(|| bad("START-END;START-END in seconds"))?,
+                )
+            }
+            "force_n" => self.force_n = Some(num()?),
+            "width_mm" => self.width_mm = Some(num()?),
+            k if k.ends_with("_quality") => {
+                let q: Quality = enum_value(value).ok_or_else(|| bad("good, medium or poor"))?;
+                let modality = k.trim_end_matches("_quality").to_string();
+                self.labels.quality.insert(modality, q);
+            }
+            k => {
+                let (phase, start) = k
+                    .strip_suffix("_start")
+                    .map(|p| (p, true))
+                    .or_else(|| k.strip_suffix("_end").map(|p| (p, false)))
+                    .and_then(|(p, start)| enum_value::<Phase>(p).map(|p| (p, start)))
+                    .ok_or_else(|| {
+                        import_err(
+                            at,
+                            format!("unknown label column {k:?}; the columns: {LABEL_COLUMNS}"),
+                        )
+                    })?;
+                let e = self.phases.entry(phase).or_default();
+                let v = Some(num()? - origin);
+                if start {
+                    e.0 = v
+                } else {
+                    e.1 = v
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// The labels; a phase without an end lasts to `end`.
+    fn finish(mut self, end: f64, origin: f64, at: &Path) -> Result<TrialLabels> {
+        self.labels.slip = match (self.slip_intervals, self.slip_whole) {
+            (Some(iv), _) => Some(slip_track(&iv, origin)),
+            (None, Some(whole)) => Some(SlipTrack {
+                t: vec![0.0],
+                slip: vec![whole as u8],
+            }),
+            (None, None) => None,
+        };
+        let mut phases = Vec::new();
+        for (phase, (start, stop)) in self.phases {
+            match (start, stop) {
+                (Some(s), e) => phases.push(PhaseMarker::new(phase, s, e.unwrap_or(end))),
+                (None, _) => {
+                    return Err(import_err(
+                        at,
+                        format!("phase {} has an end but no start", phase.name()),
+                    ))
+                }
+            }
+        }
+        phases.sort_by(|a, b| a.start.total_cmp(&b.start));
+        Ok(TrialLabels {
+            labels: self.labels,
+            force: ForceParams {
+                force_threshold_n: self.force_n,
+                gripper_width_mm: self.width_mm,
+            },
+            hardness: self.hardness,
+            phases,
         })
     }
 }
