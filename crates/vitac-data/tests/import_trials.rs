@@ -382,3 +382,128 @@ fn jpeg_frames_decode_close_to_what_was_encoded() {
         / rgb.len() as f64;
     assert!(mae < 3.0, "mean absolute error {mae}");
 }
+
+/// A RIFF chunk: id, little-endian size, data, a pad byte when odd.
+fn chunk(id: &[u8; 4], data: &[u8]) -> Vec<u8> {
+    let mut c = id.to_vec();
+    c.extend_from_slice(&(data.len() as u32).to_le_bytes());
+    c.extend_from_slice(data);
+    if data.len() % 2 == 1 {
+        c.push(0);
+    }
+    c
+}
+
+fn list(kind: &[u8; 4], parts: &[Vec<u8>]) -> Vec<u8> {
+    let mut body = kind.to_vec();
+    for p in parts {
+        body.extend_from_slice(p);
+    }
+    chunk(b"LIST", &body)
+}
+
+/// An uncompressed 24-bit AVI at 25 fps (dwScale 1, dwRate 25), bottom-up
+/// BGR rows padded to 4 bytes, the given frames (None: a dropped frame).
+fn avi(w: usize, h: usize, frames: &[Option<Vec<u8>>]) -> Vec<u8> {
+    let le = |v: u32| v.to_le_bytes();
+    let mut avih = Vec::new();
+    for v in [
+        40_000u32,
+        0,
+        0,
+        0,
+        frames.len() as u32,
+        0,
+        1,
+        0,
+        w as u32,
+        h as u32,
+        0,
+        0,
+        0,
+        0,
+    ] {
+        avih.extend_from_slice(&le(v));
+    }
+    let mut strh = b"vids".to_vec();
+    strh.extend_from_slice(&[0; 4]); // handler
+    for v in [0u32, 0, 0, 1, 25, 0, frames.len() as u32, 0, 0, 0] {
+        strh.extend_from_slice(&le(v)); // flags, priority+language, initial, scale, rate, start, length, ...
+    }
+    strh.extend_from_slice(&[0; 8]);
+    let mut strf = Vec::new();
+    for v in [40u32, w as u32, h as u32] {
+        strf.extend_from_slice(&le(v));
+    }
+    strf.extend_from_slice(&1u16.to_le_bytes());
+    strf.extend_from_slice(&24u16.to_le_bytes());
+    strf.extend_from_slice(&[0; 24]); // BI_RGB, size, resolution, colours
+    let stride = (w * 3).div_ceil(4) * 4;
+    let movi: Vec<Vec<u8>> = frames
+        .iter()
+        .map(|f| match f {
+            None => chunk(b"00db", &[]),
+            Some(rgb) => {
+                let mut data = vec![0u8; stride * h];
+                for y in 0..h {
+                    for x in 0..w {
+                        let p = &rgb[(y * w + x) * 3..][..3];
+                        let at = (h - 1 - y) * stride + x * 3;
+                        data[at..at + 3].copy_from_slice(&[p[2], p[1], p[0]]);
+                    }
+                }
+                chunk(b"00db", &data)
+            }
+        })
+        .collect();
+    let hdrl = list(
+        b"hdrl",
+        &[
+            chunk(b"avih", &avih),
+            list(b"strl", &[chunk(b"strh", &strh), chunk(b"strf", &strf)]),
+        ],
+    );
+    let mut body = b"AVI ".to_vec();
+    body.extend_from_slice(&hdrl);
+    body.extend_from_slice(&list(b"movi", &movi));
+    chunk(b"RIFF", &body)
+}
+
+#[test]
+fn uncompressed_avi_frames_and_their_container_times_come_back_exactly() {
+    let dir = tempfile::tempdir().unwrap();
+    let (src, out) = (dir.path().join("src"), dir.path().join("out"));
+    fs::create_dir_all(src.join("cup/t1")).unwrap();
+    // 5 x 3 (rows of 15 bytes, padded to 16); frame 2 dropped.
+    let (w, h) = (5, 3);
+    let frames: Vec<Option<Vec<u8>>> = (0..4)
+        .map(|k| (k != 2).then(|| frame(w, h, k, 0)))
+        .collect();
+    fs::write(src.join("cup/t1/camera.avi"), avi(w, h, &frames)).unwrap();
+    let layout: TrialsLayout = toml::from_str(
+        r#"
+        name = "video"
+        levels = ["object", "trial"]
+        [[streams]]
+        name = "camera"
+        kind = "rgb"
+        sensor = "usb-camera"
+        path = "camera.avi"
+        "#,
+    )
+    .unwrap();
+    import(&src, &layout, &out, |_, _| {}).unwrap();
+    let ep = Dataset::open(&out).unwrap().load("cup-t1").unwrap();
+    let cam = ep.stream("camera").unwrap();
+    assert_eq!(cam.info.sample_shape, vec![h, w, 3]);
+    assert_eq!(cam.len(), 3);
+    for (i, k) in [0usize, 1, 3].into_iter().enumerate() {
+        assert_eq!(
+            cam.frame(i).unwrap(),
+            frame(w, h, k, 0).as_slice(),
+            "frame {k}"
+        );
+        assert!((cam.t[i] - k as f64 / 25.0).abs() < 1e-12, "{:?}", cam.t);
+    }
+    assert_eq!(cam.info.rate_hz, 25.0);
+}

@@ -15,6 +15,7 @@
 //! every episode's `meta.json` present) and on load (every field, file, shape
 //! and timestamp). Importers for other layouts live beside this file.
 
+pub mod avi;
 pub mod jpeg_io;
 pub mod npy;
 pub mod png_io;

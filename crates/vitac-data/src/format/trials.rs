@@ -256,8 +256,9 @@ impl TrialsLayout {
                 }
                 _ => {}
             }
-            let timed_by_messages = self.recording == Recording::Mcap;
-            if !timed_by_messages
+            let timed_by_container =
+                self.recording == Recording::Mcap || s.path.to_ascii_lowercase().ends_with(".avi");
+            if !timed_by_container
                 && s.timestamps.is_none()
                 && s.time_column.is_none()
                 && s.rate_hz.is_none()
@@ -552,6 +553,8 @@ struct StreamPlan {
 enum Source {
     /// Frame files in time order.
     Frames(Vec<PathBuf>),
+    /// An AVI file and its frame count, decoded when written.
+    Video(PathBuf, usize),
     /// A topic of an MCAP file, decoded again when written.
     Topic { file: PathBuf, topic: String },
     /// Values `[T, C]` already read (CSV or .npy), C per sample.
@@ -630,44 +633,73 @@ fn plan_stream(dir: &Path, spec: &StreamSpec) -> Result<StreamPlan> {
             format!("stream {:?} is missing from this trial", spec.name),
         ));
     }
-    let unit = spec.time_unit.seconds();
-    let (source, from_data) = if spec.kind.is_image() {
-        if !path.is_dir() {
-            return Err(import_err(&path, video_or_not(&path)));
+    let is_avi = path
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("avi"));
+    let (source, from_data) = match (spec.kind.is_image(), is_avi && path.is_file()) {
+        (true, true) => {
+            let bytes = fs::read(&path).map_err(|e| DataError::io(&path, e))?;
+            let video = super::avi::Avi::parse(&bytes, &path)?;
+            let n = video.times.len();
+            (Source::Video(path.clone(), n), Some(video.times))
         }
-        let frames: Vec<(String, PathBuf)> = entries(&path)?
-            .into_iter()
-            .filter(|(n, _, d)| !d && is_frame_file(n))
-            .map(|(n, p, _)| (n, p))
-            .collect();
-        if frames.is_empty() {
-            return Err(import_err(&path, "holds no frame (.png, .jpg or .jpeg)"));
-        }
-        let numbers: Option<Vec<u64>> = frames.iter().map(|(n, _)| frame_number(n)).collect();
-        let mut order: Vec<usize> = (0..frames.len()).collect();
-        if let Some(nums) = &numbers {
-            order.sort_by_key(|&i| nums[i]);
-        }
-        let times = match (&spec.timestamps, spec.rate_hz, &numbers) {
-            (None, Some(rate), Some(nums)) => {
-                Some(order.iter().map(|&i| nums[i] as f64 / rate).collect())
-            }
-            (None, Some(_), None) => {
-                return Err(import_err(&path, "rate_hz needs a frame number in every file name (frame_000123.png); give a timestamp file instead"));
-            }
-            _ => None,
-        };
-        let files = order.into_iter().map(|i| frames[i].1.clone()).collect();
-        (Source::Frames(files), times)
-    } else {
-        read_series(&path, spec)?
+        (true, false) if path.is_dir() => frame_folder(&path, spec)?,
+        (true, false) => return Err(import_err(&path, video_or_not(&path))),
+        (false, _) => read_series(&path, spec)?,
     };
+    stream_times(dir, spec, &path, source, from_data)
+}
+
+/// The frames of a folder in frame-number order, and their times where
+/// they come from the numbers and a stated rate.
+fn frame_folder(path: &Path, spec: &StreamSpec) -> Result<(Source, Option<Vec<f64>>)> {
+    let frames: Vec<(String, PathBuf)> = entries(path)?
+        .into_iter()
+        .filter(|(n, _, d)| !d && is_frame_file(n))
+        .map(|(n, p, _)| (n, p))
+        .collect();
+    if frames.is_empty() {
+        return Err(import_err(path, "holds no frame (.png, .jpg or .jpeg)"));
+    }
+    let numbers: Option<Vec<u64>> = frames.iter().map(|(n, _)| frame_number(n)).collect();
+    let mut order: Vec<usize> = (0..frames.len()).collect();
+    if let Some(nums) = &numbers {
+        order.sort_by_key(|&i| nums[i]);
+    }
+    let times = match (&spec.timestamps, spec.rate_hz, &numbers) {
+        (None, Some(rate), Some(nums)) => {
+            Some(order.iter().map(|&i| nums[i] as f64 / rate).collect())
+        }
+        (None, Some(_), None) => {
+            return Err(import_err(path, "rate_hz needs a frame number in every file name (frame_000123.png); give a timestamp file instead"));
+        }
+        _ => None,
+    };
+    let files = order.into_iter().map(|i| frames[i].1.clone()).collect();
+    Ok((Source::Frames(files), times))
+}
+
+/// The stream's times: a timestamp file first, else the data's own (a CSV
+/// time column, frame numbers, a video's clock), else k / rate.
+fn stream_times(
+    dir: &Path,
+    spec: &StreamSpec,
+    path: &Path,
+    source: Source,
+    from_data: Option<Vec<f64>>,
+) -> Result<StreamPlan> {
     let n = match &source {
         Source::Frames(f) => f.len(),
         Source::Array(v, c) => v.len() / (*c).max(1),
+        Source::Video(_, n) => *n,
         Source::Topic { .. } => 0,
     };
-    let from_rate = spec.timestamps.is_none() && (spec.kind.is_image() || from_data.is_none());
+    // A clock of the stream's own (frame numbers, a video's, k / rate)
+    // starts with the stream; a CSV time column or a timestamp file is the
+    // recording's.
+    let own_clock =
+        matches!(source, Source::Video(..)) || spec.kind.is_image() || from_data.is_none();
+    let from_rate = spec.timestamps.is_none() && own_clock;
     let t: Vec<f64> = match (from_data, &spec.timestamps) {
         (_, Some(file)) => {
             let tp = dir.join(file);
@@ -682,6 +714,7 @@ fn plan_stream(dir: &Path, spec: &StreamSpec) -> Result<StreamPlan> {
                     ),
                 ));
             }
+            let unit = spec.time_unit.seconds();
             t.into_iter().map(|x| x * unit).collect()
         }
         (Some(t), None) => t,
@@ -689,16 +722,16 @@ fn plan_stream(dir: &Path, spec: &StreamSpec) -> Result<StreamPlan> {
             Some(rate) => (0..n).map(|k| k as f64 / rate).collect(),
             None => {
                 return Err(import_err(
-                    &path,
+                    path,
                     format!("stream {:?} has no times", spec.name),
                 ))
             }
         },
     };
-    check_times(&t, &path, "timestamps")?;
+    check_times(&t, path, "timestamps")?;
     if spec.rate_hz.is_none() && t.len() < 2 {
         return Err(import_err(
-            &path,
+            path,
             format!("stream {:?} holds {} sample(s), too few to tell its rate: give the sensor's rate_hz in the layout", spec.name, t.len()),
         ));
     }
@@ -740,7 +773,7 @@ fn video_or_not(path: &Path) -> String {
         .extension()
         .map(|e| e.to_string_lossy().to_ascii_lowercase());
     match ext.as_deref() {
-        Some("mp4" | "avi" | "mkv" | "mov" | "webm" | "mjpeg") => "a video file: this build reads frame folders only (e.g. `ffmpeg -i in.mp4 -vsync 0 frames/%06d.png` and its presentation times as the stream's timestamp file)".into(),
+        Some("mp4" | "mkv" | "mov" | "webm" | "mjpeg") => "a video this build does not decode: it reads AVI with uncompressed or MJPEG frames (`ffmpeg -i in.mp4 -c:v mjpeg -q:v 2 out.avi`) and frame folders (`ffmpeg -i in.mp4 -vsync 0 frames/%06d.png`, with the presentation times as the stream's timestamp file)".into(),
         _ => "an image stream must be a folder of PNG or JPEG frames".into(),
     }
 }
@@ -1070,6 +1103,15 @@ impl StreamPlan {
                 (StreamData::Frames(px), vec![h, w, 3])
             }
             Source::Topic { file, topic } => topic_data(file, topic, spec)?,
+            Source::Video(file, _) => {
+                let bytes = fs::read(file).map_err(|e| DataError::io(file, e))?;
+                let video = super::avi::Avi::parse(&bytes, file)?;
+                let mut px = Vec::with_capacity(video.times.len() * video.width * video.height * 3);
+                for k in 0..video.times.len() {
+                    px.extend_from_slice(&video.frame(&bytes, k, file)?);
+                }
+                (StreamData::Frames(px), vec![video.height, video.width, 3])
+            }
             Source::Array(values, c) => {
                 let shape = spec.sample_shape.clone().unwrap_or_else(|| vec![*c]);
                 if shape.iter().product::<usize>() != *c {
@@ -1157,14 +1199,15 @@ fn topic_data(file: &Path, topic: &str, spec: &StreamSpec) -> Result<(StreamData
     }
 }
 
-/// 1 / the median sample interval, to 6 decimals (0 for fewer than two samples).
+/// 1 / the (lower) median sample interval, to 6 decimals (0 for fewer than
+/// two samples): dropped samples lengthen intervals, never shorten them.
 fn median_rate(t: &[f64]) -> f64 {
     let mut dt: Vec<f64> = t.windows(2).map(|w| w[1] - w[0]).collect();
     if dt.is_empty() {
         return 0.0;
     }
     dt.sort_by(f64::total_cmp);
-    (1e6 / dt[dt.len() / 2]).round() / 1e6
+    (1e6 / dt[(dt.len() - 1) / 2]).round() / 1e6
 }
 
 fn enum_value<T: serde::de::DeserializeOwned>(v: &str) -> Option<T> {
