@@ -333,6 +333,15 @@ fn bad_input_gets_one_clear_line_and_nothing_half_written() {
     assert!(e.contains("folder of PNG or JPEG frames"), "{e}");
 }
 
+/// A layout of object / trial folders with one stream (sensor: its name).
+fn one_stream(name: &str, kind: &str, path: &str, extra: &str) -> TrialsLayout {
+    let text = format!(
+        "name = \"one\"\nlevels = [\"object\", \"trial\"]\n[[streams]]\nname = \"{name}\"\n\
+         kind = \"{kind}\"\nsensor = \"{name}\"\npath = \"{path}\"\n{extra}\n"
+    );
+    toml::from_str(&text).unwrap()
+}
+
 #[test]
 fn jpeg_frames_decode_close_to_what_was_encoded() {
     // JPEG is lossy: a smooth 32 x 24 gradient at quality 100 comes back
@@ -355,19 +364,7 @@ fn jpeg_frames_decode_close_to_what_was_encoded() {
     for k in 0..2 {
         fs::write(trial.join(format!("digit/{k:03}.jpg")), &bytes).unwrap();
     }
-    let layout: TrialsLayout = toml::from_str(
-        r#"
-        name = "digit"
-        levels = ["object", "trial"]
-        [[streams]]
-        name = "digit"
-        kind = "tactile_image"
-        sensor = "digit"
-        path = "digit"
-        rate_hz = 30.0
-        "#,
-    )
-    .unwrap();
+    let layout = one_stream("digit", "tactile_image", "digit", "rate_hz = 30.0");
     import(&src, &layout, &out, |_, _| {}).unwrap();
     let ep = Dataset::open(&out).unwrap().load("cup-t1").unwrap();
     let s = ep.stream("digit").unwrap();
@@ -480,18 +477,7 @@ fn uncompressed_avi_frames_and_their_container_times_come_back_exactly() {
         .map(|k| (k != 2).then(|| frame(w, h, k, 0)))
         .collect();
     fs::write(src.join("cup/t1/camera.avi"), avi(w, h, &frames)).unwrap();
-    let layout: TrialsLayout = toml::from_str(
-        r#"
-        name = "video"
-        levels = ["object", "trial"]
-        [[streams]]
-        name = "camera"
-        kind = "rgb"
-        sensor = "usb-camera"
-        path = "camera.avi"
-        "#,
-    )
-    .unwrap();
+    let layout = one_stream("camera", "rgb", "camera.avi", "");
     import(&src, &layout, &out, |_, _| {}).unwrap();
     let ep = Dataset::open(&out).unwrap().load("cup-t1").unwrap();
     let cam = ep.stream("camera").unwrap();
