@@ -18,6 +18,9 @@ pub struct StreamSummary {
     /// Native sensor rate, Hz (from `dataset.json`, else the first episode).
     pub rate_hz: f64,
     pub sample_shape: Vec<usize>,
+    /// Units and calibration, as recorded (imports; the simulator's arrays).
+    pub units: Option<String>,
+    pub calibration: Option<String>,
     /// Episodes that carry this stream.
     pub episodes: usize,
     /// Episodes whose metadata for this stream (kind, sensor, rate, shape)
@@ -198,6 +201,8 @@ pub fn inspect(dir: &Path, full: bool) -> Result<InspectReport, DataError> {
                 sensor: a.info.sensor,
                 rate_hz: a.info.rate_hz,
                 sample_shape: a.info.sample_shape,
+                units: a.info.units,
+                calibration: a.info.calibration,
             }
         })
         .collect();
@@ -369,6 +374,21 @@ impl fmt::Display for InspectReport {
             ]);
         }
         f.write_str(&table(&rows, "  "))?;
+        let described: Vec<&StreamSummary> = self
+            .streams
+            .iter()
+            .filter(|s| s.units.is_some() || s.calibration.is_some())
+            .collect();
+        if !described.is_empty() {
+            writeln!(f, "units")?;
+            for s in described {
+                let mut line = format!("  {}: {}", s.name, s.units.as_deref().unwrap_or("-"));
+                if let Some(c) = &s.calibration {
+                    line.push_str(&format!("   calibration: {c}"));
+                }
+                writeln!(f, "{line}")?;
+            }
+        }
 
         writeln!(f)?;
         if self.is_valid() {

@@ -145,6 +145,8 @@ kind = "force_array"
 sensor = "fsr-10"
 path = "force_array.npy"
 timestamps = "force_array.t.csv"
+units = "V"
+calibration = "divider, 3.3 V"
 [labels]
 file = "labels.csv"
 "#,
@@ -182,6 +184,10 @@ fn recordings_import_inspect_and_train() {
     );
     let (ok, out, _) = vitac(&["inspect", &imported]);
     assert!(ok && out.contains("valid: 81 episodes"), "{out}");
+    assert!(
+        out.contains("force_array: V   calibration: divider, 3.3 V"),
+        "{out}"
+    );
     let train = [
         "--quiet",
         "train",
