@@ -207,6 +207,47 @@ fn raw_to_rgb(
 
 /// Every message of `topic` in an MCAP file: (time s, sample), sorted by time.
 pub fn read_topic(path: &Path, topic: &str) -> Result<Vec<(f64, Sample)>> {
+    read_topic_with(path, topic, |schema, data, log_time| {
+        decode(schema, data, log_time, path)
+    })
+}
+
+/// The times of `topic`'s messages, sorted, without decoding their samples
+/// (the header alone is read), so an import can check a recording before
+/// it decodes any frame.
+pub fn read_topic_times(path: &Path, topic: &str) -> Result<Vec<f64>> {
+    let timed = read_topic_with(path, topic, |schema, data, log_time| {
+        Ok((stamp(schema, data, log_time, path)?, ()))
+    })?;
+    Ok(timed.into_iter().map(|(t, ())| t).collect())
+}
+
+/// A message's time: its header stamp, or `log_time` for the arrays.
+fn stamp(schema: &str, data: &[u8], log_time: f64, at: &Path) -> Result<f64> {
+    let headed = matches!(
+        schema,
+        "sensor_msgs/msg/Image"
+            | "sensor_msgs/Image"
+            | "sensor_msgs/msg/CompressedImage"
+            | "sensor_msgs/CompressedImage"
+            | "geometry_msgs/msg/WrenchStamped"
+            | "geometry_msgs/WrenchStamped"
+    );
+    if !headed {
+        // Arrays have no header; any other schema gets decode's error.
+        return decode(schema, data, log_time, at).map(|(t, _)| t);
+    }
+    Cdr::new(data)
+        .and_then(|mut c| c.header())
+        .ok_or_else(|| DataError::corrupt(at, format!("{schema} message: no readable header")))
+}
+
+/// `decode_one(schema, data, log time s)` over the messages of `topic`, sorted by time.
+fn read_topic_with<T>(
+    path: &Path,
+    topic: &str,
+    decode_one: impl Fn(&str, &[u8], f64) -> Result<(f64, T)>,
+) -> Result<Vec<(f64, T)>> {
     let bytes = std::fs::read(path).map_err(|e| DataError::io(path, e))?;
     let stream = mcap::MessageStream::new(&bytes)
         .map_err(|e| DataError::corrupt(path, format!("not a readable MCAP file: {e}")))?;
@@ -233,7 +274,7 @@ pub fn read_topic(path: &Path, topic: &str) -> Result<Vec<(f64, Sample)>> {
             .as_ref()
             .map(|s| s.name.as_str())
             .unwrap_or("");
-        out.push(decode(schema, &m.data, m.log_time as f64 * 1e-9, path)?);
+        out.push(decode_one(schema, &m.data, m.log_time as f64 * 1e-9)?);
     }
     out.sort_by(|a, b| a.0.total_cmp(&b.0));
     if out.is_empty() {

@@ -555,7 +555,7 @@ enum Source {
     Frames(Vec<PathBuf>),
     /// An AVI file and its frame count, decoded when written.
     Video(PathBuf, usize),
-    /// A topic of an MCAP file, decoded again when written.
+    /// A topic of an MCAP file (only its times read so far), decoded when written.
     Topic { file: PathBuf, topic: String },
     /// Values `[T, C]` already read (CSV or .npy), C per sample.
     Array(Vec<f32>, usize),
@@ -746,10 +746,7 @@ fn stream_times(
 /// A stream of an MCAP trial: its message times now, its samples when written.
 fn plan_topic(file: &Path, spec: &StreamSpec) -> Result<StreamPlan> {
     let topic = spec.topic.clone().unwrap_or_default();
-    let t: Vec<f64> = super::ros::read_topic(file, &topic)?
-        .into_iter()
-        .map(|(t, _)| t)
-        .collect();
+    let t = super::ros::read_topic_times(file, &topic)?;
     check_times(&t, file, &format!("{topic} stamps"))?;
     if spec.rate_hz.is_none() && t.len() < 2 {
         return Err(import_err(
