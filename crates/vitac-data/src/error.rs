@@ -42,6 +42,14 @@ pub enum DataError {
 }
 
 impl DataError {
+    /// Input an importer cannot take, and why (one line).
+    pub fn import(path: impl AsRef<Path>, what: impl Into<String>) -> Self {
+        DataError::Import {
+            path: path.as_ref().to_path_buf(),
+            what: what.into(),
+        }
+    }
+
     pub fn io(path: impl AsRef<Path>, source: std::io::Error) -> Self {
         DataError::Io {
             path: path.as_ref().to_path_buf(),

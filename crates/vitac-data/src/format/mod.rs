@@ -16,11 +16,15 @@
 //! and timestamp). Importers for other layouts live beside this file.
 
 pub mod avi;
+pub mod calandra;
 pub mod jpeg_io;
+#[cfg(feature = "video")]
+mod mp4_video;
 pub mod npy;
 pub mod png_io;
 pub mod ros;
 pub mod trials;
+pub mod video;
 
 use std::collections::BTreeMap;
 use std::fs;

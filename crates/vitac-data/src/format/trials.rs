@@ -201,10 +201,7 @@ pub struct ImportSummary {
 }
 
 fn import_err(path: impl AsRef<Path>, what: impl Into<String>) -> DataError {
-    DataError::Import {
-        path: path.as_ref().to_path_buf(),
-        what: what.into(),
-    }
+    DataError::import(path, what)
 }
 
 impl TrialsLayout {
@@ -256,8 +253,8 @@ impl TrialsLayout {
                 }
                 _ => {}
             }
-            let timed_by_container =
-                self.recording == Recording::Mcap || s.path.to_ascii_lowercase().ends_with(".avi");
+            let timed_by_container = self.recording == Recording::Mcap
+                || super::video::Container::of(Path::new(&s.path)).is_some();
             if !timed_by_container
                 && s.timestamps.is_none()
                 && s.time_column.is_none()
@@ -633,15 +630,11 @@ fn plan_stream(dir: &Path, spec: &StreamSpec) -> Result<StreamPlan> {
             format!("stream {:?} is missing from this trial", spec.name),
         ));
     }
-    let is_avi = path
-        .extension()
-        .is_some_and(|e| e.eq_ignore_ascii_case("avi"));
-    let (source, from_data) = match (spec.kind.is_image(), is_avi && path.is_file()) {
+    let is_video = super::video::Container::of(&path).is_some();
+    let (source, from_data) = match (spec.kind.is_image(), is_video && path.is_file()) {
         (true, true) => {
-            let bytes = fs::read(&path).map_err(|e| DataError::io(&path, e))?;
-            let video = super::avi::Avi::parse(&bytes, &path)?;
-            let n = video.times.len();
-            (Source::Video(path.clone(), n), Some(video.times))
+            let times = super::video::frame_times(&path)?;
+            (Source::Video(path.clone(), times.len()), Some(times))
         }
         (true, false) if path.is_dir() => frame_folder(&path, spec)?,
         (true, false) => return Err(import_err(&path, video_or_not(&path))),
@@ -770,7 +763,7 @@ fn video_or_not(path: &Path) -> String {
         .extension()
         .map(|e| e.to_string_lossy().to_ascii_lowercase());
     match ext.as_deref() {
-        Some("mp4" | "mkv" | "mov" | "webm" | "mjpeg") => "a video this build does not decode: it reads AVI with uncompressed or MJPEG frames (`ffmpeg -i in.mp4 -c:v mjpeg -q:v 2 out.avi`) and frame folders (`ffmpeg -i in.mp4 -vsync 0 frames/%06d.png`, with the presentation times as the stream's timestamp file)".into(),
+        Some("mkv" | "webm" | "mjpeg" | "h264" | "264") => "a video container vitac does not read: it reads AVI (uncompressed or MJPEG), MP4 / MOV with H.264 (the `video` feature) and frame folders; convert with `ffmpeg -i in -c:v mjpeg -q:v 2 out.avi`, or to frames (`ffmpeg -i in -vsync 0 frames/%06d.png`, with the presentation times as the stream's timestamp file)".into(),
         _ => "an image stream must be a folder of PNG or JPEG frames".into(),
     }
 }
@@ -1101,13 +1094,11 @@ impl StreamPlan {
             }
             Source::Topic { file, topic } => topic_data(file, topic, spec)?,
             Source::Video(file, _) => {
-                let bytes = fs::read(file).map_err(|e| DataError::io(file, e))?;
-                let video = super::avi::Avi::parse(&bytes, file)?;
-                let mut px = Vec::with_capacity(video.times.len() * video.width * video.height * 3);
-                for k in 0..video.times.len() {
-                    px.extend_from_slice(&video.frame(&bytes, k, file)?);
-                }
-                (StreamData::Frames(px), vec![video.height, video.width, 3])
+                let video = super::video::frames(file)?;
+                (
+                    StreamData::Frames(video.rgb),
+                    vec![video.height, video.width, 3],
+                )
             }
             Source::Array(values, c) => {
                 let shape = spec.sample_shape.clone().unwrap_or_else(|| vec![*c]);

@@ -51,7 +51,8 @@ enum Command {
     },
     /// Import recordings into a dataset folder (README: "Your own recordings").
     Import {
-        /// The source layout: `trials` (one folder per trial) or `mcap` (one .mcap file per trial).
+        /// The source layout: `trials` (one folder per trial), `mcap` (one .mcap
+        /// file per trial) or `calandra` (the "Feeling of Success" HDF5 files).
         #[arg(long, value_enum)]
         layout: ImportLayout,
         /// The recordings' folder.
@@ -168,6 +169,9 @@ enum ImportLayout {
     /// One MCAP (rosbag2) file per trial, streams by topic; the same layout
     /// file, with `recording = "mcap"` implied.
     Mcap,
+    /// The Calandra et al. 2017 grasp-outcome HDF5 files (SRC: one .h5 or a
+    /// folder of them); no layout file.
+    Calandra,
 }
 
 /// Optimisers of `--optimizer`.
@@ -449,16 +453,27 @@ fn run(cli: Cli) -> Result<()> {
             layout_file,
             out,
         } => {
-            let file = layout_file.unwrap_or_else(|| src.join(trials::LAYOUT_FILE));
-            let mut spec = trials::TrialsLayout::read(&file)?;
-            if let ImportLayout::Mcap = layout {
-                spec.recording = trials::Recording::Mcap;
-            }
             let pb = vitac::progress::bar(0, "import", cli.quiet);
-            let summary = trials::import(&src, &spec, &out, |done, total| {
+            let progress = |done: usize, total: usize| {
                 pb.set_length(total as u64);
                 pb.set_position(done as u64);
-            })?;
+            };
+            let summary = match layout {
+                ImportLayout::Calandra => {
+                    if layout_file.is_some() {
+                        bail!("--layout calandra takes no --layout-file: the layout is the dataset's own");
+                    }
+                    vitac::data::format::calandra::import(&src, &out, progress)?
+                }
+                ImportLayout::Trials | ImportLayout::Mcap => {
+                    let file = layout_file.unwrap_or_else(|| src.join(trials::LAYOUT_FILE));
+                    let mut spec = trials::TrialsLayout::read(&file)?;
+                    if let ImportLayout::Mcap = layout {
+                        spec.recording = trials::Recording::Mcap;
+                    }
+                    trials::import(&src, &spec, &out, progress)?
+                }
+            };
             pb.finish_and_clear();
             let streams: Vec<String> = summary
                 .streams
