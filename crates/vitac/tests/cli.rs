@@ -219,3 +219,202 @@ fn recordings_import_inspect_and_train() {
         "{err}"
     );
 }
+
+/// Slip runs of a per-step track as `START-END;...` (END: the first step
+/// after the run, or the last step's time).
+fn slip_intervals(track: &vitac::data::SlipTrack) -> String {
+    let mut runs = Vec::new();
+    let mut start = None;
+    for (k, (&t, &s)) in track.t.iter().zip(&track.slip).enumerate() {
+        match (s == 1, start) {
+            (true, None) => start = Some(t),
+            (false, Some(a)) => {
+                runs.push(format!("{a}-{t}"));
+                start = None;
+            }
+            _ => {}
+        }
+        if k + 1 == track.t.len() {
+            if let Some(a) = start {
+                runs.push(format!("{a}-{t}"));
+            }
+        }
+    }
+    match runs.is_empty() {
+        true => "none".into(),
+        false => runs.join(";"),
+    }
+}
+
+/// Simulated fruit grasps laid out as a tactile-only rig records them: the
+/// GelSight frame folder and its timestamps, and a labels CSV with the
+/// grasp state, the commanded force, the phases and slip, as intervals
+/// (even trials) or one flag for the whole trial (odd ones).
+fn lay_out_tactile_only(data: &std::path::Path, src: &std::path::Path) {
+    use std::fs;
+    let ds = vitac::data::Dataset::open(data).unwrap();
+    use vitac::data::Phase;
+    let phases = [
+        Phase::BeforeGrasp,
+        Phase::Pinch,
+        Phase::Slide,
+        Phase::Grasp,
+        Phase::Lift,
+        Phase::Hold,
+    ];
+    let mut header = vec!["trial", "grasp_state", "force_n", "slip", "slip_intervals"];
+    let columns: Vec<String> = phases
+        .iter()
+        .flat_map(|p| [format!("{}_start", p.name()), format!("{}_end", p.name())])
+        .collect();
+    header.extend(columns.iter().map(String::as_str));
+    let mut labels = header.join(",") + "\n";
+    for (k, id) in ds.info.episodes.iter().enumerate() {
+        let ep = ds.load(id).unwrap();
+        let from = data.join("episodes").join(id);
+        let to = src.join(&ep.object.name).join(id);
+        fs::create_dir_all(to.join("gelsight")).unwrap();
+        for f in fs::read_dir(from.join("tactile")).unwrap() {
+            let f = f.unwrap();
+            fs::copy(f.path(), to.join("gelsight").join(f.file_name())).unwrap();
+        }
+        fs::copy(from.join("tactile.t.csv"), to.join("gelsight.t.csv")).unwrap();
+        let slip = ep.labels.slip.as_ref().unwrap();
+        let (whole, intervals) = match k % 2 {
+            0 => (String::new(), slip_intervals(slip)),
+            _ => ((slip.slip.contains(&1) as u8).to_string(), String::new()),
+        };
+        let mut row = vec![
+            format!("{}/{id}", ep.object.name),
+            ep.labels
+                .grasp_state
+                .map(|g| g.name().to_string())
+                .unwrap_or_default(),
+            ep.force
+                .force_threshold_n
+                .map(|f| f.to_string())
+                .unwrap_or_default(),
+            whole,
+            intervals,
+        ];
+        for p in phases {
+            let m = ep.phase(p);
+            row.push(m.map(|m| m.start.to_string()).unwrap_or_default());
+            row.push(m.map(|m| m.end.to_string()).unwrap_or_default());
+        }
+        labels += &(row.join(",") + "\n");
+    }
+    fs::write(src.join("labels.csv"), labels).unwrap();
+    fs::write(
+        src.join("vitac-layout.toml"),
+        "name = \"tactile-rig\"\nlevels = [\"object\", \"trial\"]\n[[streams]]\n\
+         name = \"gelsight\"\nkind = \"tactile_image\"\nsensor = \"gelsight-mini\"\n\
+         path = \"gelsight\"\ntimestamps = \"gelsight.t.csv\"\nrate_hz = 30.0\n\
+         [labels]\nfile = \"labels.csv\"\n",
+    )
+    .unwrap();
+}
+
+/// Simulates `episodes` of `preset`, lays them out tactile-only and imports
+/// them into DIR/PRESET-imported; checks the slip labels came through.
+fn import_tactile_only(dir: &std::path::Path, preset: &str, episodes: usize) -> String {
+    let path = |p: String| dir.join(p).to_str().unwrap().to_string();
+    let (data, src, imported) = (
+        path(preset.to_string()),
+        path(format!("{preset}-src")),
+        path(format!("{preset}-imported")),
+    );
+    let n = episodes.to_string();
+    let (ok, _, err) = vitac(&[
+        "simulate",
+        "--preset",
+        preset,
+        "--episodes",
+        &n,
+        "--out",
+        &data,
+        "--quiet",
+    ]);
+    assert!(ok, "{err}");
+    lay_out_tactile_only(data.as_ref(), src.as_ref());
+    let (ok, out, err) = vitac(&[
+        "--quiet", "import", "--layout", "trials", &src, "--out", &imported,
+    ]);
+    assert!(ok, "{out}{err}");
+    let (ok, out, _) = vitac(&["inspect", &imported]);
+    assert!(ok && out.contains(&format!("valid: {n} episodes")), "{out}");
+    // Whole-trial slip flags and slip intervals both become slip tracks.
+    let (sim, imp) = (
+        vitac::data::Dataset::open(&data).unwrap(),
+        vitac::data::Dataset::open(&imported).unwrap(),
+    );
+    let runs_of = |t: &vitac::data::SlipTrack| {
+        t.slip.windows(2).filter(|w| w[0] < w[1]).count() + t.slip[0] as usize
+    };
+    for (k, id) in sim.info.episodes.iter().enumerate() {
+        let ep = sim.load(id).unwrap();
+        let want = ep.labels.slip.unwrap();
+        let name = format!("{}-{id}", ep.object.name);
+        let got = imp.load(&name).unwrap().labels.slip.unwrap();
+        match k % 2 {
+            0 => assert_eq!(
+                runs_of(&got),
+                runs_of(&want),
+                "{name}: one run per interval"
+            ),
+            _ => assert_eq!(got.slip, vec![want.slip.contains(&1) as u8], "{name}"),
+        }
+    }
+    imported
+}
+
+#[test]
+fn tactile_only_recordings_train_each_sequence_model() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = |p: &str| dir.path().join(p).to_str().unwrap().to_string();
+    // Grasp-state clips come from fruit grasps (the tactile stream covers
+    // the exploration), slip windows from slip-gelsight (lift and hold).
+    let grasps = import_tactile_only(dir.path(), "fruit-grasp", 12);
+    let slips = import_tactile_only(dir.path(), "slip-gelsight", 8);
+    // The tactile-only configuration of each sequence model; the fusion-only
+    // models (early fusion, MulT) refuse a single modality by design.
+    let runs: [(&str, &str, &[&str], &String); 4] = [
+        ("str-cmfnet", "micro", &["modality=tactile"], &grasps),
+        (
+            "timesformer",
+            "micro",
+            &["inputs.modality=tactile"],
+            &grasps,
+        ),
+        ("cnn-lstm", "micro", &["samples.modality=tactile"], &grasps),
+        (
+            "gvt",
+            "small",
+            &["modality=tactile", "tactile_format=images"],
+            &slips,
+        ),
+    ];
+    for (model, preset, sets, data) in runs {
+        let run = path(&format!("run-{model}"));
+        let mut args = vec!["--quiet", "train", "--model", model, "--preset", preset];
+        for set in sets {
+            args.extend(["--set", set]);
+        }
+        args.extend([
+            "--data",
+            data,
+            "--split",
+            "stratified",
+            "--val-fraction",
+            "0.25",
+            "--test-fraction",
+            "0.25",
+            "--epochs",
+            "1",
+            "--out",
+            &run,
+        ]);
+        let (ok, out, err) = vitac(&args);
+        assert!(ok && out.contains("test accuracy"), "{model}: {out}{err}");
+    }
+}

@@ -179,7 +179,7 @@ pub struct LabelSpec {
 /// The label columns understood, for the labels CSV and marker files.
 pub const LABEL_COLUMNS: &str = "object, class, material, shape, hardness (soft|medium|hard), \
 outcome (success|failure|1|0), grasp_state (slip|safe|over_force), slip (1|0: the whole trial), \
-slip_intervals (START-END;... s), force_n, width_mm, <modality>_quality (good|medium|poor), \
+slip_intervals (START-END;... s, or none), force_n, width_mm, <modality>_quality (good|medium|poor), \
 <phase>_start and <phase>_end (s)";
 
 /// A trial folder found under SRC.
@@ -995,7 +995,8 @@ impl LabelParts {
             "slip" => self.slip_whole = Some(flag()?),
             "slip_intervals" => {
                 self.slip_intervals = Some(
-                    parse_intervals(value).ok_or_else(|| bad("START-END;START-END in seconds"))?,
+                    parse_intervals(value)
+                        .ok_or_else(|| bad("START-END;START-END in seconds, or none"))?,
                 )
             }
             "force_n" => self.force_n = Some(num()?),
@@ -1202,7 +1203,12 @@ fn enum_value<T: serde::de::DeserializeOwned>(v: &str) -> Option<T> {
     serde_json::from_value(serde_json::Value::String(v.trim().to_ascii_lowercase())).ok()
 }
 
+/// `START-END;...` in seconds; `none` for a trial without slip (an empty
+/// cell is a label not recorded).
 fn parse_intervals(v: &str) -> Option<Vec<(f64, f64)>> {
+    if v.eq_ignore_ascii_case("none") {
+        return Some(Vec::new());
+    }
     v.split(';')
         .filter(|s| !s.trim().is_empty())
         .map(|s| {
