@@ -45,6 +45,8 @@ pub struct Input {
 #[derive(Debug, Clone, Default)]
 pub struct Inputs {
     map: BTreeMap<String, Input>,
+    /// Sample keys by input name (see [`Inputs::keys`]).
+    keys: BTreeMap<String, Vec<Option<u64>>>,
 }
 
 macro_rules! getter {
@@ -78,6 +80,18 @@ impl Inputs {
     }
     pub fn get(&self, name: &str) -> Option<&Input> {
         self.map.get(name)
+    }
+    /// Sets the sample keys of input `name` (see [`Inputs::keys`]).
+    pub fn set_keys(&mut self, name: &str, keys: Vec<Option<u64>>) {
+        self.keys.insert(name.to_string(), keys);
+    }
+    /// The identity of each step's sample of a clip input, `[B * L]`
+    /// row-major, `None` at padding. The engine sets keys only where the
+    /// values are a recording's own frames (no augmentation drawn), so equal
+    /// keys mean equal values, and a model may cache what its frozen
+    /// per-frame parts compute from them.
+    pub fn keys(&self, name: &str) -> Option<&[Option<u64>]> {
+        self.keys.get(name).map(|k| k.as_slice())
     }
     pub fn contains(&self, name: &str) -> bool {
         self.map.contains_key(name)

@@ -91,6 +91,9 @@ pub struct SampleAugment {
 pub struct HostInput {
     pub shape: Vec<usize>,
     pub values: Vec<f32>,
+    /// Per step, the identity of the frames read (clips read without
+    /// augmentation only): see `vitac_models::Inputs::keys`.
+    pub keys: Option<Vec<u64>>,
 }
 
 /// One prepared example: inputs in the order of the task's inputs, one label per head.
@@ -309,6 +312,7 @@ impl Reader<'_> {
                     HostInput {
                         shape: vec![idx.len(), c],
                         values,
+                        keys: None,
                     },
                     None,
                 ))
@@ -333,6 +337,7 @@ impl Reader<'_> {
                     HostInput {
                         shape: vec![1, *rows, c],
                         values,
+                        keys: None,
                     },
                     None,
                 ))
@@ -370,6 +375,7 @@ impl Reader<'_> {
                     HostInput {
                         shape: vec![t.len(), per_step * c],
                         values,
+                        keys: None,
                     },
                     None,
                 ))
@@ -391,6 +397,7 @@ impl Reader<'_> {
                     HostInput {
                         shape: vec![fields.len()],
                         values,
+                        keys: None,
                     },
                     None,
                 ))
@@ -467,21 +474,26 @@ impl Reader<'_> {
         let n = streams.len();
         let mut out = Vec::with_capacity(times.len() * 3 * n * h * w);
         let mut stacked = Vec::with_capacity(n * h * w * 3);
+        let mut keys = Vec::with_capacity(times.len());
         for &t in times {
             stacked.clear();
+            let mut key = FrameKey::new(&self.ep.id, &self.input.name, (w, h));
             for s in streams {
-                let frame = s.nearest(t).and_then(|i| s.frame(i)).ok_or_else(|| {
-                    BatchError::MissingStream {
-                        id: self.ep.id.clone(),
-                        input: self.input.name.clone(),
-                        what: format!("frame of an image stream ({})", s.info.name),
-                    }
-                })?;
+                let i = s.nearest(t);
+                key.add(&s.info.name, i.unwrap_or(usize::MAX));
+                let frame =
+                    i.and_then(|i| s.frame(i))
+                        .ok_or_else(|| BatchError::MissingStream {
+                            id: self.ep.id.clone(),
+                            input: self.input.name.clone(),
+                            what: format!("frame of an image stream ({})", s.info.name),
+                        })?;
                 let (sh, sw) = (s.info.sample_shape[0], s.info.sample_shape[1]);
                 // Row-major [H, W, 3] images stack along the height by concatenation.
                 stacked.extend(prep::resize_rgb(frame, sw, sh, w, h));
             }
             prep::to_chw(&stacked, w, n * h, &mut out);
+            keys.push(key.0);
         }
         if let Some(a) = self.aug {
             match kind {
@@ -492,7 +504,35 @@ impl Reader<'_> {
         Ok(HostInput {
             shape: vec![times.len(), 3, n * h, w],
             values: out,
+            // Augmented frames are this sample's alone: no key.
+            keys: self.aug.is_none().then_some(keys),
         })
+    }
+}
+
+/// The identity of one step of an image input: episode, input, each
+/// stream's sample index and the size read at (FNV-1a, 64 bits).
+struct FrameKey(u64);
+
+impl FrameKey {
+    fn new(episode: &str, input: &str, (w, h): (usize, usize)) -> Self {
+        let mut k = FrameKey(0xcbf2_9ce4_8422_2325);
+        k.bytes(episode.as_bytes());
+        k.bytes(input.as_bytes());
+        k.bytes(&(w as u64).to_le_bytes());
+        k.bytes(&(h as u64).to_le_bytes());
+        k
+    }
+    fn add(&mut self, stream: &str, index: usize) {
+        self.bytes(stream.as_bytes());
+        self.bytes(&(index as u64).to_le_bytes());
+    }
+    /// Each field ends with 0xff, a byte no UTF-8 text holds, so fields
+    /// cannot run into each other.
+    fn bytes(&mut self, b: &[u8]) {
+        for &x in b.iter().chain(&[0xff]) {
+            self.0 = (self.0 ^ x as u64).wrapping_mul(0x0100_0000_01b3);
+        }
     }
 }
 
@@ -522,6 +562,8 @@ pub struct BatchInput {
     pub shape: Vec<usize>,
     pub values: Vec<f32>,
     pub mask: Option<Vec<f32>>,
+    /// `[B * L]` sample keys (None at padding), where every sample has them.
+    pub keys: Option<Vec<Option<u64>>>,
 }
 
 /// Samples stacked along a leading batch dimension.
@@ -567,11 +609,17 @@ pub fn collate(task: &TaskSpec, samples: Vec<Sample>) -> Result<HostBatch, Batch
         let step: usize = rest.iter().product();
         let mut values = Vec::with_capacity(size * longest * step);
         let mut mask = Vec::with_capacity(size * longest);
+        let keyed = samples.iter().all(|s| s.inputs[k].keys.is_some());
+        let mut keys = Vec::with_capacity(if keyed { size * longest } else { 0 });
         for s in &samples {
             let x = &s.inputs[k];
             values.extend_from_slice(&x.values);
             values.extend(std::iter::repeat_n(0.0, (longest - x.shape[0]) * step));
             mask.extend((0..longest).map(|i| (i < x.shape[0]) as u8 as f32));
+            if let (true, Some(own)) = (keyed, &x.keys) {
+                keys.extend(own.iter().map(|&key| Some(key)));
+                keys.extend(std::iter::repeat_n(None, longest - own.len()));
+            }
         }
         let mut shape = vec![size, longest];
         shape.extend_from_slice(rest);
@@ -580,6 +628,7 @@ pub fn collate(task: &TaskSpec, samples: Vec<Sample>) -> Result<HostBatch, Batch
             shape,
             values,
             mask: variable.then_some(mask),
+            keys: keyed.then_some(keys),
         });
     }
     // Unlabelled samples (prediction) give a batch without labels.
@@ -723,6 +772,63 @@ mod tests {
             *length = Length::Fixed(5);
         }
         assert!(bad.validate().unwrap_err().contains("same length"));
+    }
+
+    #[test]
+    fn clips_without_augmentation_carry_one_key_per_frame() {
+        let ep = toy();
+        let clip = |length: usize| TaskSpec {
+            sampling: Sampling::Windows {
+                within: Window::All,
+                length_s: 0.5,
+                stride_s: 0.1,
+            },
+            inputs: vec![InputSpec::new(
+                "vision",
+                InputKind::Clip {
+                    streams: StreamSel::kind(StreamKind::Rgb),
+                    length: Length::Fixed(length),
+                    size: (4, 3),
+                    clock: Clock::Own,
+                },
+            )],
+            heads: vec![HeadSpec::new("outcome", LabelSource::Outcome)],
+        };
+        let task = clip(5);
+        let spans = task.sampling.spans(&ep);
+        let read = |span, aug| make_sample(&ep, &task, span, &Normalisation::new(), aug).unwrap();
+        let (a, b) = (read(spans[5], None), read(spans[6], None));
+        // The toy camera's pixels are the frame index: a step's frame is its first value.
+        let steps = |s: &Sample| -> Vec<(u64, u32)> {
+            let x = &s.inputs[0];
+            let step = x.values.len() / x.shape[0];
+            let keys = x.keys.clone().unwrap();
+            (0..x.shape[0])
+                .map(|k| (keys[k], (x.values[k * step] * 255.0).round() as u32))
+                .collect()
+        };
+        let (a, b) = (steps(&a), steps(&b));
+        let mut shared = 0;
+        for &(ka, fa) in &a {
+            for &(kb, fb) in &b {
+                assert_eq!(
+                    ka == kb,
+                    fa == fb,
+                    "equal keys exactly where the frames are equal"
+                );
+                shared += (fa == fb) as usize;
+            }
+        }
+        assert!(
+            shared >= 3,
+            "windows a stride apart share frames: {a:?} {b:?}"
+        );
+        // Augmented frames are the sample's own: no keys.
+        let aug = SampleAugment {
+            clip: ClipAugment::identity(),
+            series: SeriesAugment::identity(),
+        };
+        assert_eq!(read(spans[5], Some(&aug)).inputs[0].keys, None);
     }
 
     /// VTN's filtering inside a series image: the last 5 force-array rows

@@ -140,6 +140,7 @@ pub(crate) fn random_batch(task: &TaskSpec, facts: &DataFacts, b: usize) -> Host
                 mask: input.variable_length().then(|| vec![1.0; b * shape[1]]),
                 shape,
                 values: (0..n).map(|_| rng.uniform() as f32).collect(),
+                keys: None,
             }
         })
         .collect();

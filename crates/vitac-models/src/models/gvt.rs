@@ -61,8 +61,8 @@ use crate::io::{AttentionMap, InputError, Inputs, Outputs};
 use crate::models::str_cmfnet::Modality;
 use crate::nn::attention::MultiHeadAttention;
 use crate::nn::mlp::Mlp;
-use crate::nn::sequence::{last_step, positions, FrameCnn};
-use crate::zoo::{DataFacts, ModelSpec, Network, TrainDefaults};
+use crate::nn::sequence::{last_step, positions, FrameCache, FrameCnn};
+use crate::zoo::{frozen_if, DataFacts, ModelSpec, Network, TrainDefaults};
 
 /// What the tactile input is.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -120,7 +120,21 @@ pub struct GvtConfig {
     /// Channels per tactile step, set from the data (`Taxels` only).
     #[serde(default)]
     pub tactile_width: usize,
+    /// While the `extractors` part is frozen, compute each frame's CNN
+    /// features once and reuse them in every window and epoch that reads
+    /// the frame (needs `--no-augment`: augmented frames have no identity).
+    #[serde(default = "yes")]
+    pub cache_frozen_features: bool,
 }
+
+fn yes() -> bool {
+    true
+}
+
+/// The parts a training stage can freeze: `extractors` (the per-frame CNNs
+/// and the taxel MLP: a backbone loaded with `--init-weights vision.cnn=...`)
+/// and `sequence` (Conv1D, transformers and head).
+pub const GVT_PARTS: &[&str] = &["extractors", "sequence"];
 
 impl GvtConfig {
     /// Table 3 (D1): 5 camera frames against 11 taxel samples, 5 layers and 8
@@ -155,6 +169,7 @@ impl GvtConfig {
             lr: 1e-6,
             batch_size: 512,
             tactile_width: 0,
+            cache_frozen_features: true,
         }
     }
 
@@ -381,6 +396,10 @@ impl ModelSpec for GvtConfig {
     }
 
     /// The paper trains with Adam: the engine's AdamW without weight decay.
+    fn parts() -> &'static [&'static str] {
+        GVT_PARTS
+    }
+
     fn train_defaults(&self) -> TrainDefaults {
         TrainDefaults {
             weight_decay: Some(0.0),
@@ -629,6 +648,9 @@ pub struct Branch {
     /// CMA_{other -> this}.
     pub cross: Option<CrossTransformer>,
     pub fusion: Vec<SelfBlock>,
+    /// The CNN's features by frame, while the CNN is frozen.
+    #[module(skip)]
+    pub cache: Option<FrameCache>,
 }
 
 /// A branch's sequences after the Conv1D.
@@ -712,6 +734,7 @@ impl Gvt {
                 fusion: (0..c.fusion_layers)
                     .map(|_| SelfBlock::new(fused, c.fusion_heads, c.dropout, device))
                     .collect(),
+                cache: None,
             }
         };
         Gvt {
@@ -728,8 +751,51 @@ impl Gvt {
     fn features(branch: &Branch, x: &Inputs, name: &str) -> Option<(Tensor<3>, Option<Tensor<2>>)> {
         let mask = x.mask(name);
         match &branch.cnn {
-            Some(cnn) => x.clip(name).ok().map(|clip| (cnn.forward(clip), mask)),
+            Some(cnn) => x.clip(name).ok().map(|clip| {
+                let features = match (&branch.cache, x.keys(name)) {
+                    (Some(cache), Some(keys)) => cache.forward(cnn, clip, keys),
+                    _ => cnn.forward(clip),
+                };
+                (features, mask)
+            }),
             None => x.series(name).ok().map(|s| (s, mask)),
+        }
+    }
+
+    /// Frames the frozen CNNs have computed through their caches (vision,
+    /// tactile; 0 without a cache).
+    pub fn frames_computed(&self) -> (usize, usize) {
+        let of = |b: &Option<Branch>| {
+            b.as_ref()
+                .and_then(|b| b.cache.as_ref())
+                .map_or(0, FrameCache::frames_computed)
+        };
+        (of(&self.vision), of(&self.tactile))
+    }
+}
+
+impl Branch {
+    /// The branch with its extractor and / or its sequence part frozen; a
+    /// frozen CNN gets a fresh feature cache when `cache` is set.
+    fn with_frozen(self, extractors: bool, sequence: bool, cache: bool) -> Self {
+        Branch {
+            cache: (extractors && cache && self.cnn.is_some()).then(FrameCache::default),
+            cnn: self.cnn.map(|m| frozen_if(m, extractors)),
+            taxel_mlp: self.taxel_mlp.map(|m| frozen_if(m, extractors)),
+            own: frozen_if(self.own, sequence),
+            to_other: self.to_other.map(|m| frozen_if(m, sequence)),
+            specific: self
+                .specific
+                .into_iter()
+                .map(|m| frozen_if(m, sequence))
+                .collect(),
+            fuse_specific: self.fuse_specific,
+            cross: self.cross.map(|m| frozen_if(m, sequence)),
+            fusion: self
+                .fusion
+                .into_iter()
+                .map(|m| frozen_if(m, sequence))
+                .collect(),
         }
     }
 }
@@ -737,6 +803,23 @@ impl Gvt {
 impl Network for Gvt {
     fn task(&self) -> TaskSpec {
         self.config.task()
+    }
+
+    fn with_frozen(self, frozen: &[&str]) -> Self {
+        let (extractors, sequence) = (frozen.contains(&"extractors"), frozen.contains(&"sequence"));
+        let cache = self.config.cache_frozen_features;
+        Gvt {
+            vision: self
+                .vision
+                .map(|b| b.with_frozen(extractors, sequence, cache)),
+            tactile: self
+                .tactile
+                .map(|b| b.with_frozen(extractors, sequence, cache)),
+            fc1: frozen_if(self.fc1, sequence),
+            fc2: frozen_if(self.fc2, sequence),
+            dropout: self.dropout,
+            config: self.config,
+        }
     }
 
     /// Every sample must have at least one Conv1D output step (a sample
@@ -975,6 +1058,50 @@ mod tests {
 
     /// Unequal lengths (5 frames against 11 taxel steps), padded in a batch:
     /// the padded sample's logits equal its unpadded ones, and gradients flow.
+    #[test]
+    fn frozen_cnn_features_are_computed_once_and_change_nothing() {
+        let device = Device::flex();
+        let c = GvtConfig {
+            tactile_format: TactileFormat::Images,
+            ..GvtConfig::small()
+        };
+        let model = c.init(&device);
+        // Two overlapping windows over one frame pool per modality: sample b
+        // reads frames b .. b + L, so they share all but one frame, as
+        // windows a stride apart do; keys are the frames' indices.
+        let mut x = Inputs::new();
+        for (name, l, (w, h), offset) in [
+            ("vision", c.vision_frames, c.vision_size, 0u64),
+            ("tactile", c.tactile_steps, c.tactile_size, 1000),
+        ] {
+            let pool =
+                Tensor::<4>::random([l + 1, 3, h, w], Distribution::Uniform(0.0, 1.0), &device);
+            let window = |b: usize| pool.clone().narrow(0, b, l).unsqueeze_dim::<5>(0);
+            x.insert(
+                name,
+                Values::R5(Tensor::cat(vec![window(0), window(1)], 0)),
+                None,
+            );
+            let keys = (0..2u64)
+                .flat_map(|b| (0..l as u64).map(move |k| Some(offset + b + k)))
+                .collect();
+            x.set_keys(name, keys);
+        }
+        let plain = values(model.forward(&x).logits[0].clone());
+        let frozen = model.with_frozen(&["extractors"]);
+        let cached = values(frozen.forward(&x).logits[0].clone());
+        for (p, q) in plain.iter().zip(&cached) {
+            assert!((p - q).abs() < 1e-5, "{plain:?} vs {cached:?}");
+        }
+        let distinct = (c.vision_frames + 1, c.tactile_steps + 1);
+        assert_eq!(frozen.frames_computed(), distinct, "each frame once");
+        let again = values(frozen.forward(&x).logits[0].clone());
+        assert_eq!(again, cached);
+        assert_eq!(frozen.frames_computed(), distinct, "nothing recomputed");
+        // Unfrozen, the cache is gone.
+        assert_eq!(frozen.with_frozen(&[]).frames_computed(), (0, 0));
+    }
+
     #[test]
     fn padding_does_not_change_the_logits() {
         let device = Device::flex();

@@ -1,12 +1,17 @@
 //! Blocks of sequence models over per-step features: a per-frame CNN for
-//! image streams, sinusoidal positions, and each sample's last real step of
-//! an end-padded batch.
+//! image streams and the cache of its features while it is frozen,
+//! sinusoidal positions, and each sample's last real step of an end-padded
+//! batch.
+
+use std::collections::HashMap;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex};
 
 use burn::module::Module;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::PaddingConfig2d;
 use burn::tensor::activation::gelu;
-use burn::tensor::{Device, Tensor};
+use burn::tensor::{Device, Int, Tensor, TensorData};
 
 /// Per-frame CNN: three 3x3 stride-2 convolutions (c, 2c, 4c) with GELU,
 /// then a global average: `[N, 3, H, W]` -> `[N, 4c]`.
@@ -49,6 +54,73 @@ impl FrameCnn {
         x.reshape([b * l, d, gh * gw])
             .mean_dim(2)
             .reshape([b, l, d])
+    }
+}
+
+/// The features of a frozen [`FrameCnn`] by sample key (`Inputs::keys`):
+/// each frame goes through the CNN once a run, however many overlapping
+/// windows and epochs read it. Clones share the cache (the engine's
+/// validation copy reads what training computed), so a model holds one only
+/// while its CNN is frozen; unfreezing drops it.
+#[derive(Debug, Clone, Default)]
+pub struct FrameCache {
+    features: Arc<Mutex<HashMap<u64, Vec<f32>>>>,
+    computed: Arc<AtomicUsize>,
+}
+
+impl FrameCache {
+    /// clip `[B, L, 3, H, W]` with keys `[B * L]` -> `[B, L, F]`: cached rows,
+    /// the CNN on the frames not seen yet, zeros at padding (keys `None`).
+    pub fn forward(&self, cnn: &FrameCnn, clip: Tensor<5>, keys: &[Option<u64>]) -> Tensor<3> {
+        let [b, l, ch, h, w] = clip.dims();
+        let device = clip.device();
+        // A poisoned lock only means another thread panicked mid-insert;
+        // every entry it holds is complete.
+        let mut cache = self.features.lock().unwrap_or_else(|e| e.into_inner());
+        let mut missing: Vec<usize> = Vec::new();
+        for (i, key) in keys.iter().enumerate() {
+            if let Some(k) = key {
+                if !cache.contains_key(k) && !missing.iter().any(|&j| keys[j] == Some(*k)) {
+                    missing.push(i);
+                }
+            }
+        }
+        if !missing.is_empty() {
+            let m = missing.len();
+            let index: Vec<i64> = missing.iter().map(|&i| i as i64).collect();
+            let index = Tensor::<1, Int>::from_data(TensorData::new(index, [m]), &device);
+            let frames = clip.reshape([b * l, ch, h, w]).select(0, index);
+            let rows = cnn
+                .forward(frames.reshape([1, m, ch, h, w]))
+                .into_data()
+                .try_to_vec::<f32>()
+                .unwrap_or_default();
+            let f = rows.len() / m;
+            for (j, &i) in missing.iter().enumerate() {
+                if let Some(k) = keys[i] {
+                    cache.insert(k, rows[j * f..(j + 1) * f].to_vec());
+                }
+            }
+            self.computed.fetch_add(m, Ordering::Relaxed);
+        }
+        let f = keys
+            .iter()
+            .flatten()
+            .find_map(|k| cache.get(k).map(|v| v.len()))
+            .unwrap_or(0);
+        let mut out = Vec::with_capacity(b * l * f);
+        for key in keys {
+            match key.and_then(|k| cache.get(&k)) {
+                Some(row) => out.extend_from_slice(row),
+                None => out.extend(std::iter::repeat_n(0.0, f)),
+            }
+        }
+        Tensor::from_data(TensorData::new(out, [b, l, f]), &device)
+    }
+
+    /// Frames the CNN has computed through this cache.
+    pub fn frames_computed(&self) -> usize {
+        self.computed.load(Ordering::Relaxed)
     }
 }
 

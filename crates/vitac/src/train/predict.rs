@@ -36,6 +36,9 @@ pub fn to_inputs(b: &HostBatch, device: &Device) -> Result<Inputs, TrainError> {
             Tensor::<2>::from_data(TensorData::new(m.clone(), [b.size, input.shape[1]]), device)
         });
         x.insert(&input.name, values, mask);
+        if let Some(keys) = &input.keys {
+            x.set_keys(&input.name, keys.clone());
+        }
     }
     Ok(x)
 }
