@@ -246,11 +246,11 @@ fn slip_intervals(track: &vitac::data::SlipTrack) -> String {
     }
 }
 
-/// Simulated fruit grasps laid out as a tactile-only rig records them: the
-/// GelSight frame folder and its timestamps, and a labels CSV with the
-/// grasp state, the commanded force, the phases and slip, as intervals
-/// (even trials) or one flag for the whole trial (odd ones).
-fn lay_out_tactile_only(data: &std::path::Path, src: &std::path::Path) {
+/// Simulated episodes laid out as a rig records them: the GelSight frame
+/// folder and its timestamps (and the camera's, with `camera`), and a labels
+/// CSV with the grasp state, the commanded force, the phases and slip, as
+/// intervals (even trials) or one flag for the whole trial (odd ones).
+fn lay_out_recordings(data: &std::path::Path, src: &std::path::Path, camera: bool) {
     use std::fs;
     let ds = vitac::data::Dataset::open(data).unwrap();
     use vitac::data::Phase;
@@ -279,6 +279,14 @@ fn lay_out_tactile_only(data: &std::path::Path, src: &std::path::Path) {
             fs::copy(f.path(), to.join("gelsight").join(f.file_name())).unwrap();
         }
         fs::copy(from.join("tactile.t.csv"), to.join("gelsight.t.csv")).unwrap();
+        if camera {
+            fs::create_dir_all(to.join("camera")).unwrap();
+            for f in fs::read_dir(from.join("camera")).unwrap() {
+                let f = f.unwrap();
+                fs::copy(f.path(), to.join("camera").join(f.file_name())).unwrap();
+            }
+            fs::copy(from.join("camera.t.csv"), to.join("camera.t.csv")).unwrap();
+        }
         let slip = ep.labels.slip.as_ref().unwrap();
         let (whole, intervals) = match k % 2 {
             0 => (String::new(), slip_intervals(slip)),
@@ -305,24 +313,27 @@ fn lay_out_tactile_only(data: &std::path::Path, src: &std::path::Path) {
         labels += &(row.join(",") + "\n");
     }
     fs::write(src.join("labels.csv"), labels).unwrap();
-    fs::write(
-        src.join("vitac-layout.toml"),
-        "name = \"tactile-rig\"\nlevels = [\"object\", \"trial\"]\n[[streams]]\n\
-         name = \"gelsight\"\nkind = \"tactile_image\"\nsensor = \"gelsight-mini\"\n\
-         path = \"gelsight\"\ntimestamps = \"gelsight.t.csv\"\nrate_hz = 30.0\n\
-         [labels]\nfile = \"labels.csv\"\n",
-    )
-    .unwrap();
+    let mut layout = String::from(
+        "name = \"rig\"\nlevels = [\"object\", \"trial\"]\n[labels]\nfile = \"labels.csv\"\n\
+         [[streams]]\nname = \"gelsight\"\nkind = \"tactile_image\"\nsensor = \"gelsight-mini\"\n\
+         path = \"gelsight\"\ntimestamps = \"gelsight.t.csv\"\nrate_hz = 30.0\n",
+    );
+    if camera {
+        layout += "[[streams]]\nname = \"camera\"\nkind = \"rgb\"\nsensor = \"webcam\"\n\
+                   path = \"camera\"\ntimestamps = \"camera.t.csv\"\nrate_hz = 30.0\n";
+    }
+    fs::write(src.join("vitac-layout.toml"), layout).unwrap();
 }
 
-/// Simulates `episodes` of `preset`, lays them out tactile-only and imports
-/// them into DIR/PRESET-imported; checks the slip labels came through.
-fn import_tactile_only(dir: &std::path::Path, preset: &str, episodes: usize) -> String {
+/// Simulates `episodes` of `preset`, lays them out (see
+/// [`lay_out_recordings`]) and imports them into DIR/PRESET[-camera]-imported;
+/// checks the slip labels came through.
+fn import_recordings(dir: &std::path::Path, preset: &str, episodes: usize, camera: bool) -> String {
     let path = |p: String| dir.join(p).to_str().unwrap().to_string();
     let (data, src, imported) = (
-        path(preset.to_string()),
-        path(format!("{preset}-src")),
-        path(format!("{preset}-imported")),
+        path(format!("{preset}-{camera}")),
+        path(format!("{preset}-{camera}-src")),
+        path(format!("{preset}-{camera}-imported")),
     );
     let n = episodes.to_string();
     let (ok, _, err) = vitac(&[
@@ -336,7 +347,7 @@ fn import_tactile_only(dir: &std::path::Path, preset: &str, episodes: usize) -> 
         "--quiet",
     ]);
     assert!(ok, "{err}");
-    lay_out_tactile_only(data.as_ref(), src.as_ref());
+    lay_out_recordings(data.as_ref(), src.as_ref(), camera);
     let (ok, out, err) = vitac(&[
         "--quiet", "import", "--layout", "trials", &src, "--out", &imported,
     ]);
@@ -374,8 +385,8 @@ fn tactile_only_recordings_train_each_sequence_model() {
     let path = |p: &str| dir.path().join(p).to_str().unwrap().to_string();
     // Grasp-state clips come from fruit grasps (the tactile stream covers
     // the exploration), slip windows from slip-gelsight (lift and hold).
-    let grasps = import_tactile_only(dir.path(), "fruit-grasp", 12);
-    let slips = import_tactile_only(dir.path(), "slip-gelsight", 8);
+    let grasps = import_recordings(dir.path(), "fruit-grasp", 12, false);
+    let slips = import_recordings(dir.path(), "slip-gelsight", 8, false);
     // The tactile-only configuration of each sequence model; the fusion-only
     // models (early fusion, MulT) refuse a single modality by design.
     let runs: [(&str, &str, &[&str], &String); 4] = [
@@ -415,6 +426,42 @@ fn tactile_only_recordings_train_each_sequence_model() {
             &run,
         ]);
         let (ok, out, err) = vitac(&args);
+        assert!(ok && out.contains("test accuracy"), "{model}: {out}{err}");
+    }
+}
+
+#[test]
+fn camera_and_gelsight_recordings_train_the_fusion_baselines() {
+    let dir = tempfile::tempdir().unwrap();
+    let slips = import_recordings(dir.path(), "slip-gelsight", 8, true);
+    for (model, set) in [
+        ("mult", "inputs.tactile_format=images"),
+        ("early-fusion", "inputs.tactile_format=images"),
+        ("gvt", "tactile_format=images"),
+    ] {
+        let run = dir.path().join(format!("run-{model}"));
+        let (ok, out, err) = vitac(&[
+            "--quiet",
+            "train",
+            "--model",
+            model,
+            "--preset",
+            "small",
+            "--set",
+            set,
+            "--data",
+            &slips,
+            "--split",
+            "stratified",
+            "--val-fraction",
+            "0.25",
+            "--test-fraction",
+            "0.25",
+            "--epochs",
+            "1",
+            "--out",
+            run.to_str().unwrap(),
+        ]);
         assert!(ok && out.contains("test accuracy"), "{model}: {out}{err}");
     }
 }
