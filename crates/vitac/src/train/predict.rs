@@ -352,3 +352,27 @@ pub fn predict(
     }
     Ok(out)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::batch::BatchInput;
+
+    #[test]
+    fn frame_keys_reach_the_model_inputs_with_padding_unkeyed() {
+        let keys = vec![Some(7), Some(8), Some(9), None];
+        let b = HostBatch {
+            size: 2,
+            inputs: vec![BatchInput {
+                name: "vision".into(),
+                shape: vec![2, 2, 3, 1, 1],
+                values: vec![0.0; 12],
+                mask: Some(vec![1.0, 1.0, 1.0, 0.0]),
+                keys: Some(keys.clone()),
+            }],
+            labels: vec![],
+        };
+        let x = to_inputs(&b, &Device::flex()).unwrap();
+        assert_eq!(x.keys("vision"), Some(keys.as_slice()));
+    }
+}
