@@ -11,6 +11,7 @@ pub mod batch;
 pub mod bench;
 pub mod compare;
 pub mod eval;
+pub mod experiment;
 pub mod export;
 pub mod figure;
 pub mod inspect;

@@ -465,3 +465,60 @@ fn camera_and_gelsight_recordings_train_the_fusion_baselines() {
         assert!(ok && out.contains("test accuracy"), "{model}: {out}{err}");
     }
 }
+
+#[test]
+fn every_experiment_runs_at_quick_size_and_an_interrupted_one_resumes() {
+    use std::fs;
+    let dir = tempfile::tempdir().unwrap();
+    let (ok, out, _) = vitac(&["experiment", "--list"]);
+    assert!(ok && out.contains("gvt-table4"), "{out}");
+    for (name, _) in vitac::experiment::SPECS {
+        let out = dir.path().join(name);
+        let (ok, stdout, err) = vitac(&[
+            "--quiet",
+            "experiment",
+            name,
+            "--quick",
+            "--seeds",
+            "1",
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        assert!(ok, "{name}: {stdout}{err}");
+        let table = fs::read_to_string(out.join("table.md")).unwrap();
+        for row in vitac::experiment::Spec::named(name).unwrap().rows {
+            assert!(
+                table.contains(&format!("| {} |", row.name)),
+                "{name}: {}",
+                row.name
+            );
+        }
+        assert!(out.join("table.csv").exists() && out.join("table.png").exists());
+    }
+    // Two seeds; the last row's second seed lost, as an interruption leaves it.
+    let out = dir.path().join("resume");
+    let args = [
+        "--quiet",
+        "experiment",
+        "gvt-table2",
+        "--quick",
+        "--seeds",
+        "2",
+        "--out",
+        out.to_str().unwrap(),
+    ];
+    let (ok, stdout, err) = vitac(&args);
+    assert!(
+        ok && stdout.contains("trained 2 rows, kept 0 finished"),
+        "{stdout}{err}"
+    );
+    let first = fs::read_to_string(out.join("table.md")).unwrap();
+    fs::remove_dir_all(out.join("early-fusion").join("seed-1")).unwrap();
+    let (ok, stdout, err) = vitac(&args);
+    assert!(
+        ok && stdout.contains("trained 1 rows, kept 1 finished"),
+        "{stdout}{err}"
+    );
+    let second = fs::read_to_string(out.join("table.md")).unwrap();
+    assert_eq!(first, second, "the same table after resuming");
+}

@@ -63,6 +63,26 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Run a paper's table as its spec says (README: "Experiments"): every
+    /// row trained with the same seeds on one split, resumable, compared.
+    Experiment {
+        /// A shipped experiment (see --list) or a spec file's path.
+        name: Option<String>,
+        /// List the shipped experiments.
+        #[arg(long)]
+        list: bool,
+        /// Seeds a row (default: the spec's).
+        #[arg(long)]
+        seeds: Option<usize>,
+        /// The spec's quick size: a check that it runs, in minutes.
+        #[arg(long)]
+        quick: bool,
+        /// A dataset folder in place of the spec's simulated one.
+        #[arg(long)]
+        data: Option<PathBuf>,
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
     /// Validate a dataset and summarise it.
     Inspect {
         dir: PathBuf,
@@ -548,6 +568,26 @@ fn run(cli: Cli) -> Result<()> {
             );
         }
         Command::Train(a) => train(*a, cli.quiet)?,
+        Command::Experiment {
+            name,
+            list,
+            seeds,
+            quick,
+            data,
+            out,
+        } => match (list, name) {
+            (true, _) | (_, None) => list_experiments()?,
+            (false, Some(name)) => {
+                let out = out.context("--out DIR: where the experiment's runs and table go")?;
+                let plan = vitac::experiment::Plan {
+                    out,
+                    seeds,
+                    quick,
+                    data,
+                };
+                experiment(&name, &plan, cli.quiet)?
+            }
+        },
         Command::Eval {
             run,
             data,
@@ -570,6 +610,60 @@ fn run(cli: Cli) -> Result<()> {
             device,
         } => predict(&run, &episode, device)?,
     }
+    Ok(())
+}
+
+/// `vitac train`'s flags alone, as an experiment's rows give them.
+#[derive(Parser)]
+#[command(name = "vitac train")]
+struct TrainLine {
+    #[command(flatten)]
+    args: TrainArgs,
+}
+
+fn list_experiments() -> Result<()> {
+    for (name, text) in vitac::experiment::SPECS {
+        let s = vitac::experiment::Spec::parse(text, name)?;
+        println!("{name:<19} {}", s.title);
+        println!(
+            "{:<19} {} rows; --quick {}; full {}",
+            "",
+            s.rows.len(),
+            s.budget.quick,
+            s.budget.full
+        );
+    }
+    Ok(())
+}
+
+fn experiment(name: &str, plan: &vitac::experiment::Plan, quiet: bool) -> Result<()> {
+    let spec = vitac::experiment::Spec::named(name)?;
+    let outcome = vitac::experiment::run(&spec, plan, quiet, |args, source| {
+        let to_err = |e: String| vitac::train::TrainError::Invalid(e);
+        let line = TrainLine::try_parse_from(
+            std::iter::once("train".to_string()).chain(args.iter().cloned()),
+        )
+        .map_err(|e| {
+            to_err(format!(
+                "experiment {}: a row's flags: {}",
+                spec.name,
+                e.to_string().trim()
+            ))
+        })?;
+        if !quiet {
+            eprintln!("experiment {}: vitac train {}", spec.name, args.join(" "));
+        }
+        train_on(line.args, source, quiet).map_err(|e| to_err(format!("{e:#}")))
+    })?;
+    let table = std::fs::read_to_string(&outcome.table)
+        .with_context(|| outcome.table.display().to_string())?;
+    print!("{table}");
+    println!(
+        "trained {} rows, kept {} finished; wrote {} (.csv, .png)",
+        outcome.trained.len(),
+        outcome.skipped.len(),
+        outcome.table.display()
+    );
     Ok(())
 }
 
@@ -867,10 +961,14 @@ fn baseline(features: BaselineName, a: TrainArgs, quiet: bool) -> Result<()> {
 }
 
 fn train(a: TrainArgs, quiet: bool) -> Result<()> {
+    let source = vitac::runs::load_source(&a.data()?, quiet)?;
+    train_on(a, &source, quiet)
+}
+
+/// `vitac train` on episodes already loaded (an experiment's rows share them).
+fn train_on(a: TrainArgs, source: &vitac::train::Source, quiet: bool) -> Result<()> {
     let device = a.device.device()?;
-    let data = a.data()?;
     let cfg = a.config()?;
-    let source = vitac::runs::load_source(&data, quiet)?;
     let opts = vitac::train::TrainOptions {
         resume: a.resume,
         init_from: a.init_from.clone(),
@@ -879,7 +977,7 @@ fn train(a: TrainArgs, quiet: bool) -> Result<()> {
         stop_after: None,
         device: Some(device),
     };
-    let outcomes = vitac::runs::train_seeds(&cfg, &source, &a.out, a.seeds, &opts)?;
+    let outcomes = vitac::runs::train_seeds(&cfg, source, &a.out, a.seeds, &opts)?;
     for o in &outcomes {
         if let Some(r) = &o.init_report {
             println!(
