@@ -13,7 +13,7 @@
 //! budget), `table.csv` and `table.png` (mean test accuracy with one
 //! standard deviation either side; the paper's figure as a tick).
 
-use std::collections::BTreeSet;
+use std::collections::{BTreeMap, BTreeSet};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
@@ -31,8 +31,16 @@ pub const SPECS: &[(&str, &str)] = &[
     ("gvt-table2", include_str!("../experiments/gvt-table2.toml")),
     ("gvt-table4", include_str!("../experiments/gvt-table4.toml")),
     (
+        "str-cmfnet-table1",
+        include_str!("../experiments/str-cmfnet-table1.toml"),
+    ),
+    (
         "str-cmfnet-table2",
         include_str!("../experiments/str-cmfnet-table2.toml"),
+    ),
+    (
+        "str-cmfnet-table3",
+        include_str!("../experiments/str-cmfnet-table3.toml"),
     ),
     (
         "str-cmfnet-table4",
@@ -46,6 +54,8 @@ pub const SPECS: &[(&str, &str)] = &[
         "vtfsa-table3",
         include_str!("../experiments/vtfsa-table3.toml"),
     ),
+    ("vtn-table2", include_str!("../experiments/vtn-table2.toml")),
+    ("vtn-table4", include_str!("../experiments/vtn-table4.toml")),
 ];
 
 /// An experiment: one table of a paper.
@@ -81,6 +91,12 @@ pub struct Spec {
     /// Where the paper is inconsistent or vitac's setting differs.
     #[serde(default)]
     pub caveats: Vec<String>,
+    /// Values for `{NAME}` in any flag (e.g. a stage's epochs).
+    #[serde(default)]
+    pub vars: BTreeMap<String, String>,
+    /// The values of `vars` at `--quick` size.
+    #[serde(default)]
+    pub quick_vars: BTreeMap<String, String>,
     pub rows: Vec<RowSpec>,
 }
 
@@ -163,10 +179,10 @@ impl Spec {
                 && !r.name.starts_with('.')
                 && r.name
                     .chars()
-                    .all(|c| c.is_ascii_alphanumeric() || "-_.".contains(c));
+                    .all(|c| c.is_ascii_alphanumeric() || "-_.+".contains(c));
             if !folder_safe {
                 return Err(format!(
-                    "row name {:?}: letters, digits, '-', '_' and '.' only (it names a folder)",
+                    "row name {:?}: letters, digits, '-', '_', '.' and '+' only (it names a folder)",
                     r.name
                 ));
             }
@@ -180,7 +196,31 @@ impl Spec {
         if self.seeds == 0 || self.data.episodes == 0 || self.data.quick_episodes == 0 {
             return Err("seeds and episodes must be at least 1".into());
         }
+        if let Some(k) = self.quick_vars.keys().find(|k| !self.vars.contains_key(*k)) {
+            return Err(format!("quick_vars.{k} has no entry in vars"));
+        }
+        for row in &self.rows {
+            for quick in [false, true] {
+                let flags = self.train_flags(row, quick);
+                if let Some(t) = flags.iter().find(|t| t.contains('{')) {
+                    return Err(format!("row {:?}: {t:?} names no entry of vars", row.name));
+                }
+            }
+        }
         Ok(())
+    }
+
+    /// `text` with each `{NAME}` of `vars` (at `--quick`, `quick_vars` first) replaced.
+    fn substitute(&self, text: &str, quick: bool) -> String {
+        let mut out = text.to_string();
+        for (k, v) in &self.vars {
+            let v = match quick {
+                true => self.quick_vars.get(k).unwrap_or(v),
+                false => v,
+            };
+            out = out.replace(&format!("{{{k}}}"), v);
+        }
+        out
     }
 
     /// The `vitac train` flags of `row` (without `--data`, `--seeds`,
@@ -201,7 +241,7 @@ impl Spec {
         if quick {
             f = merge_flags(f, &self.quick);
         }
-        f
+        f.iter().map(|t| self.substitute(t, quick)).collect()
     }
 }
 
@@ -548,6 +588,18 @@ data = { sim = "slip-taxel", episodes = 10, quick_episodes = 4 }
         assert!(err(format!("{base}{}", rows(&["a", "a"]))).contains("twice"));
         assert!(err(format!("{base}{}", rows(&["a", "x/y"]))).contains("names a folder"));
         assert!(err(format!("{base}colour = 1\n{}", rows(&["a"]))).contains("colour"));
+        let staged = format!(
+            "{base}{}flags = [\"--stage\", \"{{n}},1e-3\"]\n",
+            rows(&["a"])
+        );
+        assert!(err(staged.clone()).contains("names no entry of vars"));
+        let with_vars = staged.replace(
+            "[[rows]]",
+            "vars = { n = \"10\" }\nquick_vars = { n = \"1\" }\n[[rows]]",
+        );
+        let spec = Spec::parse(&with_vars, "t").unwrap();
+        assert_eq!(spec.train_flags(&spec.rows[0], false)[3], "10,1e-3");
+        assert_eq!(spec.train_flags(&spec.rows[0], true)[3], "1,1e-3");
         assert!(Spec::named("no-such-table")
             .unwrap_err()
             .to_string()
