@@ -246,6 +246,7 @@ use crate::models::mult::{Mult, MultConfig};
 use crate::models::probe::{Probe, ProbeConfig};
 use crate::models::str_cmfnet::{StrCmfNet, StrCmfNetConfig};
 use crate::models::timesformer::{Timesformer, TimesformerConfig};
+use crate::models::vivit::{Vivit, VivitConfig};
 use crate::models::vtfsa::{Vtfsa, VtfsaConfig};
 use crate::models::vtn::{Vtn, VtnConfig};
 
@@ -257,6 +258,7 @@ registry! {
     "early-fusion" => EarlyFusion(EarlyFusionConfig, EarlyFusion),
     "cnn-lstm" => CnnLstm(CnnLstmConfig, CnnLstm),
     "timesformer" => Timesformer(TimesformerConfig, Timesformer),
+    "vivit" => Vivit(VivitConfig, Vivit),
     "vtfsa" => Vtfsa(VtfsaConfig, Vtfsa),
     "vtn" => Vtn(VtnConfig, Vtn),
 }

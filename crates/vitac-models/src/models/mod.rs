@@ -9,5 +9,6 @@ pub mod mult;
 pub mod probe;
 pub mod str_cmfnet;
 pub mod timesformer;
+pub mod vivit;
 pub mod vtfsa;
 pub mod vtn;
