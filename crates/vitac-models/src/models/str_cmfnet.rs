@@ -74,7 +74,7 @@ use vitac_data::task::{
 };
 use vitac_data::StreamKind;
 
-use crate::io::{AttentionMap, Inputs, Outputs};
+use crate::io::{AttentionMap, InputError, Inputs, Outputs};
 use crate::nn::cross_modal::CrossModalFusion;
 use crate::nn::frm::FeatureRectification;
 use crate::nn::patch::{merged, ChangeEmbedding, PatchEmbed, PatchMerge};
@@ -214,6 +214,54 @@ fn all_stages() -> usize {
 
 fn frame_scale() -> f32 {
     4.0
+}
+
+/// An input's name, its frames' (width, height) and its patches'.
+pub(crate) type ClipShape = (&'static str, (usize, usize), (usize, usize));
+
+/// (input name, frame size, patch size) of each clip stream `c` reads.
+pub(crate) fn clip_shapes(c: &StrCmfNetConfig) -> Vec<ClipShape> {
+    let mut s = Vec::new();
+    if c.modality.vision() {
+        s.push(("vision", c.vision_size, c.vision_patch));
+    }
+    if c.modality.tactile() {
+        s.push(("tactile", c.tactile_size, c.tactile_patch));
+    }
+    s
+}
+
+/// The present clip streams of a baseline on STR-CMFNet's samples, built by
+/// `make(frame size, patch size)`: (vision, tactile).
+pub(crate) fn clip_streams<S>(
+    c: &StrCmfNetConfig,
+    mut make: impl FnMut((usize, usize), (usize, usize)) -> S,
+) -> (Option<S>, Option<S>) {
+    (
+        c.modality
+            .vision()
+            .then(|| make(c.vision_size, c.vision_patch)),
+        c.modality
+            .tactile()
+            .then(|| make(c.tactile_size, c.tactile_patch)),
+    )
+}
+
+/// Each present stream's summary of its clip, then the force parameters:
+/// `[B, streams x d + P]`, what the baselines' heads read.
+pub(crate) fn summaries_and_force<S>(
+    x: &Inputs,
+    (vision, tactile): (Option<&S>, Option<&S>),
+    summary: impl Fn(&S, Tensor<5>) -> Tensor<2>,
+) -> Result<Tensor<2>, InputError> {
+    let mut parts = Vec::new();
+    for (name, stream) in [("vision", vision), ("tactile", tactile)] {
+        if let Some(s) = stream {
+            parts.push(summary(s, x.clip(name)?));
+        }
+    }
+    parts.push(x.scalars("force")?);
+    Ok(Tensor::cat(parts, 1))
 }
 
 impl StrCmfNetConfig {

@@ -23,7 +23,9 @@ use serde::{Deserialize, Serialize};
 use vitac_data::task::TaskSpec;
 
 use crate::io::{InputError, Inputs, Outputs};
-use crate::models::str_cmfnet::StrCmfNetConfig;
+use crate::models::str_cmfnet::{
+    clip_shapes, clip_streams, summaries_and_force, ClipShape, StrCmfNetConfig,
+};
 use crate::nn::patch::patch_linear;
 use crate::nn::space_time::SpaceTimeBlock;
 use crate::zoo::{ModelSpec, Network, TrainDefaults};
@@ -37,9 +39,6 @@ pub enum Summary {
     /// The mean of every token.
     Mean,
 }
-
-/// An input's name, its frames' (width, height) and its patches'.
-type StreamShape = (&'static str, (usize, usize), (usize, usize));
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TimesformerConfig {
@@ -83,16 +82,8 @@ impl TimesformerConfig {
     }
 
     /// (input name, frame size, patch size) of each present stream.
-    fn streams(&self) -> Vec<StreamShape> {
-        let c = &self.inputs;
-        let mut s = Vec::new();
-        if c.modality.vision() {
-            s.push(("vision", c.vision_size, c.vision_patch));
-        }
-        if c.modality.tactile() {
-            s.push(("tactile", c.tactile_size, c.tactile_patch));
-        }
-        s
+    fn streams(&self) -> Vec<ClipShape> {
+        clip_shapes(&self.inputs)
     }
 }
 
@@ -231,15 +222,8 @@ pub struct Timesformer {
 
 impl Timesformer {
     fn new(c: &TimesformerConfig, device: &Device) -> Self {
-        let mut vision = None;
-        let mut tactile = None;
-        for (name, size, patch) in c.streams() {
-            let s = Some(Stream::new(c, size, patch, device));
-            match name {
-                "vision" => vision = s,
-                _ => tactile = s,
-            }
-        }
+        let (vision, tactile) =
+            clip_streams(&c.inputs, |size, patch| Stream::new(c, size, patch, device));
         let width = c.streams().len() * c.dim + c.inputs.force_params;
         Timesformer {
             vision,
@@ -250,14 +234,11 @@ impl Timesformer {
     }
 
     fn summaries(&self, x: &Inputs) -> Result<Tensor<2>, InputError> {
-        let mut parts = Vec::new();
-        for (name, stream) in [("vision", &self.vision), ("tactile", &self.tactile)] {
-            if let Some(s) = stream {
-                parts.push(s.forward(x.clip(name)?));
-            }
-        }
-        parts.push(x.scalars("force")?);
-        Ok(Tensor::cat(parts, 1))
+        summaries_and_force(
+            x,
+            (self.vision.as_ref(), self.tactile.as_ref()),
+            Stream::forward,
+        )
     }
 }
 

@@ -29,7 +29,9 @@ use vitac_data::task::TaskSpec;
 
 use crate::io::{InputError, Inputs, Outputs};
 use crate::models::gvt::SelfBlock;
-use crate::models::str_cmfnet::StrCmfNetConfig;
+use crate::models::str_cmfnet::{
+    clip_shapes, clip_streams, summaries_and_force, ClipShape, StrCmfNetConfig,
+};
 use crate::nn::mlp::Mlp;
 use crate::nn::patch::patch_linear;
 use crate::zoo::{ModelSpec, Network, TrainDefaults};
@@ -43,9 +45,6 @@ pub enum Factorisation {
     /// A spatial transformer per frame, then a temporal one over frames.
     Encoder,
 }
-
-/// An input's name, its frames' (width, height) and its patches'.
-type StreamShape = (&'static str, (usize, usize), (usize, usize));
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct VivitConfig {
@@ -109,16 +108,8 @@ impl VivitConfig {
     }
 
     /// (input name, frame size, patch size) of each present stream.
-    fn streams(&self) -> Vec<StreamShape> {
-        let c = &self.inputs;
-        let mut s = Vec::new();
-        if c.modality.vision() {
-            s.push(("vision", c.vision_size, c.vision_patch));
-        }
-        if c.modality.tactile() {
-            s.push(("tactile", c.tactile_size, c.tactile_patch));
-        }
-        s
+    fn streams(&self) -> Vec<ClipShape> {
+        clip_shapes(&self.inputs)
     }
 }
 
@@ -380,15 +371,8 @@ pub struct Vivit {
 
 impl Vivit {
     fn new(c: &VivitConfig, device: &Device) -> Self {
-        let mut vision = None;
-        let mut tactile = None;
-        for (name, size, patch) in c.streams() {
-            let s = Some(Stream::new(c, size, patch, device));
-            match name {
-                "vision" => vision = s,
-                _ => tactile = s,
-            }
-        }
+        let (vision, tactile) =
+            clip_streams(&c.inputs, |size, patch| Stream::new(c, size, patch, device));
         let width = c.streams().len() * c.dim + c.inputs.force_params;
         Vivit {
             vision,
@@ -399,14 +383,11 @@ impl Vivit {
     }
 
     fn summaries(&self, x: &Inputs) -> Result<Tensor<2>, InputError> {
-        let mut parts = Vec::new();
-        for (name, stream) in [("vision", &self.vision), ("tactile", &self.tactile)] {
-            if let Some(s) = stream {
-                parts.push(s.forward(x.clip(name)?));
-            }
-        }
-        parts.push(x.scalars("force")?);
-        Ok(Tensor::cat(parts, 1))
+        summaries_and_force(
+            x,
+            (self.vision.as_ref(), self.tactile.as_ref()),
+            Stream::forward,
+        )
     }
 }
 
