@@ -8,12 +8,13 @@
 //! concatenated (with the force parameters on the grasp-state task), through
 //! a linear head.
 //!
-//! The summary (`summary`): a CLS token per frame, which takes part in its
-//! frame's space attention and, as one more token position, in the time
-//! attention, averaged over frames; or the mean of all tokens. TimeSformer's
-//! single CLS token, replicated into every frame's space attention and
-//! averaged back, is not built yet. Runs on STR-CMFNet's samples
-//! (`inputs`) so the comparison is on the same clips.
+//! The summary (`summary`): TimeSformer's single CLS token, replicated into
+//! every frame's space attention, averaged back over the frames, kept out of
+//! the time attention and through the MLP with the patches; a CLS token per
+//! frame, which takes part in its frame's space attention and, as one more
+//! token position, in the time attention, averaged over frames; or the mean
+//! of all tokens. Runs on STR-CMFNet's samples (`inputs`) so the comparison
+//! is on the same clips.
 
 use burn::module::{Module, Param};
 use burn::nn::conv::{Conv2d, Conv2dConfig};
@@ -34,6 +35,8 @@ use crate::zoo::{ModelSpec, Network, TrainDefaults};
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Summary {
+    /// One learned CLS token for the clip (TimeSformer's).
+    SingleCls,
     /// A learned CLS token per frame, averaged over frames.
     FrameCls,
     /// The mean of every token.
@@ -127,8 +130,7 @@ impl ModelSpec for TimesformerConfig {
         let t = self.inputs.frames as f64;
         let mut f = 0.0;
         for (_, (w, h), (pw, ph)) in self.streams() {
-            let n =
-                ((w / pw) * (h / ph)) as f64 + (self.summary == Summary::FrameCls) as usize as f64;
+            let n = ((w / pw) * (h / ph)) as f64 + (self.summary != Summary::Mean) as usize as f64;
             f += 2.0 * t * n * (3 * pw * ph) as f64 * d;
             // Per block: space and time attention (projections and scores), MLP.
             let attn = |tokens: f64, len: f64| 2.0 * tokens * (4.0 * d * d + 2.0 * len * d);
@@ -152,8 +154,10 @@ pub struct Stream {
     /// `[1, 1, dim, 1, tokens]` and `[1, T, dim, 1, 1]`.
     pub pos_space: Param<Tensor<5>>,
     pub pos_time: Param<Tensor<5>>,
-    /// `[1, 1, dim, 1, 1]` (`frame-cls`).
+    /// `[1, 1, dim, 1, 1]` (`frame-cls`, `single-cls`).
     pub cls: Option<Param<Tensor<5>>>,
+    #[module(skip)]
+    pub summary: Summary,
     pub blocks: Vec<SpaceTimeBlock>,
     pub norm: LayerNorm,
 }
@@ -166,7 +170,7 @@ impl Stream {
         device: &Device,
     ) -> Self {
         let d = c.dim;
-        let cls = c.summary == Summary::FrameCls;
+        let cls = c.summary != Summary::Mean;
         let tokens = (w / pw) * (h / ph) + cls as usize;
         let init = Initializer::Normal {
             mean: 0.0,
@@ -183,6 +187,7 @@ impl Stream {
                 .map(|_| SpaceTimeBlock::new(d, c.heads, c.mlp_ratio, device))
                 .collect(),
             norm: LayerNormConfig::new(d).init(device),
+            summary: c.summary,
         }
     }
 
@@ -191,6 +196,20 @@ impl Stream {
         let [b, t, ch, h, w] = clip.dims();
         let patches = patch_linear(vec![clip.reshape([b * t, ch, h, w])], &[&self.embed]); // [BT, d, gh, gw]
         let [_, d, gh, gw] = patches.dims();
+        if let (Summary::SingleCls, Some(cls)) = (self.summary, &self.cls) {
+            let n = gh * gw;
+            let pos = self.pos_space.val();
+            let cls = (cls.val() + pos.clone().narrow(4, 0, 1))
+                .reshape([1, d])
+                .expand([b, d]);
+            let mut x =
+                patches.reshape([b, t, d, 1, n]) + pos.narrow(4, 1, n) + self.pos_time.val();
+            let mut cls = cls;
+            for block in &self.blocks {
+                (cls, x) = single_cls_block(block, cls, x);
+            }
+            return self.norm.forward(cls);
+        }
         // Tokens as a 1 x n grid: the blocks only flatten space, so a CLS
         // token is one more spatial position.
         let mut x = patches.reshape([b, t, d, 1, gh * gw]);
@@ -209,6 +228,47 @@ impl Stream {
         };
         self.norm.forward(summary.reshape([b, d]))
     }
+}
+
+/// One divided space-time block with TimeSformer's single CLS token: cls
+/// `[B, d]`, patches `[B, T, d, 1, n]` -> the same. The CLS joins every
+/// frame's space attention and its T outputs are averaged; time attention
+/// runs over the patches alone; the MLP takes both.
+fn single_cls_block(
+    block: &SpaceTimeBlock,
+    cls: Tensor<2>,
+    x: Tensor<5>,
+) -> (Tensor<2>, Tensor<5>) {
+    let [b, t, d, _, n] = x.dims();
+    let frames = x.reshape([b * t, d, n]).swap_dims(1, 2); // [BT, n, d]
+    let replicated = cls
+        .clone()
+        .reshape([b, 1, 1, d])
+        .expand([b, t, 1, d])
+        .reshape([b * t, 1, d]);
+    let tokens = Tensor::cat(vec![replicated, frames], 1); // [BT, 1 + n, d]
+    let normed = block.norm_space.forward(tokens.clone());
+    let tokens = tokens + block.space.forward_context(normed.clone(), normed);
+    let cls = tokens
+        .clone()
+        .narrow(1, 0, 1)
+        .reshape([b, t, d])
+        .mean_dim(1)
+        .reshape([b, d]);
+    let per_time = tokens
+        .narrow(1, 1, n)
+        .reshape([b, t, n, d])
+        .swap_dims(1, 2)
+        .reshape([b * n, t, d]);
+    let normed = block.norm_time.forward(per_time.clone());
+    let per_time = per_time + block.time.forward_context(normed.clone(), normed);
+    let per_time = per_time.clone() + block.mlp.forward(block.norm_mlp.forward(per_time));
+    let cls = cls.clone() + block.mlp.forward(block.norm_mlp.forward(cls));
+    let x = per_time
+        .reshape([b, n, t, d])
+        .permute([0, 2, 3, 1])
+        .reshape([b, t, d, 1, n]);
+    (cls, x)
 }
 
 #[derive(Module, Debug)]
@@ -267,9 +327,9 @@ mod tests {
     }
 
     #[test]
-    fn both_summaries_give_three_logits() {
+    fn every_summary_gives_three_logits() {
         let device = Device::flex();
-        for summary in [Summary::FrameCls, Summary::Mean] {
+        for summary in [Summary::SingleCls, Summary::FrameCls, Summary::Mean] {
             let c = TimesformerConfig {
                 summary,
                 ..TimesformerConfig::micro()
@@ -283,6 +343,57 @@ mod tests {
 
     /// Real gradient flow through patches, blocks and CLS tokens: the micro
     /// model fits 32 clips with arbitrary labels (at least 30 of them).
+    /// With no time positions, the single CLS token's summary ignores the
+    /// frames' order (it is averaged over frames, and time attention over
+    /// the patches is order-equivariant), and it does read the frames.
+    #[test]
+    fn the_single_cls_summary_reads_every_frame_in_no_order() {
+        let device = Device::flex();
+        let c = TimesformerConfig {
+            summary: Summary::SingleCls,
+            ..TimesformerConfig::micro()
+        };
+        let mut m = c.init(&device);
+        let stream = m.vision.take().unwrap();
+        let stream = Stream {
+            pos_time: Param::from_tensor(stream.pos_time.val().zeros_like()),
+            ..stream
+        };
+        let (w, h) = c.inputs.vision_size;
+        let clip = Tensor::<5>::random(
+            [1, 4, 3, h, w],
+            burn::tensor::Distribution::Uniform(0.0, 1.0),
+            &device,
+        );
+        let flipped = clip.clone().flip([1]);
+        let a = stream
+            .forward(clip.clone())
+            .into_data()
+            .try_to_vec::<f32>()
+            .unwrap();
+        let b = stream
+            .forward(flipped)
+            .into_data()
+            .try_to_vec::<f32>()
+            .unwrap();
+        for (p, q) in a.iter().zip(&b) {
+            assert!((p - q).abs() < 1e-4, "{a:?} vs {b:?}");
+        }
+        let other = clip.slice_assign(
+            [0..1, 3..4, 0..3, 0..h, 0..w],
+            Tensor::zeros([1, 1, 3, h, w], &device),
+        );
+        let o = stream
+            .forward(other)
+            .into_data()
+            .try_to_vec::<f32>()
+            .unwrap();
+        assert!(
+            a.iter().zip(&o).any(|(p, q)| (p - q).abs() > 1e-4),
+            "the last frame counts"
+        );
+    }
+
     #[test]
     fn micro_model_overfits_32_clips() {
         let device = Device::flex().autodiff();
