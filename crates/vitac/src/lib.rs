@@ -12,6 +12,7 @@ pub mod bench;
 pub mod compare;
 pub mod eval;
 pub mod experiment;
+pub mod explain;
 pub mod export;
 pub mod figure;
 pub mod inspect;
