@@ -15,9 +15,14 @@
 //!   frame's tokens, the frame's mean token, then a temporal transformer over
 //!   the frames.
 //!
-//! Runs on STR-CMFNet's samples (`inputs`), so the comparison is on the same
-//! clips; `paper` is Han et al.'s size: 12 x 16 patches on 120 x 160 frames
-//! (100 tokens a frame), D = 256, depth 8, 16 heads.
+//! Runs on another model's samples (`samples`), so a comparison is on the
+//! same inputs: STR-CMFNet's grasp-state clips (with its force parameters
+//! beside the summaries, 3 classes) or GVT's slip windows of camera and
+//! GelSight frames (2 classes; a window holds fewer frames at the start of
+//! its span, so padded frames are masked out of the time heads and the
+//! pooling). `paper` is Han et al.'s size: 12 x 16 patches on 120 x 160
+//! frames (100 tokens a frame), D = 256, depth 8, 16 heads; `slip` the
+//! `small` width on GVT's D0 windows, cut into `slip_grid` patches.
 
 use burn::module::{Module, Param};
 use burn::nn::conv::{Conv2d, Conv2dConfig};
@@ -28,10 +33,9 @@ use serde::{Deserialize, Serialize};
 use vitac_data::task::TaskSpec;
 
 use crate::io::{InputError, Inputs, Outputs};
-use crate::models::gvt::SelfBlock;
-use crate::models::str_cmfnet::{
-    clip_shapes, clip_streams, summaries_and_force, ClipShape, StrCmfNetConfig,
-};
+use crate::models::cnn_lstm::SamplesOf;
+use crate::models::gvt::{GvtConfig, SelfBlock, TactileFormat};
+use crate::models::str_cmfnet::{clip_shapes, summaries_and_force, ClipShape, StrCmfNetConfig};
 use crate::nn::mlp::Mlp;
 use crate::nn::patch::patch_linear;
 use crate::zoo::{ModelSpec, Network, TrainDefaults};
@@ -49,8 +53,11 @@ pub enum Factorisation {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct VivitConfig {
     /// The task side: STR-CMFNet's clips (frames, sizes, patch sizes,
-    /// modality, force parameters, window); its network fields are unused.
-    pub inputs: StrCmfNetConfig,
+    /// modality, force parameters) or GVT's slip windows (frames, sizes,
+    /// modality, slip weight); the other model's network fields are unused.
+    pub samples: SamplesOf,
+    /// Patches (across, down) of a slip window's frames.
+    pub slip_grid: (usize, usize),
     pub factorisation: Factorisation,
     pub dim: usize,
     /// Layers (`heads`), or layers of each of the two transformers (`encoder`).
@@ -72,7 +79,8 @@ impl VivitConfig {
         inputs.tactile_size = (160, 120);
         inputs.tactile_patch = (16, 12);
         VivitConfig {
-            inputs,
+            samples: SamplesOf::GraspState(inputs),
+            slip_grid: (10, 10),
             factorisation: Factorisation::Heads,
             dim: 256,
             depth: 8,
@@ -87,7 +95,7 @@ impl VivitConfig {
     /// width 96, 4 layers, 4 heads.
     pub fn small() -> Self {
         VivitConfig {
-            inputs: StrCmfNetConfig::small(),
+            samples: SamplesOf::GraspState(StrCmfNetConfig::small()),
             dim: 96,
             depth: 4,
             heads: 4,
@@ -96,10 +104,21 @@ impl VivitConfig {
         }
     }
 
+    /// The small width on GVT's D0 windows (8 camera and 8 GelSight frames
+    /// of 80 x 60, 10 x 10 patches of 8 x 6).
+    pub fn slip() -> Self {
+        VivitConfig {
+            samples: SamplesOf::Slip(GvtConfig::d0()),
+            lr: 5e-4,
+            batch_size: 32,
+            ..Self::small()
+        }
+    }
+
     /// Test size on STR-CMFNet's micro clips.
     pub fn micro() -> Self {
         VivitConfig {
-            inputs: StrCmfNetConfig::micro(),
+            samples: SamplesOf::GraspState(StrCmfNetConfig::micro()),
             dim: 16,
             depth: 1,
             heads: 2,
@@ -109,7 +128,45 @@ impl VivitConfig {
 
     /// (input name, frame size, patch size) of each present stream.
     fn streams(&self) -> Vec<ClipShape> {
-        clip_shapes(&self.inputs)
+        match &self.samples {
+            SamplesOf::GraspState(c) => clip_shapes(c),
+            SamplesOf::Slip(g) => {
+                let (gx, gy) = self.slip_grid;
+                let patch = |(w, h): (usize, usize)| (w / gx.max(1), h / gy.max(1));
+                let mut s = Vec::new();
+                if g.modality.vision() {
+                    s.push(("vision", g.vision_size, patch(g.vision_size)));
+                }
+                if g.modality.tactile() {
+                    s.push(("tactile", g.tactile_size, patch(g.tactile_size)));
+                }
+                s
+            }
+        }
+    }
+
+    /// Frames a stream's clips hold at most.
+    fn frames(&self, name: &str) -> usize {
+        match &self.samples {
+            SamplesOf::GraspState(c) => c.frames,
+            SamplesOf::Slip(g) if name == "vision" => g.vision_frames,
+            SamplesOf::Slip(g) => g.tactile_steps,
+        }
+    }
+
+    /// Force parameters beside the summaries (grasp state only).
+    fn force_params(&self) -> usize {
+        match &self.samples {
+            SamplesOf::GraspState(c) => c.force_params,
+            SamplesOf::Slip(_) => 0,
+        }
+    }
+
+    fn classes(&self) -> usize {
+        match &self.samples {
+            SamplesOf::GraspState(_) => 3,
+            SamplesOf::Slip(_) => 2,
+        }
     }
 }
 
@@ -120,6 +177,7 @@ impl ModelSpec for VivitConfig {
         vec![
             ("small", Self::small()),
             ("paper", Self::paper()),
+            ("slip", Self::slip()),
             ("micro", Self::micro()),
         ]
     }
@@ -147,6 +205,11 @@ impl ModelSpec for VivitConfig {
         if self.depth == 0 || self.mlp_ratio == 0 {
             return Err("depth and mlp_ratio must be positive".into());
         }
+        if let SamplesOf::Slip(g) = &self.samples {
+            if g.tactile_format == TactileFormat::Taxels && g.modality.tactile() {
+                return Err("ViViT cuts frames into patches; taxel series have none (set samples.tactile_format=images, or use early-fusion)".into());
+            }
+        }
         for (name, (w, h), (pw, ph)) in self.streams() {
             if pw == 0 || ph == 0 || w < pw || h < ph {
                 return Err(format!(
@@ -158,7 +221,10 @@ impl ModelSpec for VivitConfig {
     }
 
     fn task(&self) -> TaskSpec {
-        self.inputs.task()
+        match &self.samples {
+            SamplesOf::GraspState(c) => c.task(),
+            SamplesOf::Slip(g) => g.task(),
+        }
     }
 
     fn init(&self, device: &Device) -> Vivit {
@@ -167,9 +233,9 @@ impl ModelSpec for VivitConfig {
 
     fn flops(&self) -> f64 {
         let d = self.dim as f64;
-        let t = self.inputs.frames as f64;
         let mut f = 0.0;
-        for (_, (w, h), (pw, ph)) in self.streams() {
+        for (name, (w, h), (pw, ph)) in self.streams() {
+            let t = self.frames(name) as f64;
             let n = ((w / pw) * (h / ph)) as f64;
             f += 2.0 * t * n * (3 * pw * ph) as f64 * d;
             let mlp = 2.0 * 2.0 * d * d * self.mlp_ratio as f64;
@@ -187,14 +253,22 @@ impl ModelSpec for VivitConfig {
     }
 
     fn train_defaults(&self) -> TrainDefaults {
-        TrainDefaults::recipe(self.lr, self.batch_size)
+        TrainDefaults {
+            // Slip windows are rare: pick the checkpoint on macro F1, as GVT does.
+            select_macro_f1: matches!(self.samples, SamplesOf::Slip(_)),
+            ..TrainDefaults::recipe(self.lr, self.batch_size)
+        }
     }
 }
 
-/// Scaled dot-product attention of `[G, h, L, dh]` queries, keys and values.
-fn attend(q: Tensor<4>, k: Tensor<4>, v: Tensor<4>) -> Tensor<4> {
-    let dh = q.dims()[3];
-    let scores = q.matmul(k.swap_dims(2, 3)) / (dh as f64).sqrt();
+/// Scaled dot-product attention of `[G, h, L, dh]` queries, keys and
+/// values; `keys` `[G, L]` (1 real, 0 padding) masks padded keys out.
+fn attend(q: Tensor<4>, k: Tensor<4>, v: Tensor<4>, keys: Option<Tensor<2>>) -> Tensor<4> {
+    let [g, _, l, dh] = q.dims();
+    let mut scores = q.matmul(k.swap_dims(2, 3)) / (dh as f64).sqrt();
+    if let Some(m) = keys {
+        scores = scores + (m.reshape([g, 1, 1, l]) - 1.0) * 1e9;
+    }
     softmax(scores, 3).matmul(v)
 }
 
@@ -222,8 +296,8 @@ impl FactorisedAttention {
         }
     }
 
-    /// x `[B, T, N, d]` -> `[B, T, N, d]`.
-    fn forward(&self, x: Tensor<4>) -> Tensor<4> {
+    /// x `[B, T, N, d]`, frames `[B, T]` (1 real, 0 padding) -> `[B, T, N, d]`.
+    fn forward(&self, x: Tensor<4>, frames: Option<Tensor<2>>) -> Tensor<4> {
         let [b, t, n, d] = x.dims();
         let (h, dh) = (self.heads, d / self.heads);
         let half = h / 2;
@@ -247,10 +321,12 @@ impl FactorisedAttention {
                 .reshape([b * n, t, h - half, dh])
                 .swap_dims(1, 2) // [BN, h/2, T, dh]
         };
-        let s = attend(space(&q), space(&k), space(&v))
+        let s = attend(space(&q), space(&k), space(&v), None)
             .swap_dims(1, 2)
             .reshape([b, t, n, half * dh]);
-        let tm = attend(time(&q), time(&k), time(&v))
+        // Each token position's time heads see its sample's real frames.
+        let keys = frames.map(|m| m.reshape([b, 1, t]).expand([b, n, t]).reshape([b * n, t]));
+        let tm = attend(time(&q), time(&k), time(&v), keys)
             .swap_dims(1, 2) // [BN, T, h/2, dh]
             .reshape([b, n, t, (h - half) * dh])
             .swap_dims(1, 2); // [B, T, N, h/2 dh]
@@ -277,9 +353,9 @@ impl FactorisedBlock {
         }
     }
 
-    /// x `[B, T, N, d]` -> `[B, T, N, d]`.
-    fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        let x = x.clone() + self.attention.forward(self.norm1.forward(x));
+    /// x `[B, T, N, d]`, frames `[B, T]` -> `[B, T, N, d]`.
+    fn forward(&self, x: Tensor<4>, frames: Option<Tensor<2>>) -> Tensor<4> {
+        let x = x.clone() + self.attention.forward(self.norm1.forward(x), frames);
         x.clone() + self.mlp.forward(self.norm2.forward(x))
     }
 }
@@ -300,12 +376,7 @@ pub struct Stream {
 }
 
 impl Stream {
-    fn new(
-        c: &VivitConfig,
-        (w, h): (usize, usize),
-        (pw, ph): (usize, usize),
-        device: &Device,
-    ) -> Self {
+    fn new(c: &VivitConfig, (name, (w, h), (pw, ph)): ClipShape, device: &Device) -> Self {
         let d = c.dim;
         let init = Initializer::Normal {
             mean: 0.0,
@@ -318,7 +389,7 @@ impl Stream {
                 .with_stride([ph, pw])
                 .init(device),
             pos_space: init.init([1, 1, (w / pw) * (h / ph), d], device),
-            pos_time: init.init([1, c.inputs.frames, 1, d], device),
+            pos_time: init.init([1, c.frames(name), 1, d], device),
             blocks: (0..layers(heads))
                 .map(|_| FactorisedBlock::new(d, c.heads, c.mlp_ratio, device))
                 .collect(),
@@ -332,19 +403,27 @@ impl Stream {
         }
     }
 
-    /// clip `[B, T, 3, H, W]` -> summary `[B, dim]`.
-    fn forward(&self, clip: Tensor<5>) -> Tensor<2> {
+    /// clip `[B, T, 3, H, W]`, frames `[B, T]` (1 real, 0 padding) -> summary `[B, dim]`.
+    fn forward(&self, clip: Tensor<5>, frames: Option<Tensor<2>>) -> Tensor<2> {
         let [b, t, ch, h, w] = clip.dims();
         let patches = patch_linear(vec![clip.reshape([b * t, ch, h, w])], &[&self.embed]); // [BT, d, gh, gw]
         let [_, d, gh, gw] = patches.dims();
         let n = gh * gw;
         let tokens = patches.reshape([b, t, d, n]).swap_dims(2, 3); // [B, T, N, d]
-        let mut x = tokens + self.pos_space.val() + self.pos_time.val();
+        let pos_time = self.pos_time.val().narrow(1, 0, t);
+        let mut x = tokens + self.pos_space.val() + pos_time;
         for block in &self.blocks {
-            x = block.forward(x);
+            x = block.forward(x, frames.clone());
         }
+        // Mean over real frames (all frames without a mask).
+        let weights = frames.unwrap_or_else(|| Tensor::ones([b, t], &x.device())); // [B, T]
+        let real = weights.clone().sum_dim(1).reshape([b, 1]); // [B, 1]
         let summary = if self.spatial.is_empty() {
-            x.reshape([b, t * n, d]).mean_dim(1).reshape([b, d])
+            let per_frame = x.mean_dim(2).reshape([b, t, d]); // [B, T, d]
+            (per_frame * weights.reshape([b, t, 1]))
+                .sum_dim(1)
+                .reshape([b, d])
+                / real
         } else {
             let mut s = x.reshape([b * t, n, d]);
             for block in &self.spatial {
@@ -352,9 +431,9 @@ impl Stream {
             }
             let mut f = s.mean_dim(1).reshape([b, t, d]); // a frame's mean token
             for block in &self.temporal {
-                f = block.forward(f, None);
+                f = block.forward(f, Some(weights.clone()));
             }
-            f.mean_dim(1).reshape([b, d])
+            (f * weights.reshape([b, t, 1])).sum_dim(1).reshape([b, d]) / real
         };
         self.norm.forward(summary)
     }
@@ -371,23 +450,40 @@ pub struct Vivit {
 
 impl Vivit {
     fn new(c: &VivitConfig, device: &Device) -> Self {
-        let (vision, tactile) =
-            clip_streams(&c.inputs, |size, patch| Stream::new(c, size, patch, device));
-        let width = c.streams().len() * c.dim + c.inputs.force_params;
+        let mut vision = None;
+        let mut tactile = None;
+        for shape in c.streams() {
+            let s = Some(Stream::new(c, shape, device));
+            match shape.0 {
+                "vision" => vision = s,
+                _ => tactile = s,
+            }
+        }
+        let width = c.streams().len() * c.dim + c.force_params();
         Vivit {
             vision,
             tactile,
-            head: LinearConfig::new(width, 3).init(device),
+            head: LinearConfig::new(width, c.classes()).init(device),
             config: c.clone(),
         }
     }
 
     fn summaries(&self, x: &Inputs) -> Result<Tensor<2>, InputError> {
-        summaries_and_force(
-            x,
-            (self.vision.as_ref(), self.tactile.as_ref()),
-            Stream::forward,
-        )
+        let streams = (self.vision.as_ref(), self.tactile.as_ref());
+        match self.config.samples {
+            SamplesOf::GraspState(_) => {
+                summaries_and_force(x, streams, |s: &Stream, clip| s.forward(clip, None))
+            }
+            SamplesOf::Slip(_) => {
+                let mut parts = Vec::new();
+                for (name, stream) in [("vision", streams.0), ("tactile", streams.1)] {
+                    if let Some(s) = stream {
+                        parts.push(s.forward(x.clip(name)?, x.mask(name)));
+                    }
+                }
+                Ok(Tensor::cat(parts, 1))
+            }
+        }
     }
 }
 
@@ -396,7 +492,9 @@ impl Network for Vivit {
         self.config.task()
     }
 
-    /// vision, tactile `[B, T, 3, H, W]`, force `[B, P]` -> grasp-state logits `[B, 3]`.
+    /// vision, tactile `[B, T, 3, H, W]` (with `[B, T]` masks on slip
+    /// windows), force `[B, P]` on grasp states -> logits `[B, 3]` (grasp
+    /// state) or `[B, 2]` (slip).
     fn forward(&self, x: &Inputs) -> Outputs {
         let z = self
             .summaries(x)
@@ -408,8 +506,74 @@ impl Network for Vivit {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::io::Values;
     use crate::models::fit_test::{fit_first_head, grasp_state_inputs};
-    use burn::tensor::Distribution;
+    use burn::tensor::{Distribution, TensorData};
+
+    fn grasp(c: &VivitConfig) -> &StrCmfNetConfig {
+        match &c.samples {
+            SamplesOf::GraspState(g) => g,
+            SamplesOf::Slip(_) => panic!("grasp-state samples expected"),
+        }
+    }
+
+    /// A slip window whose last two camera frames are padding gives the
+    /// logits of the same window without them, in both factorisations.
+    #[test]
+    fn slip_windows_give_two_logits_and_padding_changes_nothing() {
+        let device = Device::flex();
+        for factorisation in [Factorisation::Heads, Factorisation::Encoder] {
+            let mut g = GvtConfig::d0();
+            g.vision_size = (16, 12);
+            g.tactile_size = (16, 12);
+            g.vision_frames = 5;
+            g.tactile_steps = 5;
+            let c = VivitConfig {
+                samples: SamplesOf::Slip(g),
+                slip_grid: (4, 3),
+                factorisation,
+                ..VivitConfig::micro()
+            };
+            c.validate().unwrap();
+            let m = c.init(&device);
+            let clip = |l: usize| {
+                Tensor::<5>::random([1, l, 3, 12, 16], Distribution::Uniform(0.0, 1.0), &device)
+            };
+            let (v, t) = (clip(3), clip(5));
+            let short = Inputs::new()
+                .with("vision", Values::R5(v.clone()), None)
+                .with("tactile", Values::R5(t.clone()), None);
+            let mask = Tensor::<2>::from_data(
+                TensorData::new(vec![1.0f32, 1.0, 1.0, 0.0, 0.0], [1, 5]),
+                &device,
+            );
+            let padded = Inputs::new()
+                .with(
+                    "vision",
+                    Values::R5(Tensor::cat(vec![v, clip(2)], 1)),
+                    Some(mask),
+                )
+                .with("tactile", Values::R5(t), None);
+            let a = m.forward(&short).logits[0].clone();
+            assert_eq!(a.dims(), [1, 2]);
+            let (a, b) = (
+                a.into_data().try_to_vec::<f32>().unwrap(),
+                m.forward(&padded).logits[0]
+                    .clone()
+                    .into_data()
+                    .try_to_vec::<f32>()
+                    .unwrap(),
+            );
+            for (p, q) in a.iter().zip(&b) {
+                assert!((p - q).abs() < 1e-4, "{factorisation:?}: {a:?} vs {b:?}");
+            }
+        }
+        let taxels = VivitConfig {
+            samples: SamplesOf::Slip(GvtConfig::d1()),
+            ..VivitConfig::micro()
+        };
+        assert!(taxels.validate().unwrap_err().contains("taxel"));
+    }
 
     #[test]
     fn both_factorisations_and_every_preset_give_three_logits() {
@@ -422,7 +586,7 @@ mod tests {
             c.validate().unwrap();
             let out = c
                 .init(&device)
-                .forward(&grasp_state_inputs(&c.inputs, 2, &device));
+                .forward(&grasp_state_inputs(grasp(&c), 2, &device));
             assert_eq!(out.logits[0].dims(), [2, 3]);
         }
         for (name, c) in VivitConfig::presets() {
@@ -430,7 +594,7 @@ mod tests {
         }
         // Han et al.'s size: 100 tokens a frame.
         let p = VivitConfig::paper();
-        let ((w, h), (pw, ph)) = (p.inputs.vision_size, p.inputs.vision_patch);
+        let ((w, h), (pw, ph)) = (grasp(&p).vision_size, grasp(&p).vision_patch);
         assert_eq!((w / pw) * (h / ph), 100);
         let odd = VivitConfig {
             heads: 3,
@@ -453,7 +617,7 @@ mod tests {
             Tensor::random([1, 1, 3, 8], Distribution::Normal(0.0, 1.0), &device),
         );
         let frame0 = |a: &FactorisedAttention, x: Tensor<4>| {
-            a.forward(x)
+            a.forward(x, None)
                 .narrow(1, 0, 1)
                 .into_data()
                 .try_to_vec::<f32>()
@@ -493,7 +657,7 @@ mod tests {
         let c = VivitConfig::micro();
         let n = 32;
         let labels: Vec<i64> = (0..n as i64).map(|i| (i * 7 / 3) % 3).collect();
-        let x = grasp_state_inputs(&c.inputs, n, &device);
+        let x = grasp_state_inputs(grasp(&c), n, &device);
         let correct = fit_first_head(c.init(&device), &x, &labels, (400, 1e-3), &device);
         // Chance is about 11 of 32.
         assert!(correct >= n - 2, "fits {correct} of {n}");
