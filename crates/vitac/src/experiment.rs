@@ -190,6 +190,16 @@ impl Spec {
                 return Err(format!("row {:?} twice", r.name));
             }
         }
+        if let Some(r) = self
+            .rows
+            .iter()
+            .find(|r| RESERVED.contains(&r.name.as_str()))
+        {
+            return Err(format!(
+                "row name {:?} is taken by the experiment's own files",
+                r.name
+            ));
+        }
         if !names.contains(self.reference.as_str()) {
             return Err(format!("reference {:?} is no row", self.reference));
         }
@@ -300,13 +310,21 @@ pub struct Outcome {
     pub table: PathBuf,
 }
 
-/// Whether a row's runs are all finished (its last seed has test predictions).
-fn finished(dir: &Path, seed: u64, seeds: usize) -> bool {
+/// Names in OUT the experiment writes itself.
+const RESERVED: [&str; 4] = ["data", "table.md", "table.csv", "table.png"];
+
+/// The file in a row's folder that says what its runs were trained with.
+const ROW_STAMP: &str = "experiment-row.json";
+
+/// Whether a row's runs are all finished (its last seed has test
+/// predictions) with the flags, seeds and data of `stamp`.
+fn finished(dir: &Path, seed: u64, seeds: usize, stamp: &str) -> bool {
     let last = match seeds {
         1 => dir.to_path_buf(),
         k => dir.join(format!("seed-{}", seed + k as u64 - 1)),
     };
     RunDir::new(&last).test_predictions().exists()
+        && std::fs::read_to_string(dir.join(ROW_STAMP)).ok().as_deref() == Some(stamp)
 }
 
 /// The `--seed` a row's flags give (0 when none).
@@ -333,13 +351,16 @@ pub fn run(
         Some(dir) => dir.clone(),
         None => simulated(spec, plan, quiet)?,
     };
-    let source = load_source(&DataSpec::Folder(data), quiet)?;
+    let source = load_source(&DataSpec::Folder(data.clone()), quiet)?;
     let (mut trained, mut skipped) = (Vec::new(), Vec::new());
     let mut rows = Vec::new();
     for row in &spec.rows {
         let dir = plan.out.join(&row.name);
         let flags = spec.train_flags(row, plan.quick);
-        if finished(&dir, base_seed(&flags), seeds) {
+        // A row is kept only if trained as asked now: a quick run, other
+        // seeds or other data do not count as finished.
+        let stamp = serde_json::json!({ "flags": flags, "seeds": seeds, "data": data }).to_string();
+        if finished(&dir, base_seed(&flags), seeds, &stamp) {
             skipped.push(row.name.clone());
         } else {
             // A half-finished row starts again: its seeds must stay paired.
@@ -350,6 +371,8 @@ pub fn run(
             args.extend(["--seeds".to_string(), seeds.to_string()]);
             args.extend(["--out".to_string(), dir.display().to_string()]);
             train_row(&args, &source)?;
+            let path = dir.join(ROW_STAMP);
+            std::fs::write(&path, &stamp).map_err(|e| TrainError::file(&path, e))?;
             trained.push(row.name.clone());
         }
         rows.push(Row::parse(&format!("{}={}", row.name, dir.display()))?);
@@ -587,6 +610,7 @@ data = { sim = "slip-taxel", episodes = 10, quick_episodes = 4 }
         assert!(err(format!("{base}{}", rows(&["b"]))).contains("reference \"a\" is no row"));
         assert!(err(format!("{base}{}", rows(&["a", "a"]))).contains("twice"));
         assert!(err(format!("{base}{}", rows(&["a", "x/y"]))).contains("names a folder"));
+        assert!(err(format!("{base}{}", rows(&["a", "data"]))).contains("taken"));
         assert!(err(format!("{base}colour = 1\n{}", rows(&["a"]))).contains("colour"));
         let staged = format!(
             "{base}{}flags = [\"--stage\", \"{{n}},1e-3\"]\n",

@@ -521,4 +521,12 @@ fn every_experiment_runs_at_quick_size_and_an_interrupted_one_resumes() {
     );
     let second = fs::read_to_string(out.join("table.md")).unwrap();
     assert_eq!(first, second, "the same table after resuming");
+    // Other seeds are not the finished rows.
+    let mut one_seed = args;
+    one_seed[5] = "1";
+    let (ok, stdout, err) = vitac(&one_seed);
+    assert!(
+        ok && stdout.contains("trained 2 rows, kept 0 finished"),
+        "{stdout}{err}"
+    );
 }

@@ -122,12 +122,9 @@ pub fn import(
         .collect::<BTreeSet<_>>()
         .into_iter()
         .collect();
-    let created = !out.exists();
-    let result = write_all(src, out, &grasps, &streams, &classes, &mut progress);
-    if result.is_err() && created {
-        let _ = fs::remove_dir_all(out);
-    }
-    result
+    super::write_or_clean(out, || {
+        write_all(src, out, &grasps, &streams, &classes, &mut progress)
+    })
 }
 
 fn h5_files(src: &Path) -> Result<Vec<PathBuf>> {
@@ -401,11 +398,18 @@ fn check_keys(g: &GraspRef, streams: &[StreamPlan]) -> Result<()> {
                     ),
                 ));
             }
-            let shape = group
-                .dataset(key)
-                .map_err(|e| h5_err(&g.file, e))?
-                .shape()
-                .to_vec();
+            let ds = group.dataset(key).map_err(|e| h5_err(&g.file, e))?;
+            if !matches!(ds.dtype(), Datatype::FixedPoint { size: 1, .. }) {
+                return Err(DataError::import(
+                    &g.file,
+                    format!(
+                        "{}/{key}: {:?} pixels, expected 8-bit ones",
+                        display_group(&g.group),
+                        ds.dtype()
+                    ),
+                ));
+            }
+            let shape = ds.shape().to_vec();
             image_size(&shape).ok_or_else(|| {
                 DataError::import(
                     &g.file,

@@ -35,6 +35,24 @@ use serde::{Deserialize, Serialize};
 use crate::episode::*;
 use crate::error::{DataError, Result};
 
+/// Runs an importer's `write` into `out` (which holds no dataset yet) and,
+/// if it fails, removes what it wrote: the whole folder where the import
+/// created it, else the episodes and the dataset file, so no half-written
+/// dataset is left either way.
+pub(crate) fn write_or_clean<T>(out: &Path, write: impl FnOnce() -> Result<T>) -> Result<T> {
+    let created = !out.exists();
+    let result = write();
+    if result.is_err() {
+        if created {
+            let _ = fs::remove_dir_all(out);
+        } else {
+            let _ = fs::remove_dir_all(out.join("episodes"));
+            let _ = fs::remove_file(out.join("dataset.json"));
+        }
+    }
+    result
+}
+
 /// The on-disk format version this build writes and reads.
 pub const FORMAT_VERSION: u32 = 1;
 

@@ -2,17 +2,21 @@
 //! is read with `mp4`, the frames are decoded with OpenH264.
 //!
 //! Frame k is presented at its sample's decode time plus its composition
-//! offset, over the track's timescale. A decoder outputs pictures in
-//! presentation order (it reorders B-frames), so the k-th decoded picture
-//! pairs with the k-th smallest presentation time.
+//! offset, over the track's timescale. The decoder runs without a flush
+//! after each packet, so its reorder buffer hands pictures out in
+//! presentation order, and the k-th decoded picture pairs with the k-th
+//! smallest presentation time (a picture count other than the samples' is
+//! an error). An edit list's constant shift is not applied: a video stream
+//! keeps its own clock and starts at its trial's earliest time anyway.
 
 use std::fs::File;
 use std::io::BufReader;
 use std::path::Path;
 
 use mp4::{MediaType, Mp4Reader, TrackType};
-use openh264::decoder::Decoder;
+use openh264::decoder::{Decoder, DecoderConfig, Flush};
 use openh264::formats::YUVSource;
+use openh264::OpenH264API;
 
 use super::video::Frames;
 use crate::error::{DataError, Result};
@@ -143,7 +147,11 @@ pub fn frames(path: &Path) -> Result<Frames> {
         .ok_or_else(|| import_err(path, "H.264 track without its avcC parameter sets"))?;
     let length_size = (avcc.length_size_minus_one & 3) as usize + 1;
     let decode_err = |e: openh264::Error| import_err(path, format!("H.264 decoding failed: {e}"));
-    let mut decoder = Decoder::new().map_err(decode_err)?;
+    // No flush after each packet: flushing pushes buffered reference
+    // pictures out early, in decode order; the reorder buffer empties at the end.
+    let config = DecoderConfig::new().flush_after_decode(Flush::NoFlush);
+    let mut decoder =
+        Decoder::with_api_config(OpenH264API::from_source(), config).map_err(decode_err)?;
     let mut headers = Vec::new();
     for nal in avcc
         .sequence_parameter_sets

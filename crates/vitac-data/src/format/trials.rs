@@ -311,12 +311,9 @@ pub fn import(
         .collect::<BTreeSet<_>>()
         .into_iter()
         .collect();
-    let created = !out.exists();
-    let result = write_all(layout, src, out, &plans, &classes, &mut progress);
-    if result.is_err() && created {
-        let _ = fs::remove_dir_all(out);
-    }
-    result
+    super::write_or_clean(out, || {
+        write_all(layout, src, out, &plans, &classes, &mut progress)
+    })
 }
 
 fn write_all(

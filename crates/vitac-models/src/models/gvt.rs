@@ -776,10 +776,17 @@ impl Gvt {
 
 impl Branch {
     /// The branch with its extractor and / or its sequence part frozen; a
-    /// frozen CNN gets a fresh feature cache when `cache` is set.
+    /// frozen CNN keeps its feature cache while its weights stay those the
+    /// cache was filled with (the engine re-freezes every epoch), and gets
+    /// a fresh one otherwise, when `cache` is set.
     fn with_frozen(self, extractors: bool, sequence: bool, cache: bool) -> Self {
+        let cache = match (extractors && cache, self.cache, &self.cnn) {
+            (true, Some(c), Some(cnn)) if c.fits(cnn) => Some(c),
+            (true, _, Some(cnn)) => Some(FrameCache::for_weights(cnn)),
+            _ => None,
+        };
         Branch {
-            cache: (extractors && cache && self.cnn.is_some()).then(FrameCache::default),
+            cache,
             cnn: self.cnn.map(|m| frozen_if(m, extractors)),
             taxel_mlp: self.taxel_mlp.map(|m| frozen_if(m, extractors)),
             own: frozen_if(self.own, sequence),
@@ -1098,8 +1105,24 @@ mod tests {
         let again = values(frozen.forward(&x).logits[0].clone());
         assert_eq!(again, cached);
         assert_eq!(frozen.frames_computed(), distinct, "nothing recomputed");
-        // Unfrozen, the cache is gone.
-        assert_eq!(frozen.with_frozen(&[]).frames_computed(), (0, 0));
+        // Frozen again (the engine does so every epoch), the cache is kept...
+        let refrozen = frozen.with_frozen(&["extractors"]);
+        assert_eq!(values(refrozen.forward(&x).logits[0].clone()), cached);
+        assert_eq!(refrozen.frames_computed(), distinct, "kept across epochs");
+        // ... unfrozen it is gone, and new weights (a stage's copy) start a new one.
+        let unfrozen = refrozen.with_frozen(&[]);
+        assert_eq!(unfrozen.frames_computed(), (0, 0));
+        let mut changed = unfrozen.with_frozen(&["extractors"]);
+        changed.vision = changed.vision.map(|mut b| {
+            b.cnn = Some(FrameCnn::new(c.cnn_channels, &device));
+            b.with_frozen(true, false, true)
+        });
+        changed.forward(&x);
+        assert_eq!(
+            changed.frames_computed().0,
+            distinct.0,
+            "recomputed for new weights"
+        );
     }
 
     #[test]

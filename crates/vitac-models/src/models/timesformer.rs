@@ -341,8 +341,6 @@ mod tests {
         assert!(TimesformerConfig::small().validate().is_ok());
     }
 
-    /// Real gradient flow through patches, blocks and CLS tokens: the micro
-    /// model fits 32 clips with arbitrary labels (at least 30 of them).
     /// With no time positions, the single CLS token's summary ignores the
     /// frames' order (it is averaged over frames, and time attention over
     /// the patches is order-equivariant), and it does read the frames.
@@ -394,6 +392,8 @@ mod tests {
         );
     }
 
+    /// Real gradient flow through patches, blocks and CLS tokens: the micro
+    /// model fits 32 clips with arbitrary labels (at least 30 of them).
     #[test]
     fn micro_model_overfits_32_clips() {
         let device = Device::flex().autodiff();

@@ -13,7 +13,8 @@
 //!   layer costs no more than one of its halves' full attention.
 //! - `encoder` (factorised encoder, model 2): a spatial transformer over each
 //!   frame's tokens, the frame's mean token, then a temporal transformer over
-//!   the frames.
+//!   the frames (GVT's pre-LN blocks, whose MLP is twice the width whatever
+//!   `mlp_ratio` says).
 //!
 //! Runs on another model's samples (`samples`), so a comparison is on the
 //! same inputs: STR-CMFNet's grasp-state clips (with its force parameters
@@ -243,7 +244,9 @@ impl ModelSpec for VivitConfig {
                 * match self.factorisation {
                     // Q, K, V and output projections; half the heads score n keys, half t.
                     Factorisation::Heads => t * n * (2.0 * 4.0 * d * d + 2.0 * d * (n + t) + mlp),
+                    // GVT's pre-LN blocks: an MLP of twice the width.
                     Factorisation::Encoder => {
+                        let mlp = 2.0 * 2.0 * d * d * 2.0;
                         t * n * (2.0 * 4.0 * d * d + 4.0 * n * d + mlp)
                             + t * (2.0 * 4.0 * d * d + 4.0 * t * d + mlp)
                     }

@@ -58,17 +58,52 @@ impl FrameCnn {
 }
 
 /// The features of a frozen [`FrameCnn`] by sample key (`Inputs::keys`):
-/// each frame goes through the CNN once a run, however many overlapping
-/// windows and epochs read it. Clones share the cache (the engine's
-/// validation copy reads what training computed), so a model holds one only
-/// while its CNN is frozen; unfreezing drops it.
+/// each frame goes through the CNN once while the CNN keeps its weights,
+/// however many overlapping windows and epochs read it. Clones share the
+/// cache (the engine's validation copy reads what training computed); a
+/// model holds one only while its CNN is frozen, and a cache is only kept
+/// for the weights it was filled with (`fits`: a stage that copies or loads
+/// weights into the CNN starts a new one).
 #[derive(Debug, Clone, Default)]
 pub struct FrameCache {
     features: Arc<Mutex<HashMap<u64, Vec<f32>>>>,
     computed: Arc<AtomicUsize>,
+    /// Bits of the weights' sums and sums of squares when the cache began.
+    weights: Vec<u64>,
+}
+
+/// Sums and sums of squares of every parameter of `cnn`, as bits: equal for
+/// equal weights, and changed by any realistic change of them.
+fn signature(cnn: &FrameCnn) -> Vec<u64> {
+    let mut sig = Vec::new();
+    for conv in &cnn.convs {
+        let mut tensors = vec![conv.weight.val().reshape([-1])];
+        if let Some(b) = &conv.bias {
+            tensors.push(b.val());
+        }
+        for t in tensors {
+            let sum = t.clone().sum().into_scalar::<f32>() as f64;
+            let squares = t.powi_scalar(2).sum().into_scalar::<f32>() as f64;
+            sig.extend([sum.to_bits(), squares.to_bits()]);
+        }
+    }
+    sig
 }
 
 impl FrameCache {
+    /// An empty cache for `cnn`'s current weights.
+    pub fn for_weights(cnn: &FrameCnn) -> Self {
+        FrameCache {
+            weights: signature(cnn),
+            ..Default::default()
+        }
+    }
+
+    /// Whether the cache was filled with `cnn`'s current weights.
+    pub fn fits(&self, cnn: &FrameCnn) -> bool {
+        self.weights == signature(cnn)
+    }
+
     /// clip `[B, L, 3, H, W]` with keys `[B * L]` -> `[B, L, F]`: cached rows,
     /// the CNN on the frames not seen yet, zeros at padding (keys `None`).
     pub fn forward(&self, cnn: &FrameCnn, clip: Tensor<5>, keys: &[Option<u64>]) -> Tensor<3> {
