@@ -40,6 +40,31 @@ pub enum SamplesOf {
     Slip(GvtConfig),
 }
 
+impl SamplesOf {
+    pub fn modality(&self) -> Modality {
+        match self {
+            SamplesOf::GraspState(c) => c.modality,
+            SamplesOf::Slip(c) => c.modality,
+        }
+    }
+
+    /// Force parameters beside the features (grasp state only).
+    pub fn force_params(&self) -> usize {
+        match self {
+            SamplesOf::GraspState(c) => c.force_params,
+            SamplesOf::Slip(_) => 0,
+        }
+    }
+
+    /// Classes of the head: slip / safe / over-force, or no slip / slip.
+    pub fn classes(&self) -> usize {
+        match self {
+            SamplesOf::GraspState(_) => 3,
+            SamplesOf::Slip(_) => 2,
+        }
+    }
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct CnnLstmConfig {
     pub samples: SamplesOf,
@@ -91,25 +116,7 @@ impl CnnLstmConfig {
     }
 
     fn modality(&self) -> Modality {
-        match &self.samples {
-            SamplesOf::GraspState(c) => c.modality,
-            SamplesOf::Slip(c) => c.modality,
-        }
-    }
-
-    /// Force parameters before the head (grasp state only).
-    fn force_params(&self) -> usize {
-        match &self.samples {
-            SamplesOf::GraspState(c) => c.force_params,
-            SamplesOf::Slip(_) => 0,
-        }
-    }
-
-    fn classes(&self) -> usize {
-        match &self.samples {
-            SamplesOf::GraspState(_) => 3,
-            SamplesOf::Slip(_) => 2,
-        }
+        self.samples.modality()
     }
 
     fn streams(&self) -> usize {
@@ -225,8 +232,8 @@ impl CnnLstm {
             vision_cnn,
             tactile_cnn,
             lstms,
-            fc1: LinearConfig::new(c.hidden + c.force_params(), c.fc_hidden).init(device),
-            fc2: LinearConfig::new(c.fc_hidden, c.classes()).init(device),
+            fc1: LinearConfig::new(c.hidden + c.samples.force_params(), c.fc_hidden).init(device),
+            fc2: LinearConfig::new(c.fc_hidden, c.samples.classes()).init(device),
             config: c.clone(),
         }
     }
@@ -268,7 +275,7 @@ impl Network for CnnLstm {
             h = lstm.forward(h, None).0; // [B, L, hidden]
         }
         let mut last = last_step(h, mask); // [B, hidden]
-        if self.config.force_params() > 0 {
+        if self.config.samples.force_params() > 0 {
             if let Ok(force) = x.scalars("force") {
                 last = Tensor::cat(vec![last, force], 1);
             }

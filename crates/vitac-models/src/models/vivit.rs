@@ -154,21 +154,6 @@ impl VivitConfig {
             SamplesOf::Slip(g) => g.tactile_steps,
         }
     }
-
-    /// Force parameters beside the summaries (grasp state only).
-    fn force_params(&self) -> usize {
-        match &self.samples {
-            SamplesOf::GraspState(c) => c.force_params,
-            SamplesOf::Slip(_) => 0,
-        }
-    }
-
-    fn classes(&self) -> usize {
-        match &self.samples {
-            SamplesOf::GraspState(_) => 3,
-            SamplesOf::Slip(_) => 2,
-        }
-    }
 }
 
 impl ModelSpec for VivitConfig {
@@ -462,11 +447,11 @@ impl Vivit {
                 _ => tactile = s,
             }
         }
-        let width = c.streams().len() * c.dim + c.force_params();
+        let width = c.streams().len() * c.dim + c.samples.force_params();
         Vivit {
             vision,
             tactile,
-            head: LinearConfig::new(width, c.classes()).init(device),
+            head: LinearConfig::new(width, c.samples.classes()).init(device),
             config: c.clone(),
         }
     }
