@@ -104,8 +104,9 @@ pub fn import(
         )
     })?;
     let streams = plan_streams(first)?;
+    let mut files = OpenFile::default();
     for g in &grasps {
-        check_keys(g, &streams)?;
+        check_keys(files.get(&g.file)?, g, &streams)?;
     }
     let mut ids = BTreeSet::new();
     for g in &grasps {
@@ -154,6 +155,23 @@ fn h5_err(path: &Path, e: hdf5_reader::error::Error) -> DataError {
 
 fn open(file: &Path) -> Result<Hdf5File> {
     Hdf5File::open(file).map_err(|e| h5_err(file, e))
+}
+
+/// The open file of the last grasp read: a file's grasps come one after
+/// another, so each file is opened once per pass, not once per grasp.
+#[derive(Default)]
+struct OpenFile(Option<(PathBuf, Hdf5File)>);
+
+impl OpenFile {
+    fn get(&mut self, file: &Path) -> Result<&Hdf5File> {
+        if self.0.as_ref().is_none_or(|(p, _)| p != file) {
+            self.0 = Some((file.to_path_buf(), open(file)?));
+        }
+        match &self.0 {
+            Some((_, h5)) => Ok(h5),
+            None => unreachable!("set just above"),
+        }
+    }
 }
 
 /// The names of a group's (subgroups, datasets).
@@ -383,9 +401,8 @@ fn plan_streams(first: &GraspRef) -> Result<Vec<StreamPlan>> {
 }
 
 /// Every key frame the first grasp has, present in `g` as an image.
-fn check_keys(g: &GraspRef, streams: &[StreamPlan]) -> Result<()> {
-    let h5 = open(&g.file)?;
-    let group = group_at(&h5, &g.group, &g.file)?;
+fn check_keys(h5: &Hdf5File, g: &GraspRef, streams: &[StreamPlan]) -> Result<()> {
+    let group = group_at(h5, &g.group, &g.file)?;
     let names = members(&group, &g.file)?.1;
     for s in streams {
         for (key, _) in &s.frames {
@@ -489,9 +506,13 @@ fn load_stream(group: &Group, g: &GraspRef, plan: &StreamPlan) -> Result<Stream>
     })
 }
 
-fn load_episode(g: &GraspRef, streams: &[StreamPlan], classes: &[String]) -> Result<Episode> {
-    let h5 = open(&g.file)?;
-    let group = group_at(&h5, &g.group, &g.file)?;
+fn load_episode(
+    h5: &Hdf5File,
+    g: &GraspRef,
+    streams: &[StreamPlan],
+    classes: &[String],
+) -> Result<Episode> {
+    let group = group_at(h5, &g.group, &g.file)?;
     let streams = streams
         .iter()
         .map(|s| load_stream(&group, g, s))
@@ -531,9 +552,10 @@ fn write_all(
     progress: &mut impl FnMut(usize, usize),
 ) -> Result<ImportSummary> {
     let writer = DatasetWriter::create(out)?;
+    let mut files = OpenFile::default();
     let mut sensors = Vec::new();
     for (k, g) in grasps.iter().enumerate() {
-        let ep = load_episode(g, streams, classes)?;
+        let ep = load_episode(files.get(&g.file)?, g, streams, classes)?;
         if k == 0 {
             sensors = ep.streams.iter().map(|s| s.info.clone()).collect();
         }
