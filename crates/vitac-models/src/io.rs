@@ -210,6 +210,109 @@ pub struct AttentionMap {
     pub name: String,
     /// `[N, heads, Lq, Lk]`.
     pub weights: Tensor<4>,
+    /// Where the query and key tokens lie in the inputs (None: not placed,
+    /// so the map can be listed but not painted).
+    pub queries: Option<TokenPlace>,
+    pub keys: Option<TokenPlace>,
+    /// Where the attended values go, for attention rollout (None: the model
+    /// does not say, and no rollout passes through this map).
+    pub flow: Option<Flow>,
+}
+
+impl AttentionMap {
+    /// A map with no placement.
+    pub fn new(name: impl Into<String>, weights: Tensor<4>) -> Self {
+        AttentionMap {
+            name: name.into(),
+            weights,
+            queries: None,
+            keys: None,
+            flow: None,
+        }
+    }
+    /// The map with its query and key tokens placed.
+    pub fn placed(mut self, queries: TokenPlace, keys: TokenPlace) -> Self {
+        self.queries = Some(queries);
+        self.keys = Some(keys);
+        self
+    }
+    /// The map with its values' destination (see [`Flow`]).
+    pub fn flowing(mut self, step: usize, into: &[&str]) -> Self {
+        self.flow = Some(Flow {
+            step,
+            into: into.iter().map(|s| s.to_string()).collect(),
+        });
+        self
+    }
+}
+
+/// Where one side's tokens of an attention map lie in the model's inputs:
+/// how the map's first axis `N` and its token axis index the input's frames
+/// (or series steps) and a grid of cells over each frame. Grids are drawn
+/// stretched over the whole frame.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum TokenPlace {
+    /// `N = batch x frames`: map `n` is frame `n % frames` of sample
+    /// `n / frames`; its tokens a `rows x cols` grid, row-major.
+    PerFrame {
+        input: String,
+        frames: usize,
+        rows: usize,
+        cols: usize,
+    },
+    /// `N = batch x rows x cols`: map `n` is cell `n % (rows cols)`
+    /// (row-major) of sample `n / (rows cols)`; its tokens are that cell in
+    /// each of `frames` frames (attention over time).
+    PerCell {
+        input: String,
+        frames: usize,
+        rows: usize,
+        cols: usize,
+    },
+    /// `N = batch`; tokens a `rows x cols` grid over frame `frame` of the input.
+    Frame {
+        input: String,
+        frame: usize,
+        rows: usize,
+        cols: usize,
+    },
+    /// `N = batch`; token `s` reads steps `s .. s + span` of the input (its
+    /// frames or a series' samples): a Conv1D of kernel `span`, stride 1, no
+    /// padding (`span` 1: a step-wise projection).
+    Steps { input: String, span: usize },
+    /// VTFSA's slice concatenation: `N = batch`; tokens a
+    /// `(vision.0 tactile.0) x (vision.1 tactile.1)` grid whose cell (i, j)
+    /// pairs visual cell (i / tactile.0, j / tactile.1) with tactile cell
+    /// (i % tactile.0, j % tactile.1), both of frame `frame` of their input.
+    SlicePairs {
+        frame: usize,
+        vision: (usize, usize),
+        tactile: (usize, usize),
+    },
+}
+
+impl TokenPlace {
+    /// The `(rows, cols)` grid of a grid placement (None for steps and pairs).
+    pub fn grid(&self) -> Option<(usize, usize)> {
+        match *self {
+            TokenPlace::PerFrame { rows, cols, .. }
+            | TokenPlace::PerCell { rows, cols, .. }
+            | TokenPlace::Frame { rows, cols, .. } => Some((rows, cols)),
+            _ => None,
+        }
+    }
+}
+
+/// Where a map's attended values go, for attention rollout: maps of one
+/// `step` read the streams as they were before the step, and each adds its
+/// context (at the query tokens' positions) to every stream named in `into`
+/// with a residual. A self-attention layer is one map into its own stream;
+/// STR-CMFNet's cross-modal fusion is two maps of one step, each into both
+/// streams (both contexts are concatenated into each stream's projection).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Flow {
+    pub step: usize,
+    pub into: Vec<String>,
 }
 
 /// Model outputs: logits per head (`[B, classes_h]`, in the order of the
@@ -221,6 +324,10 @@ pub struct Outputs {
     /// Scalar losses `[1]` the model adds (e.g. a quality judger's), weighted as returned.
     pub aux_losses: Vec<Tensor<1>>,
     pub attention: Vec<AttentionMap>,
+    /// True when `attention` holds every map that mixes tokens (each with a
+    /// [`Flow`]), so a rollout over them accounts for the whole network
+    /// (patch merges and token-wise layers aside).
+    pub attention_complete: bool,
 }
 
 impl Outputs {
@@ -229,6 +336,7 @@ impl Outputs {
             logits,
             aux_losses: vec![],
             attention: vec![],
+            attention_complete: false,
         }
     }
 }

@@ -99,6 +99,11 @@ pub trait Network {
     /// The task of the configuration it was built from.
     fn task(&self) -> TaskSpec;
     fn forward(&self, x: &Inputs) -> Outputs;
+    /// The forward pass with every attention map the model can expose, placed
+    /// in its inputs (for explanations; may be slower). The default: `forward`.
+    fn forward_explained(&self, x: &Inputs) -> Outputs {
+        self.forward(x)
+    }
     /// Checks beyond the declared shapes (the default: none).
     fn check(&self, _x: &Inputs) -> Result<(), InputError> {
         Ok(())
@@ -180,6 +185,10 @@ macro_rules! registry {
             }
             pub fn forward(&self, x: &Inputs) -> Outputs {
                 match self { $(Model::$variant(m) => m.forward(x)),+ }
+            }
+            /// See [`Network::forward_explained`].
+            pub fn forward_explained(&self, x: &Inputs) -> Outputs {
+                match self { $(Model::$variant(m) => m.forward_explained(x)),+ }
             }
             /// The model with `frozen` parts frozen and the rest trainable.
             pub fn with_frozen(self, frozen: &[String]) -> Result<Model, ZooError> {

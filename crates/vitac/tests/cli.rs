@@ -530,3 +530,131 @@ fn every_experiment_runs_at_quick_size_and_an_interrupted_one_resumes() {
         "{stdout}{err}"
     );
 }
+
+/// Trains `model` (`preset`, `sets`) for one epoch on `data` into `run`.
+fn train_one_epoch(model: &str, preset: &str, sets: &[&str], data: &str, run: &str) {
+    let mut args = vec!["--quiet", "train", "--model", model, "--preset", preset];
+    for set in sets {
+        args.extend(["--set", set]);
+    }
+    args.extend([
+        "--data",
+        data,
+        "--split",
+        "stratified",
+        "--val-fraction",
+        "0.25",
+        "--test-fraction",
+        "0.25",
+        "--epochs",
+        "1",
+        "--out",
+        run,
+    ]);
+    let (ok, out, err) = vitac(&args);
+    assert!(ok && out.contains("test accuracy"), "{model}: {out}{err}");
+}
+
+/// The first episode folder of a dataset.
+fn first_episode(data: &std::path::Path) -> String {
+    let mut ids: Vec<_> = std::fs::read_dir(data.join("episodes"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    ids.sort();
+    ids[0].to_str().unwrap().to_string()
+}
+
+#[test]
+fn explain_paints_the_rollout_of_str_cmfnet_and_the_cross_maps_of_gvt() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = |p: &str| dir.path().join(p).to_str().unwrap().to_string();
+    for (preset, n) in [("fruit-grasp", "8"), ("slip-taxel", "8")] {
+        let args = [
+            "simulate",
+            "--preset",
+            preset,
+            "--episodes",
+            n,
+            "--out",
+            &path(preset),
+            "--quiet",
+        ];
+        let (ok, _, err) = vitac(&args);
+        assert!(ok, "{err}");
+    }
+    train_one_epoch(
+        "str-cmfnet",
+        "micro",
+        &[],
+        &path("fruit-grasp"),
+        &path("run-str"),
+    );
+    let episode = first_episode(&dir.path().join("fruit-grasp"));
+    let out = path("explain-str");
+    let (ok, stdout, err) = vitac(&["explain", &path("run-str"), &episode, "--out", &out]);
+    assert!(ok, "{stdout}{err}");
+    assert!(stdout.contains("2 rollout rows"), "{stdout}");
+    let json: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.path().join("explain-str/explain.json")).unwrap(),
+    )
+    .unwrap();
+    let rows = json["rows"].as_array().unwrap();
+    let rollout: Vec<_> = rows.iter().filter(|r| r["source"] == "rollout").collect();
+    assert_eq!(rollout.len(), 2, "one rollout row a stream");
+    // The micro preset reads 4 frames; the rollout covers each.
+    for r in &rollout {
+        assert_eq!(r["share_per_frame"].as_array().unwrap().len(), 4, "{r}");
+    }
+    assert!(rows
+        .iter()
+        .any(|r| r["source"].as_str().unwrap().contains("vision_to_tactile")));
+    let sheet = std::fs::read(dir.path().join("explain-str/sheet.png")).unwrap();
+    assert_eq!(&sheet[1..4], b"PNG");
+    assert!(
+        std::fs::read_dir(dir.path().join("explain-str/layers"))
+            .unwrap()
+            .count()
+            > 4
+    );
+
+    // GVT on taxel windows: cross maps over time steps; the window nearest 2.0 s.
+    train_one_epoch("gvt", "small", &[], &path("slip-taxel"), &path("run-gvt"));
+    let episode = first_episode(&dir.path().join("slip-taxel"));
+    let out = path("explain-gvt");
+    let (ok, stdout, err) = vitac(&[
+        "explain",
+        &path("run-gvt"),
+        &episode,
+        "--out",
+        &out,
+        "--at",
+        "2.0",
+    ]);
+    assert!(ok, "{stdout}{err}");
+    assert!(
+        stdout.contains("0 rollout rows, 2 attention maps painted"),
+        "{stdout}"
+    );
+    let json: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.path().join("explain-gvt/explain.json")).unwrap(),
+    )
+    .unwrap();
+    let end = json["span"][1].as_f64().unwrap();
+    assert!((end - 2.0).abs() < 0.06, "window ends at {end}");
+
+    // A model with no attention maps: one clear line.
+    train_one_epoch(
+        "cnn-lstm",
+        "micro",
+        &[],
+        &path("fruit-grasp"),
+        &path("run-cnn"),
+    );
+    let episode = first_episode(&dir.path().join("fruit-grasp"));
+    let (ok, _, err) = vitac(&["explain", &path("run-cnn"), &episode, "--out", &path("x")]);
+    assert!(
+        !ok && err.trim().lines().count() == 1 && err.contains("no attention maps"),
+        "{err}"
+    );
+}

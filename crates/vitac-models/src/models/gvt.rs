@@ -57,7 +57,7 @@ use vitac_data::task::{
 };
 use vitac_data::StreamKind;
 
-use crate::io::{AttentionMap, InputError, Inputs, Outputs};
+use crate::io::{AttentionMap, InputError, Inputs, Outputs, TokenPlace};
 use crate::models::str_cmfnet::Modality;
 use crate::nn::attention::MultiHeadAttention;
 use crate::nn::mlp::Mlp;
@@ -917,9 +917,15 @@ impl Network for Gvt {
                     parts.push(y);
                     if let Some(w) = w {
                         let from = if i == 0 { "tactile" } else { "vision" };
-                        attention.push(AttentionMap {
-                            name: format!("cross.{from}_to_{name}"),
-                            weights: w,
+                        let map = AttentionMap::new(format!("cross.{from}_to_{name}"), w);
+                        // Steps map to inputs only where the Conv1D adds no padding.
+                        let steps = |input: &str| TokenPlace::Steps {
+                            input: input.into(),
+                            span: self.config.conv_kernel,
+                        };
+                        attention.push(match self.config.conv_padding {
+                            0 => map.placed(steps(name), steps(from)),
+                            _ => map,
                         });
                     }
                 }
@@ -936,6 +942,7 @@ impl Network for Gvt {
             logits: vec![self.fc2.forward(hidden)],
             aux_losses: vec![],
             attention,
+            attention_complete: false,
         }
     }
 }

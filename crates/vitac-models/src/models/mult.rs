@@ -27,7 +27,7 @@ use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 use vitac_data::task::TaskSpec;
 
-use crate::io::{AttentionMap, InputError, Inputs, Outputs};
+use crate::io::{AttentionMap, InputError, Inputs, Outputs, TokenPlace};
 use crate::models::gvt::{GvtConfig, TactileFormat};
 use crate::nn::attention::MultiHeadAttention;
 use crate::nn::sequence::{last_step, positions, FrameCnn};
@@ -338,10 +338,16 @@ impl Network for Mult {
                 weights = Some(w);
             }
             if let Some(w) = weights {
-                attention.push(AttentionMap {
-                    name: name.into(),
-                    weights: w,
-                });
+                // Kernel-1 projections: token s is step s of its input.
+                let steps = |input: &str| TokenPlace::Steps {
+                    input: input.into(),
+                    span: 1,
+                };
+                let (to, from) = match name {
+                    "cross.tactile_to_vision" => ("vision", "tactile"),
+                    _ => ("tactile", "vision"),
+                };
+                attention.push(AttentionMap::new(name, w).placed(steps(to), steps(from)));
             }
             // MulT's memory transformers take the same mask: causal (lag 0) here.
             let causal = vec![0i64; lags.len()];
@@ -360,6 +366,7 @@ impl Network for Mult {
             logits: vec![self.out.forward(hidden + joint)],
             aux_losses: vec![],
             attention,
+            attention_complete: false,
         }
     }
 }

@@ -74,7 +74,7 @@ use vitac_data::task::{
 };
 use vitac_data::StreamKind;
 
-use crate::io::{AttentionMap, InputError, Inputs, Outputs};
+use crate::io::{AttentionMap, InputError, Inputs, Outputs, TokenPlace};
 use crate::nn::cross_modal::CrossModalFusion;
 use crate::nn::frm::FeatureRectification;
 use crate::nn::patch::{merged, ChangeEmbedding, PatchEmbed, PatchMerge};
@@ -741,6 +741,58 @@ impl Network for StrCmfNet {
 
     /// vision, tactile: `[B, T, 3, H, W]`; force: `[B, P]` standardised -> logits `[B, 3]`.
     fn forward(&self, x: &Inputs) -> Outputs {
+        self.forward_inner(x, false)
+    }
+
+    /// Also every space and time map of the space-time blocks, each placed on
+    /// its stream's grid and flowing into it, so the rollout covers every
+    /// token mixing but the FRM's (a gated sum at the same grid position,
+    /// with no weights to read: the rollout takes it as the identity).
+    fn forward_explained(&self, x: &Inputs) -> Outputs {
+        self.forward_inner(x, true)
+    }
+}
+
+impl StrCmfNet {
+    /// One space-time block on `stream`; with `explain`, its two maps in `attention`.
+    fn block_forward(
+        block: &SpaceTimeBlock,
+        stream: (&str, Tensor<5>),
+        (name, step): (&str, usize),
+        explain: Option<&mut Vec<AttentionMap>>,
+    ) -> Tensor<5> {
+        let (input, x) = stream;
+        let Some(attention) = explain else {
+            return block.forward(x);
+        };
+        let [_, frames, _, rows, cols] = x.dims();
+        let (y, space, time) = block.forward_with_weights(x);
+        let per_frame = TokenPlace::PerFrame {
+            input: input.into(),
+            frames,
+            rows,
+            cols,
+        };
+        let per_cell = TokenPlace::PerCell {
+            input: input.into(),
+            frames,
+            rows,
+            cols,
+        };
+        attention.push(
+            AttentionMap::new(format!("{name}.{input}.space"), space)
+                .placed(per_frame.clone(), per_frame)
+                .flowing(step, &[input]),
+        );
+        attention.push(
+            AttentionMap::new(format!("{name}.{input}.time"), time)
+                .placed(per_cell.clone(), per_cell)
+                .flowing(step + 1, &[input]),
+        );
+        y
+    }
+
+    fn forward_inner(&self, x: &Inputs, explain: bool) -> Outputs {
         let c = &self.config;
         let mut v = match (&self.vision_embed, x.clip("vision")) {
             (Some(e), Ok(img)) => Some(e.forward(img)),
@@ -753,6 +805,8 @@ impl Network for StrCmfNet {
         let mut pooled: Vec<Tensor<2>> = Vec::new();
         let mut attention = Vec::new();
         let mut block = 0;
+        // Rollout steps: a block's space maps, then its time maps, then the fusion.
+        let mut step = 0;
         for s in 0..4 {
             for _ in 0..c.blocks[s] {
                 if let (Some(frm), Some(vv), Some(tt)) = (&self.frms[block], v.clone(), t.clone()) {
@@ -760,18 +814,45 @@ impl Network for StrCmfNet {
                     v = Some(a);
                     t = Some(b);
                 }
-                v = v.map(|vv| self.vision_blocks[block].forward(vv));
-                t = t.map(|tt| self.tactile_blocks[block].forward(tt));
+                let name = format!("stage{}.block{block}", s + 1);
+                v = v.map(|vv| {
+                    let explain = explain.then_some(&mut attention);
+                    let at = (name.as_str(), step);
+                    Self::block_forward(&self.vision_blocks[block], ("vision", vv), at, explain)
+                });
+                t = t.map(|tt| {
+                    let explain = explain.then_some(&mut attention);
+                    let at = (name.as_str(), step);
+                    Self::block_forward(&self.tactile_blocks[block], ("tactile", tt), at, explain)
+                });
+                step += 2;
                 if let (Some(ca), Some(vv), Some(tt)) = (&self.cross[block], v.clone(), t.clone()) {
+                    let [_, frames, _, rows, cols] = vv.dims();
+                    let grid = |input: &str| TokenPlace::PerFrame {
+                        input: input.into(),
+                        frames,
+                        rows,
+                        cols,
+                    };
                     let fused = ca.forward(vv, tt);
-                    attention.push(AttentionMap {
-                        name: format!("stage{}.block{}.vision_to_tactile", s + 1, block),
-                        weights: fused.vision_to_tactile,
-                    });
-                    attention.push(AttentionMap {
-                        name: format!("stage{}.block{}.tactile_to_vision", s + 1, block),
-                        weights: fused.tactile_to_vision,
-                    });
+                    let both = ["vision", "tactile"];
+                    attention.push(
+                        AttentionMap::new(
+                            format!("stage{}.block{}.vision_to_tactile", s + 1, block),
+                            fused.vision_to_tactile,
+                        )
+                        .placed(grid("vision"), grid("tactile"))
+                        .flowing(step, &both),
+                    );
+                    attention.push(
+                        AttentionMap::new(
+                            format!("stage{}.block{}.tactile_to_vision", s + 1, block),
+                            fused.tactile_to_vision,
+                        )
+                        .placed(grid("tactile"), grid("vision"))
+                        .flowing(step, &both),
+                    );
+                    step += 1;
                     v = Some(fused.vision);
                     t = Some(fused.tactile);
                 }
@@ -819,6 +900,7 @@ impl Network for StrCmfNet {
             })],
             aux_losses: vec![],
             attention,
+            attention_complete: explain,
         }
     }
 }
@@ -897,6 +979,71 @@ mod tests {
                             }
                         );
                     }
+                }
+            }
+        }
+    }
+
+    /// The explained pass computes the same logits (explicit attention in
+    /// place of the fused kernel) and returns every block's space and time
+    /// maps and the fusion maps, each placed on its stream's grid of its
+    /// stage, with the steps in the order the network applies them.
+    #[test]
+    fn the_explained_forward_gives_the_same_logits_and_every_map_placed() {
+        let device = Device::flex();
+        for modality in [Modality::Both, Modality::Tactile] {
+            let c = StrCmfNetConfig {
+                modality,
+                ..StrCmfNetConfig::micro()
+            };
+            let m = c.init(&device);
+            let x = inputs(&c, 1, &device);
+            let plain = m.forward(&x);
+            let explained = m.forward_explained(&x);
+            let diff = (plain.logits[0].clone() - explained.logits[0].clone())
+                .abs()
+                .max()
+                .into_scalar::<f32>();
+            assert!(diff < 1e-4, "{modality:?}: {diff}");
+            assert!(explained.attention_complete && !plain.attention_complete);
+            let streams = if modality == Modality::Both { 2 } else { 1 };
+            let blocks: usize = c.blocks.iter().sum();
+            let fusion = if modality == Modality::Both {
+                2 * c.fusion_blocks().len()
+            } else {
+                0
+            };
+            assert_eq!(explained.attention.len(), 2 * streams * blocks + fusion);
+            // Steps grow along each stream (the streams' blocks run side by side).
+            let mut last_step = std::collections::BTreeMap::new();
+            let (mut rows, mut cols) = (c.grid().1, c.grid().0);
+            for map in &explained.attention {
+                let flow = map.flow.as_ref().expect("every map flows");
+                for into in &flow.into {
+                    let last = last_step.entry(into.clone()).or_insert(0);
+                    assert!(flow.step >= *last, "{}", map.name);
+                    *last = flow.step;
+                }
+                let (r, k) = (map.queries.as_ref().unwrap(), map.keys.as_ref().unwrap());
+                let (gr, gc) = r.grid().unwrap();
+                assert_eq!(k.grid(), Some((gr, gc)));
+                // Grids only shrink, by patch merging.
+                assert!(
+                    gr == rows || gr == rows.div_ceil(2),
+                    "{}: {gr} after {rows}",
+                    map.name
+                );
+                (rows, cols) = (gr, if gr == rows { cols } else { cols.div_ceil(2) });
+                assert_eq!(gc, cols, "{}", map.name);
+                let [n, _, lq, lk] = map.weights.dims();
+                match r {
+                    TokenPlace::PerFrame { frames, .. } => {
+                        assert_eq!((n, lq, lk), (*frames, gr * gc, gr * gc))
+                    }
+                    TokenPlace::PerCell { frames, .. } => {
+                        assert_eq!((n, lq, lk), (gr * gc, *frames, *frames))
+                    }
+                    other => panic!("{other:?}"),
                 }
             }
         }

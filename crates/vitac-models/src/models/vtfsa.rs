@@ -59,7 +59,7 @@ use vitac_data::task::{
 };
 use vitac_data::StreamKind;
 
-use crate::io::{AttentionMap, InputError, Inputs, Outputs};
+use crate::io::{AttentionMap, InputError, Inputs, Outputs, TokenPlace};
 use crate::nn::resnet::{ResNet, ResNetConfig};
 use crate::nn::sequence::last_step;
 use crate::zoo::{frozen_if, DataFacts, ModelSpec, Network, TrainDefaults};
@@ -651,17 +651,38 @@ impl Vtfsa {
 
     /// Feature maps -> pooled fused features `[B, C_F]` and attention maps.
     pub fn fuse(&self, vis: Tensor<4>, tac: Tensor<4>) -> (Tensor<2>, Vec<AttentionMap>) {
-        let keep = self.config.attention_maps;
+        self.fuse_keeping(vis, tac, self.config.attention_maps)
+    }
+
+    /// [`fuse`](Self::fuse), keeping the maps when `keep`. Maps are placed
+    /// on the "during" moment (index 1), the image the encoders read; the
+    /// tactile side only where it is an image.
+    fn fuse_keeping(
+        &self,
+        vis: Tensor<4>,
+        tac: Tensor<4>,
+        keep: bool,
+    ) -> (Tensor<2>, Vec<AttentionMap>) {
         let pool = |t: Tensor<3>| {
             let [b, _, c] = t.dims();
             t.mean_dim(1).reshape([b, c])
         };
+        let [_, _, vr, vc] = vis.dims();
+        let [_, _, tr, tc] = tac.dims();
+        let images = self.config.tactile == TactileInput::Images;
+        let grid = |input: &str, rows: usize, cols: usize| TokenPlace::Frame {
+            input: input.into(),
+            frame: 1,
+            rows,
+            cols,
+        };
         let mut maps = Vec::new();
-        let mut name_map = |name: &str, w: Option<Tensor<4>>| {
+        let mut name_map = |name: &str, w: Option<Tensor<4>>, place: Option<TokenPlace>| {
             if let Some(weights) = w {
-                maps.push(AttentionMap {
-                    name: name.into(),
-                    weights,
+                let map = AttentionMap::new(name, weights);
+                maps.push(match place {
+                    Some(p) => map.placed(p.clone(), p),
+                    None => map,
                 });
             }
         };
@@ -670,14 +691,20 @@ impl Vtfsa {
             Fusion::SliceOnly => pool(tokens(slice_concat(vis, tac))),
             Fusion::SliceAttention => {
                 let (y, w) = self.attention[0].forward(tokens(slice_concat(vis, tac)), keep);
-                name_map("fusion.slice_attention", w);
+                let pairs = TokenPlace::SlicePairs {
+                    frame: 1,
+                    vision: (vr, vc),
+                    tactile: (tr, tc),
+                };
+                name_map("fusion.slice_attention", w, images.then_some(pairs));
                 pool(y)
             }
             Fusion::SeparateAttention => {
                 let (yv, wv) = self.attention[0].forward(tokens(vis), keep);
                 let (yt, wt) = self.attention[1].forward(tokens(tac), keep);
-                name_map("fusion.vision_attention", wv);
-                name_map("fusion.tactile_attention", wt);
+                name_map("fusion.vision_attention", wv, Some(grid("vision", vr, vc)));
+                let tactile = images.then(|| grid("tactile", tr, tc));
+                name_map("fusion.tactile_attention", wt, tactile);
                 Tensor::cat(vec![pool(yv), pool(yt)], 1)
             }
         };
@@ -749,10 +776,20 @@ impl Network for Vtfsa {
     /// vision `[B, 2, 3, H_v, W_v]`, tactile `[B, 2, 3, n H_t, W_t]` (before,
     /// during) -> outcome logits `[B, 2]`.
     fn forward(&self, x: &Inputs) -> Outputs {
+        self.forward_inner(x, self.config.attention_maps)
+    }
+
+    fn forward_explained(&self, x: &Inputs) -> Outputs {
+        self.forward_inner(x, true)
+    }
+}
+
+impl Vtfsa {
+    fn forward_inner(&self, x: &Inputs, keep: bool) -> Outputs {
         let (vis, tac) = self
             .maps(x)
             .expect("inputs are checked against the task before the forward");
-        let (fused, attention) = self.fuse(vis, tac); // [B, C_F]
+        let (fused, attention) = self.fuse_keeping(vis, tac, keep); // [B, C_F]
         let hidden = self.fc1.forward(fused); // [B, hidden]
         let hidden = if self.config.head_activation {
             relu(hidden)
@@ -763,6 +800,7 @@ impl Network for Vtfsa {
             logits: vec![self.fc2.forward(hidden)], // [B, 2]
             aux_losses: vec![],
             attention,
+            attention_complete: false,
         }
     }
 }

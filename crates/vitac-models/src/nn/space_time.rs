@@ -33,24 +33,52 @@ impl SpaceTimeBlock {
 
     /// x: `[B, T, C, H, W]` -> `[B, T, C, H, W]`.
     pub fn forward(&self, x: Tensor<5>) -> Tensor<5> {
+        self.forward_inner(x, false).0
+    }
+
+    /// [`forward`](Self::forward) and its attention weights: space
+    /// `[B*T, heads, HW, HW]` (map `n`: frame `n % T` of sample `n / T`) and
+    /// time `[B*HW, heads, T, T]` (map `n`: cell `n % HW`, row-major). The
+    /// explicit attention path, slower than the fused one.
+    pub fn forward_with_weights(&self, x: Tensor<5>) -> (Tensor<5>, Tensor<4>, Tensor<4>) {
+        let (y, maps) = self.forward_inner(x, true);
+        let (space, time) = maps.expect("weights were asked for");
+        (y, space, time)
+    }
+
+    #[allow(clippy::type_complexity)]
+    fn forward_inner(
+        &self,
+        x: Tensor<5>,
+        weights: bool,
+    ) -> (Tensor<5>, Option<(Tensor<4>, Tensor<4>)>) {
         let [b, t, c, h, w] = x.dims();
+        let attend = |a: &MultiHeadAttention, n: Tensor<3>| {
+            if weights {
+                let out = a.forward(n.clone(), n);
+                (out.context, Some(out.weights))
+            } else {
+                (a.forward_context(n.clone(), n), None)
+            }
+        };
         // Tokens per frame: [B*T, H*W, C].
         let tokens = x.reshape([b * t, c, h * w]).swap_dims(1, 2);
-        let n = self.norm_space.forward(tokens.clone());
-        let tokens = tokens + self.space.forward_context(n.clone(), n);
+        let (context, space) = attend(&self.space, self.norm_space.forward(tokens.clone()));
+        let tokens = tokens + context;
         // Tokens per position over time: [B*H*W, T, C].
         let per_time = tokens
             .reshape([b, t, h * w, c])
             .swap_dims(1, 2)
             .reshape([b * h * w, t, c]);
-        let n = self.norm_time.forward(per_time.clone());
-        let per_time = per_time + self.time.forward_context(n.clone(), n);
+        let (context, time) = attend(&self.time, self.norm_time.forward(per_time.clone()));
+        let per_time = per_time + context;
         let per_time = per_time.clone() + self.mlp.forward(self.norm_mlp.forward(per_time));
         // Back to [B, T, C, H, W].
-        per_time
+        let y = per_time
             .reshape([b, h * w, t, c])
             .permute([0, 2, 3, 1])
-            .reshape([b, t, c, h, w])
+            .reshape([b, t, c, h, w]);
+        (y, space.zip(time))
     }
 }
 

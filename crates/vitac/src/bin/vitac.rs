@@ -118,6 +118,22 @@ enum Command {
         #[arg(long, value_enum, default_value_t = DeviceName::Cpu)]
         device: DeviceName,
     },
+    /// What a run's model looked at in one episode (DATASET/episodes/ID): its
+    /// attention maps painted on the camera and tactile frames (one PNG a map
+    /// under OUT/layers/), the rollout where the model exposes every layer,
+    /// a summary sheet OUT/sheet.png and the numbers in OUT/explain.json.
+    Explain {
+        run: PathBuf,
+        episode: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+        /// Windowed tasks: the window ending nearest this time (seconds);
+        /// default: the window the model is surest shows slip.
+        #[arg(long)]
+        at: Option<f64>,
+        #[arg(long, value_enum, default_value_t = DeviceName::Cpu)]
+        device: DeviceName,
+    },
     /// Paired comparison of runs on one split: accuracy per row (mean and sd
     /// over seeds), the difference from a reference row with its 95 % interval,
     /// and McNemar's exact test.
@@ -609,7 +625,73 @@ fn run(cli: Cli) -> Result<()> {
             episode,
             device,
         } => predict(&run, &episode, device)?,
+        Command::Explain {
+            run,
+            episode,
+            out,
+            at,
+            device,
+        } => explain(&run, &episode, &out, at, device)?,
     }
+    Ok(())
+}
+
+/// The dataset and episode of an episode folder `DATASET/episodes/ID`.
+fn open_episode(episode: &std::path::Path) -> Result<(vitac::data::Dataset, vitac::data::Episode)> {
+    let id = episode
+        .file_name()
+        .map(|s| s.to_string_lossy().into_owned())
+        .ok_or_else(|| anyhow::anyhow!("{}: not an episode folder", episode.display()))?;
+    let root = episode
+        .parent()
+        .and_then(|p| p.parent())
+        .ok_or_else(|| anyhow::anyhow!("{}: expected DATASET/episodes/ID", episode.display()))?;
+    let ds = vitac::data::Dataset::open(root)?;
+    let ep = ds.load(&id)?;
+    Ok((ds, ep))
+}
+
+/// `vitac explain RUN DATASET/episodes/ID --out DIR`.
+fn explain(
+    run: &std::path::Path,
+    episode: &std::path::Path,
+    out: &std::path::Path,
+    at: Option<f64>,
+    device: DeviceName,
+) -> Result<()> {
+    use vitac::explain::{explain_episode, write, Pick};
+    let device = device.device()?;
+    let (ds, ep) = open_episode(episode)?;
+    let pick = at.map_or(Pick::Surest, Pick::EndingAt);
+    let e = explain_episode(run, &ep, &ds.info.classes, pick, &device)?;
+    let written = write(&e, out)?;
+    for h in &e.heads {
+        println!(
+            "episode {} [{:.2}, {:.2}] s: {} {} ({:.2})",
+            e.episode,
+            e.span.0,
+            e.span.1,
+            h.head,
+            h.classes[h.predicted],
+            h.probabilities[h.predicted]
+        );
+    }
+    println!(
+        "{} rollout rows, {} attention maps painted{}; sheet {}, numbers {}",
+        e.rollout.len(),
+        written.layers.len(),
+        if e.unplaced.is_empty() {
+            String::new()
+        } else {
+            format!(
+                " ({} not placed: {})",
+                e.unplaced.len(),
+                e.unplaced.join(", ")
+            )
+        },
+        written.sheet.display(),
+        written.numbers.display()
+    );
     Ok(())
 }
 
@@ -764,16 +846,8 @@ fn list_models() -> Result<()> {
 /// `vitac predict RUN DATASET/episodes/ID`: each head's class and probabilities per sample.
 fn predict(run: &std::path::Path, episode: &std::path::Path, device: DeviceName) -> Result<()> {
     let device = device.device()?;
-    let id = episode
-        .file_name()
-        .map(|s| s.to_string_lossy().into_owned())
-        .ok_or_else(|| anyhow::anyhow!("{}: not an episode folder", episode.display()))?;
-    let root = episode
-        .parent()
-        .and_then(|p| p.parent())
-        .ok_or_else(|| anyhow::anyhow!("{}: expected DATASET/episodes/ID", episode.display()))?;
-    let ds = vitac::data::Dataset::open(root)?;
-    let ep = ds.load(&id)?;
+    let (ds, ep) = open_episode(episode)?;
+    let id = &ep.id;
     for p in vitac::eval::predict_episode(run, &ep, &ds.info.classes, &device)? {
         let names: Vec<String> = p
             .heads

@@ -1,0 +1,761 @@
+//! Relevance placed back on a model's inputs: each attention map's
+//! received attention, and the rollout over the maps of a model that
+//! exposes every token mixing (`Outputs::attention_complete`).
+//!
+//! Rules (each a choice, written down):
+//! - heads are averaged (Abnar and Zuidema 2020, as [`super::rollout`]);
+//! - one map's picture is the attention each key token receives, averaged
+//!   over the queries of its group (a frame, a cell, or the whole sequence);
+//! - rollout walks the maps' steps from the last to the first, carrying a
+//!   relevance row vector per stream: at the end, uniform over each stream's
+//!   tokens (the heads pool by means: without a CLS token, relevance is the
+//!   mean of the output rows), the streams sharing it equally. A step whose
+//!   maps add their contexts to a stream keeps half of its relevance on the
+//!   residual and gives the other half to the keys of those maps, in equal
+//!   shares per map: 0.5 I + 0.5 A for one self-attention map. Two maps of
+//!   one step into both streams (STR-CMFNet's fusion: both contexts are
+//!   concatenated into each stream's projection) give each stream
+//!   0.5 I + 0.25 A_(v<-t) + 0.25 A_(t<-v) over the joint tokens. These are
+//!   Chefer et al.'s (2021) bi-modal update rules in their rollout form:
+//!   four relevance blocks (vision->vision, vision->tactile, ...) grow by the
+//!   attention of each layer, with heads weighted by their mean rather than
+//!   by gradient x attention (no gradient of an intermediate tensor is taken).
+//! - a patch merge (a stream's grid shrinking between steps, as
+//!   ceil(n / 2)) passes each coarse token's relevance to the fine tokens
+//!   under it in equal shares: the merge is a learned linear map of its 2x2
+//!   children, and equal shares are the rollout's assumption for it;
+//! - token-wise layers (MLPs, norms, STR-CMFNet's FRM, a gated sum at one
+//!   grid position) are the identity.
+
+use std::collections::BTreeMap;
+
+use vitac_models::burn::tensor::Tensor;
+use vitac_models::{AttentionMap, Flow, TokenPlace};
+
+/// Why relevance could not be placed.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum HeatError {
+    #[error("attention map {map}: {message}")]
+    Map { map: String, message: String },
+    #[error("rollout: {0}")]
+    Rollout(String),
+}
+
+fn map_error(map: &str, message: impl Into<String>) -> HeatError {
+    HeatError::Map {
+        map: map.into(),
+        message: message.into(),
+    }
+}
+
+/// One attention map of one sample on the host, heads averaged.
+#[derive(Debug, Clone, PartialEq)]
+pub struct HostMap {
+    pub name: String,
+    pub heads: usize,
+    /// Maps of the sample (frames, cells, or 1): the weights' first axis.
+    pub groups: usize,
+    pub lq: usize,
+    pub lk: usize,
+    /// `[groups, lq, lk]`, row-major, rows summing to 1.
+    pub mean: Vec<f64>,
+    pub queries: Option<TokenPlace>,
+    pub keys: Option<TokenPlace>,
+    pub flow: Option<Flow>,
+}
+
+/// The groups a placement gives each sample (None: not known from it).
+fn groups_of(place: &TokenPlace) -> usize {
+    match place {
+        TokenPlace::PerFrame { frames, .. } => *frames,
+        TokenPlace::PerCell { rows, cols, .. } => rows * cols,
+        _ => 1,
+    }
+}
+
+impl HostMap {
+    /// The first sample's maps of `map`, from a forward pass at batch 1.
+    pub fn from_map(map: &AttentionMap) -> Result<Self, HeatError> {
+        let [n, heads, lq, lk] = map.weights.dims();
+        let values = read(map.weights.clone()).map_err(|e| map_error(&map.name, e))?;
+        Self::from_values(
+            HostMap {
+                name: map.name.clone(),
+                heads,
+                groups: n,
+                lq,
+                lk,
+                mean: vec![],
+                queries: map.queries.clone(),
+                keys: map.keys.clone(),
+                flow: map.flow.clone(),
+            },
+            &values,
+        )
+    }
+
+    /// `values` `[groups, heads, lq, lk]` (the dims in `shell`) averaged over heads.
+    pub fn from_values(shell: HostMap, values: &[f32]) -> Result<Self, HeatError> {
+        let HostMap {
+            groups,
+            heads,
+            lq,
+            lk,
+            ..
+        } = shell;
+        if values.len() != groups * heads * lq * lk || heads == 0 {
+            return Err(map_error(&shell.name, "weights do not match their dims"));
+        }
+        for place in shell.queries.iter().chain(&shell.keys) {
+            if groups_of(place) != groups {
+                return Err(map_error(
+                    &shell.name,
+                    format!(
+                        "{groups} maps for one sample, but its placement {place:?} gives {}",
+                        groups_of(place)
+                    ),
+                ));
+            }
+        }
+        let mut mean = vec![0.0; groups * lq * lk];
+        for g in 0..groups {
+            for h in 0..heads {
+                let src = &values[(g * heads + h) * lq * lk..][..lq * lk];
+                let dst = &mut mean[g * lq * lk..][..lq * lk];
+                for (d, &s) in dst.iter_mut().zip(src) {
+                    *d += s as f64 / heads as f64;
+                }
+            }
+        }
+        Ok(HostMap { mean, ..shell })
+    }
+
+    /// Queries and keys in different inputs (slice pairs hold both).
+    pub fn is_cross_modal(&self) -> bool {
+        let input = |p: &Option<TokenPlace>| match p {
+            Some(TokenPlace::PerFrame { input, .. })
+            | Some(TokenPlace::PerCell { input, .. })
+            | Some(TokenPlace::Frame { input, .. })
+            | Some(TokenPlace::Steps { input, .. }) => Some(input.clone()),
+            _ => None,
+        };
+        matches!(self.keys, Some(TokenPlace::SlicePairs { .. }))
+            || input(&self.queries) != input(&self.keys)
+    }
+
+    fn at(&self, g: usize, i: usize, j: usize) -> f64 {
+        self.mean[(g * self.lq + i) * self.lk + j]
+    }
+}
+
+fn read(t: Tensor<4>) -> Result<Vec<f32>, String> {
+    t.try_into_vec_as::<f32>()
+        .map_err(|e| format!("reading weights: {e:?}"))
+}
+
+/// Relevance over one input: a `rows x cols` grid (row-major) for each
+/// frame (or series step) that has any; steps have a 1 x 1 grid.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Heat {
+    pub input: String,
+    pub rows: usize,
+    pub cols: usize,
+    pub frames: BTreeMap<usize, Vec<f64>>,
+}
+
+impl Heat {
+    fn new(input: &str, rows: usize, cols: usize) -> Self {
+        Heat {
+            input: input.into(),
+            rows,
+            cols,
+            frames: BTreeMap::new(),
+        }
+    }
+    fn add(&mut self, frame: usize, cell: usize, v: f64) {
+        let n = self.rows * self.cols;
+        self.frames.entry(frame).or_insert_with(|| vec![0.0; n])[cell] += v;
+    }
+    /// The sum over every frame and cell.
+    pub fn total(&self) -> f64 {
+        self.frames.values().flatten().sum()
+    }
+    /// The largest value of any cell.
+    pub fn max(&self) -> f64 {
+        self.frames.values().flatten().cloned().fold(0.0, f64::max)
+    }
+    /// (frame, row, col) of the largest cell.
+    pub fn peak(&self) -> Option<(usize, usize, usize)> {
+        let mut best: Option<(f64, usize, usize)> = None;
+        for (&f, cells) in &self.frames {
+            for (c, &v) in cells.iter().enumerate() {
+                if best.is_none_or(|(b, _, _)| v > b) {
+                    best = Some((v, f, c));
+                }
+            }
+        }
+        best.map(|(_, f, c)| (f, c / self.cols, c % self.cols))
+    }
+}
+
+/// Adds token values `values` of group `group` of `place` to the heats.
+fn place_tokens(heats: &mut Vec<Heat>, place: &TokenPlace, group: usize, values: &[f64]) {
+    let mut heat = |input: &str, rows: usize, cols: usize| -> usize {
+        match heats
+            .iter()
+            .position(|h| h.input == input && h.rows == rows && h.cols == cols)
+        {
+            Some(i) => i,
+            None => {
+                heats.push(Heat::new(input, rows, cols));
+                heats.len() - 1
+            }
+        }
+    };
+    match place {
+        TokenPlace::PerFrame {
+            input, rows, cols, ..
+        } => {
+            let h = heat(input, *rows, *cols);
+            for (cell, &v) in values.iter().enumerate() {
+                heats[h].add(group, cell, v);
+            }
+        }
+        TokenPlace::PerCell {
+            input, rows, cols, ..
+        } => {
+            let h = heat(input, *rows, *cols);
+            for (frame, &v) in values.iter().enumerate() {
+                heats[h].add(frame, group, v);
+            }
+        }
+        TokenPlace::Frame {
+            input,
+            frame,
+            rows,
+            cols,
+        } => {
+            let h = heat(input, *rows, *cols);
+            for (cell, &v) in values.iter().enumerate() {
+                heats[h].add(*frame, cell, v);
+            }
+        }
+        TokenPlace::Steps { input, span } => {
+            let h = heat(input, 1, 1);
+            let span = (*span).max(1);
+            for (s, &v) in values.iter().enumerate() {
+                for step in s..s + span {
+                    heats[h].add(step, 0, v / span as f64);
+                }
+            }
+        }
+        TokenPlace::SlicePairs {
+            frame,
+            vision,
+            tactile,
+        } => {
+            let hv = heat("vision", vision.0, vision.1);
+            let ht = heat("tactile", tactile.0, tactile.1);
+            let cols = vision.1 * tactile.1;
+            for (k, &v) in values.iter().enumerate() {
+                let (i, j) = (k / cols, k % cols);
+                let vis = (i / tactile.0) * vision.1 + j / tactile.1;
+                let tac = (i % tactile.0) * tactile.1 + j % tactile.1;
+                heats[hv].add(*frame, vis, v);
+                heats[ht].add(*frame, tac, v);
+            }
+        }
+    }
+}
+
+/// The attention each key token of `map` receives, averaged over the
+/// queries of its group, on the keys' input(s). None where the keys are
+/// not placed.
+pub fn received(map: &HostMap) -> Option<Vec<Heat>> {
+    let keys = map.keys.as_ref()?;
+    let mut heats = Vec::new();
+    for g in 0..map.groups {
+        let col_means: Vec<f64> = (0..map.lk)
+            .map(|j| (0..map.lq).map(|i| map.at(g, i, j)).sum::<f64>() / map.lq.max(1) as f64)
+            .collect();
+        place_tokens(&mut heats, keys, g, &col_means);
+    }
+    Some(heats)
+}
+
+/// A stream's tokens in rollout: `frames x rows x cols`, frame-major.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct Grid {
+    frames: usize,
+    rows: usize,
+    cols: usize,
+}
+
+impl Grid {
+    fn of(place: &TokenPlace) -> Option<(String, Grid)> {
+        match place {
+            TokenPlace::PerFrame {
+                input,
+                frames,
+                rows,
+                cols,
+            }
+            | TokenPlace::PerCell {
+                input,
+                frames,
+                rows,
+                cols,
+            } => Some((
+                input.clone(),
+                Grid {
+                    frames: *frames,
+                    rows: *rows,
+                    cols: *cols,
+                },
+            )),
+            _ => None,
+        }
+    }
+    fn tokens(&self) -> usize {
+        self.frames * self.rows * self.cols
+    }
+}
+
+/// Token `i` of group `g` of `place` as an index into its stream's vector.
+fn token_index(place: &TokenPlace, g: usize, i: usize) -> usize {
+    match place {
+        TokenPlace::PerCell { rows, cols, .. } => i * rows * cols + g,
+        TokenPlace::PerFrame { rows, cols, .. } => g * rows * cols + i,
+        _ => unreachable!("rollout checks placements first"),
+    }
+}
+
+/// Relevance on a coarse grid passed to the finer grid it was merged from.
+fn refine(r: &[f64], from: Grid, to: Grid) -> Result<Vec<f64>, String> {
+    let factor = |fine: usize, coarse: usize| -> Option<usize> {
+        let f = fine.div_ceil(coarse.max(1));
+        (coarse > 0 && fine.div_ceil(f) == coarse).then_some(f)
+    };
+    let (Some(fr), Some(fc)) = (factor(to.rows, from.rows), factor(to.cols, from.cols)) else {
+        return Err(format!(
+            "a {}x{} grid is not a merge of a {}x{} one",
+            from.rows, from.cols, to.rows, to.cols
+        ));
+    };
+    if from.frames != to.frames {
+        return Err("frames change between steps".into());
+    }
+    let parent = |row: usize, col: usize| (row / fr) * from.cols + col / fc;
+    let mut children = vec![0usize; from.rows * from.cols];
+    for row in 0..to.rows {
+        for col in 0..to.cols {
+            children[parent(row, col)] += 1;
+        }
+    }
+    let cells = to.rows * to.cols;
+    let mut out = vec![0.0; to.tokens()];
+    for f in 0..to.frames {
+        for row in 0..to.rows {
+            for col in 0..to.cols {
+                let p = parent(row, col);
+                out[f * cells + row * to.cols + col] =
+                    r[f * from.rows * from.cols + p] / children[p] as f64;
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// A stream's name and its token grid.
+type Placed = (String, Grid);
+
+/// Relevance per stream: its current grid and row vector.
+type Streams = BTreeMap<String, (Grid, Vec<f64>)>;
+
+fn rollout_error(m: &str) -> HeatError {
+    HeatError::Rollout(m.to_string())
+}
+
+/// The query and key streams of a map placed on grids.
+fn placed(m: &HostMap) -> Result<(Placed, Placed), HeatError> {
+    let q = m.queries.as_ref().and_then(Grid::of);
+    let k = m.keys.as_ref().and_then(Grid::of);
+    q.zip(k)
+        .ok_or_else(|| rollout_error(&format!("{} is not placed on grids", m.name)))
+}
+
+fn targets(m: &HostMap) -> impl Iterator<Item = &String> {
+    m.flow.iter().flat_map(|f| f.into.iter())
+}
+
+/// Rollout over maps that each carry a [`Flow`] and grid placements
+/// (`PerFrame` / `PerCell`); the module doc states the rules. Returns one
+/// heat a stream, on its first (finest) grid; relevance sums to 1 over all.
+pub fn flow_rollout(maps: &[HostMap]) -> Result<Vec<Heat>, HeatError> {
+    let mut steps: BTreeMap<usize, Vec<&HostMap>> = BTreeMap::new();
+    for m in maps {
+        let flow = m
+            .flow
+            .as_ref()
+            .ok_or_else(|| rollout_error("a map without a flow"))?;
+        steps.entry(flow.step).or_default().push(m);
+    }
+    // Each stream starts at the grid of the last map touching it.
+    let mut streams: Streams = BTreeMap::new();
+    for m in steps.values().rev().flatten() {
+        let (q, k) = placed(m)?;
+        for (name, grid) in [q, k] {
+            streams.entry(name).or_insert((grid, vec![]));
+        }
+    }
+    if streams.is_empty() {
+        return Err(rollout_error("no maps"));
+    }
+    let share = 1.0 / streams.len() as f64;
+    for (grid, r) in streams.values_mut() {
+        *r = vec![share / grid.tokens() as f64; grid.tokens()];
+    }
+    for step in steps.values().rev() {
+        back_through_step(&mut streams, step)?;
+    }
+    Ok(streams
+        .into_iter()
+        .map(|(name, (grid, r))| {
+            let mut heat = Heat::new(&name, grid.rows, grid.cols);
+            let cells = grid.rows * grid.cols;
+            for f in 0..grid.frames {
+                for c in 0..cells {
+                    heat.add(f, c, r[f * cells + c]);
+                }
+            }
+            heat
+        })
+        .collect())
+}
+
+/// Relevance at a step's output -> at its input (the maps of one step).
+fn back_through_step(streams: &mut Streams, step: &[&HostMap]) -> Result<(), HeatError> {
+    // Every stream the step reads or writes, on the step's grid.
+    for m in step {
+        let (q, k) = placed(m)?;
+        let written: Vec<Placed> = targets(m).map(|s| (s.clone(), q.1)).collect();
+        for (name, grid) in [q, k].into_iter().chain(written) {
+            let (cur, r) = streams
+                .get_mut(&name)
+                .ok_or_else(|| rollout_error(&format!("{}: no stream {name}", m.name)))?;
+            if *cur != grid {
+                *r = refine(r, *cur, grid)
+                    .map_err(|e| rollout_error(&format!("{}: {e}", m.name)))?;
+                *cur = grid;
+            }
+        }
+    }
+    let mut into_count: BTreeMap<String, usize> = BTreeMap::new();
+    for m in step {
+        for s in targets(m) {
+            *into_count.entry(s.clone()).or_default() += 1;
+        }
+    }
+    let after: BTreeMap<String, Vec<f64>> = streams
+        .iter()
+        .map(|(n, (_, r))| (n.clone(), r.clone()))
+        .collect();
+    // The residual keeps half of each written stream's relevance ...
+    for name in into_count.keys() {
+        if let Some((_, r)) = streams.get_mut(name) {
+            r.iter_mut().for_each(|v| *v *= 0.5);
+        }
+    }
+    // ... and each map gives its share of the other half to its keys.
+    for m in step {
+        let (queries, keys) = (m.queries.as_ref(), m.keys.as_ref());
+        let (Some(queries), Some(keys)) = (queries, keys) else {
+            continue;
+        };
+        let key_stream = placed(m)?.1 .0;
+        for target in targets(m) {
+            let weight = 0.5 / into_count[target] as f64;
+            let from = &after[target];
+            let (_, r) = streams.get_mut(&key_stream).expect("placed streams exist");
+            for g in 0..m.groups {
+                for i in 0..m.lq {
+                    let w = weight * from[token_index(queries, g, i)];
+                    if w == 0.0 {
+                        continue;
+                    }
+                    for j in 0..m.lk {
+                        r[token_index(keys, g, j)] += w * m.at(g, i, j);
+                    }
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::rollout::{layer_step, relevance, rollout};
+    use super::*;
+
+    fn grid(input: &str, frames: usize, rows: usize, cols: usize) -> TokenPlace {
+        TokenPlace::PerFrame {
+            input: input.into(),
+            frames,
+            rows,
+            cols,
+        }
+    }
+
+    /// A map of one sample: `heads[h]` is `[groups * lq * lk]`.
+    fn map(
+        name: &str,
+        q: TokenPlace,
+        k: TokenPlace,
+        dims: [usize; 3],
+        heads: &[Vec<f32>],
+    ) -> HostMap {
+        let [groups, lq, lk] = dims;
+        let mut values = Vec::new();
+        for g in 0..groups {
+            for h in heads {
+                values.extend_from_slice(&h[g * lq * lk..][..lq * lk]);
+            }
+        }
+        let shell = HostMap {
+            name: name.into(),
+            heads: heads.len(),
+            groups,
+            lq,
+            lk,
+            mean: vec![],
+            queries: Some(q),
+            keys: Some(k),
+            flow: None,
+        };
+        HostMap::from_values(shell, &values).unwrap()
+    }
+
+    fn flowing(mut m: HostMap, step: usize, into: &[&str]) -> HostMap {
+        m.flow = Some(Flow {
+            step,
+            into: into.iter().map(|s| s.to_string()).collect(),
+        });
+        m
+    }
+
+    fn close(a: &[f64], b: &[f64]) -> bool {
+        a.len() == b.len() && a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-12)
+    }
+
+    /// One stream, two self-attention layers: the flow rollout equals the
+    /// matrix rollout's relevance (A_2 A_1 with 0.5 A + 0.5 I, column means).
+    #[test]
+    fn a_self_attention_chain_rolls_out_as_the_matrix_product() {
+        let g = grid("tactile", 1, 1, 3);
+        #[rustfmt::skip]
+        let l1 = [vec![0.2, 0.5, 0.3, 0.1, 0.1, 0.8, 0.6, 0.2, 0.2],
+                  vec![1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.5, 0.5, 0.0]];
+        let l2 = [vec![0.3, 0.3, 0.4, 0.9, 0.05, 0.05, 0.0, 0.0, 1.0]];
+        let maps = [
+            flowing(
+                map("l1", g.clone(), g.clone(), [1, 3, 3], &l1),
+                0,
+                &["tactile"],
+            ),
+            flowing(
+                map("l2", g.clone(), g.clone(), [1, 3, 3], &l2),
+                1,
+                &["tactile"],
+            ),
+        ];
+        let heats = flow_rollout(&maps).unwrap();
+        let want =
+            relevance(&rollout(&[layer_step(&l1).unwrap(), layer_step(&l2).unwrap()]).unwrap());
+        assert_eq!(heats.len(), 1);
+        // f32 weights summed in another order: equal to float tolerance.
+        let got = &heats[0].frames[&0];
+        assert!(
+            got.iter().zip(&want).all(|(a, b)| (a - b).abs() < 1e-7),
+            "{got:?} vs {want:?}"
+        );
+    }
+
+    /// STR-CMFNet's fusion step by hand: vision queries all attend tactile
+    /// token 0, tactile queries all attend vision token 1, both contexts into
+    /// both streams. Out: 1/4 a token. Back: each stream keeps half (1/8 a
+    /// token); each map gives 0.5 / 2 of each target's relevance to its key:
+    /// tactile 0 gets 2 targets x 2 queries x 1/4 x 1/4 = 1/4, as does vision 1.
+    #[test]
+    fn the_cross_modal_fusion_step_follows_the_hand_computation() {
+        let (v, t) = (grid("vision", 1, 1, 2), grid("tactile", 1, 1, 2));
+        let both = ["vision", "tactile"];
+        let maps = [
+            flowing(
+                map(
+                    "v<-t",
+                    v.clone(),
+                    t.clone(),
+                    [1, 2, 2],
+                    &[vec![1.0, 0.0, 1.0, 0.0]],
+                ),
+                0,
+                &both,
+            ),
+            flowing(
+                map(
+                    "t<-v",
+                    t.clone(),
+                    v.clone(),
+                    [1, 2, 2],
+                    &[vec![0.0, 1.0, 0.0, 1.0]],
+                ),
+                0,
+                &both,
+            ),
+        ];
+        let heats = flow_rollout(&maps).unwrap();
+        let of = |input: &str| heats.iter().find(|h| h.input == input).unwrap().frames[&0].clone();
+        assert!(close(&of("vision"), &[0.125, 0.375]), "{:?}", of("vision"));
+        assert!(
+            close(&of("tactile"), &[0.375, 0.125]),
+            "{:?}",
+            of("tactile")
+        );
+    }
+
+    /// A 3 x 3 grid merged to 2 x 2 (ceil): coarse cell (0, 0) has 4
+    /// children, (0, 1) 2, (1, 1) 1; identity attention leaves the coarse
+    /// relevance (1/4 each) to split in those shares.
+    #[test]
+    fn a_patch_merge_passes_relevance_to_its_children_in_equal_shares() {
+        let fine = grid("vision", 1, 3, 3);
+        let coarse = grid("vision", 1, 2, 2);
+        let eye = |n: usize| -> Vec<f32> {
+            (0..n * n)
+                .map(|k| if k / n == k % n { 1.0 } else { 0.0 })
+                .collect()
+        };
+        let maps = [
+            flowing(
+                map("fine", fine.clone(), fine, [1, 9, 9], &[eye(9)]),
+                0,
+                &["vision"],
+            ),
+            flowing(
+                map("coarse", coarse.clone(), coarse, [1, 4, 4], &[eye(4)]),
+                1,
+                &["vision"],
+            ),
+        ];
+        let heats = flow_rollout(&maps).unwrap();
+        let r = &heats[0].frames[&0];
+        #[rustfmt::skip]
+        let want = [1.0 / 16.0, 1.0 / 16.0, 1.0 / 8.0,
+                    1.0 / 16.0, 1.0 / 16.0, 1.0 / 8.0,
+                    1.0 / 8.0,  1.0 / 8.0,  1.0 / 4.0];
+        assert!(close(r, &want), "{r:?}");
+        assert!((heats[0].total() - 1.0).abs() < 1e-12);
+    }
+
+    /// Attention forced onto one patch: every query of every frame attends
+    /// cell (1, 2) of a 3 x 4 grid. Received attention and the rollout both
+    /// peak there; time maps (per cell) forced onto frame 1 put the rollout's
+    /// peak in frame 1.
+    #[test]
+    fn attention_forced_onto_one_patch_peaks_there() {
+        let (frames, rows, cols) = (3, 3, 4);
+        let cells = rows * cols;
+        let g = grid("tactile", frames, rows, cols);
+        let onto = |n: usize, target: usize, groups: usize| -> Vec<f32> {
+            (0..groups * n * n)
+                .map(|k| if k % n == target { 1.0 } else { 0.0 })
+                .collect()
+        };
+        let space = map(
+            "space",
+            g.clone(),
+            g.clone(),
+            [frames, cells, cells],
+            &[onto(cells, 6, frames)],
+        );
+        let heats = received(&space).unwrap();
+        assert_eq!(heats[0].peak().map(|(_, r, c)| (r, c)), Some((1, 2)));
+        assert!(heats[0].frames.values().all(|f| (f[6] - 1.0).abs() < 1e-12));
+        let per_cell = TokenPlace::PerCell {
+            input: "tactile".into(),
+            frames,
+            rows,
+            cols,
+        };
+        let time = map(
+            "time",
+            per_cell.clone(),
+            per_cell,
+            [cells, frames, frames],
+            &[onto(frames, 1, cells)],
+        );
+        let time_heat = received(&time).unwrap();
+        assert_eq!(time_heat[0].peak().map(|(f, _, _)| f), Some(1));
+        let rolled = flow_rollout(&[
+            flowing(space, 0, &["tactile"]),
+            flowing(time, 1, &["tactile"]),
+        ])
+        .unwrap();
+        assert_eq!(rolled[0].peak(), Some((1, 1, 2)));
+        assert!((rolled[0].total() - 1.0).abs() < 1e-12);
+    }
+
+    /// Placements by hand: a Conv1D of kernel 2 spreads token s over steps s
+    /// and s + 1; slice pairs send token (i, j) of a (2 x 1) x (1 x 2) grid to
+    /// visual cell (i / 1, j / 2) and tactile cell (i % 1, j % 2).
+    #[test]
+    fn steps_and_slice_pairs_place_tokens_by_hand() {
+        let steps = TokenPlace::Steps {
+            input: "tactile".into(),
+            span: 2,
+        };
+        let mut heats = Vec::new();
+        place_tokens(&mut heats, &steps, 0, &[0.2, 0.8]);
+        let per_step: Vec<f64> = heats[0].frames.values().map(|c| c[0]).collect();
+        assert!(close(&per_step, &[0.1, 0.5, 0.4]), "{per_step:?}");
+        let pairs = TokenPlace::SlicePairs {
+            frame: 1,
+            vision: (2, 1),
+            tactile: (1, 2),
+        };
+        let mut heats = Vec::new();
+        // Grid 2 x 2: token k = 2 i + j.
+        place_tokens(&mut heats, &pairs, 0, &[1.0, 2.0, 4.0, 8.0]);
+        let of = |input: &str| heats.iter().find(|h| h.input == input).unwrap().frames[&1].clone();
+        assert!(close(&of("vision"), &[3.0, 12.0]), "{:?}", of("vision"));
+        assert!(close(&of("tactile"), &[5.0, 10.0]), "{:?}", of("tactile"));
+    }
+
+    #[test]
+    fn maps_that_disagree_with_their_placement_are_refused() {
+        let shell = HostMap {
+            name: "m".into(),
+            heads: 1,
+            groups: 2,
+            lq: 1,
+            lk: 1,
+            mean: vec![],
+            queries: Some(grid("vision", 3, 1, 1)),
+            keys: Some(grid("vision", 3, 1, 1)),
+            flow: None,
+        };
+        let e = HostMap::from_values(shell.clone(), &[1.0, 1.0]).unwrap_err();
+        assert!(e.to_string().contains("2 maps for one sample"), "{e}");
+        assert!(HostMap::from_values(shell, &[1.0]).is_err());
+        // A rollout needs flows.
+        let m = map(
+            "x",
+            grid("v", 1, 1, 1),
+            grid("v", 1, 1, 1),
+            [1, 1, 1],
+            &[vec![1.0]],
+        );
+        assert!(flow_rollout(&[m]).is_err());
+    }
+}
