@@ -246,6 +246,18 @@ impl AttentionMap {
     }
 }
 
+/// A CNN's last convolutional feature maps, for Grad-CAM (Selvaraju et al.
+/// 2017): `[N, C, h, w]`, placed on an input (the `N` axis and the `h x w`
+/// grid as a [`TokenPlace`] says). From `forward_cam` on a frozen model on
+/// an autodiff device the maps are a tracked leaf: the gradient of a logit
+/// with respect to them is read from them after its backward pass.
+#[derive(Debug, Clone)]
+pub struct CamMaps {
+    pub name: String,
+    pub maps: Tensor<4>,
+    pub place: TokenPlace,
+}
+
 /// Where one side's tokens of an attention map lie in the model's inputs:
 /// how the map's first axis `N` and its token axis index the input's frames
 /// (or series steps) and a grid of cells over each frame. Grids are drawn
@@ -328,6 +340,8 @@ pub struct Outputs {
     /// [`Flow`]), so a rollout over them accounts for the whole network
     /// (patch merges and token-wise layers aside).
     pub attention_complete: bool,
+    /// Feature maps for Grad-CAM (only from `forward_cam`).
+    pub cam: Vec<CamMaps>,
 }
 
 impl Outputs {
@@ -337,6 +351,7 @@ impl Outputs {
             aux_losses: vec![],
             attention: vec![],
             attention_complete: false,
+            cam: vec![],
         }
     }
 }

@@ -104,6 +104,13 @@ pub trait Network {
     fn forward_explained(&self, x: &Inputs) -> Outputs {
         self.forward(x)
     }
+    /// The forward pass returning the last convolutional maps of a CNN
+    /// model ([`crate::io::CamMaps`]), made tracked leaves for Grad-CAM.
+    /// Call it on a frozen model (`Module::freeze`) on an autodiff device.
+    /// The default: `forward`, no maps.
+    fn forward_cam(&self, x: &Inputs) -> Outputs {
+        self.forward(x)
+    }
     /// Checks beyond the declared shapes (the default: none).
     fn check(&self, _x: &Inputs) -> Result<(), InputError> {
         Ok(())
@@ -185,6 +192,10 @@ macro_rules! registry {
             }
             pub fn forward(&self, x: &Inputs) -> Outputs {
                 match self { $(Model::$variant(m) => m.forward(x)),+ }
+            }
+            /// See [`Network::forward_cam`].
+            pub fn forward_cam(&self, x: &Inputs) -> Outputs {
+                match self { $(Model::$variant(m) => m.forward_cam(x)),+ }
             }
             /// See [`Network::forward_explained`].
             pub fn forward_explained(&self, x: &Inputs) -> Outputs {

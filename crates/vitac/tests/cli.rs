@@ -594,7 +594,10 @@ fn explain_paints_the_rollout_of_str_cmfnet_and_the_cross_maps_of_gvt() {
     let out = path("explain-str");
     let (ok, stdout, err) = vitac(&["explain", &path("run-str"), &episode, "--out", &out]);
     assert!(ok, "{stdout}{err}");
-    assert!(stdout.contains("2 rollout rows"), "{stdout}");
+    assert!(
+        stdout.contains("2 rollout rows, 0 Grad-CAM rows"),
+        "{stdout}"
+    );
     let json: serde_json::Value = serde_json::from_str(
         &std::fs::read_to_string(dir.path().join("explain-str/explain.json")).unwrap(),
     )
@@ -633,7 +636,7 @@ fn explain_paints_the_rollout_of_str_cmfnet_and_the_cross_maps_of_gvt() {
     ]);
     assert!(ok, "{stdout}{err}");
     assert!(
-        stdout.contains("0 rollout rows, 2 attention maps painted"),
+        stdout.contains("0 rollout rows, 0 Grad-CAM rows, 2 attention maps painted"),
         "{stdout}"
     );
     let json: serde_json::Value = serde_json::from_str(
@@ -643,7 +646,7 @@ fn explain_paints_the_rollout_of_str_cmfnet_and_the_cross_maps_of_gvt() {
     let end = json["span"][1].as_f64().unwrap();
     assert!((end - 2.0).abs() < 0.06, "window ends at {end}");
 
-    // A model with no attention maps: one clear line.
+    // A CNN model: Grad-CAM of its per-frame CNNs, one row a modality.
     train_one_epoch(
         "cnn-lstm",
         "micro",
@@ -652,7 +655,21 @@ fn explain_paints_the_rollout_of_str_cmfnet_and_the_cross_maps_of_gvt() {
         &path("run-cnn"),
     );
     let episode = first_episode(&dir.path().join("fruit-grasp"));
-    let (ok, _, err) = vitac(&["explain", &path("run-cnn"), &episode, "--out", &path("x")]);
+    let out = path("explain-cnn");
+    let (ok, stdout, err) = vitac(&["explain", &path("run-cnn"), &episode, "--out", &out]);
+    assert!(
+        ok && stdout.contains("0 rollout rows, 2 Grad-CAM rows"),
+        "{stdout}{err}"
+    );
+    // A model with neither: one clear line.
+    train_one_epoch(
+        "vivit",
+        "micro",
+        &[],
+        &path("fruit-grasp"),
+        &path("run-vivit"),
+    );
+    let (ok, _, err) = vitac(&["explain", &path("run-vivit"), &episode, "--out", &path("x")]);
     assert!(
         !ok && err.trim().lines().count() == 1 && err.contains("no attention maps"),
         "{err}"

@@ -24,7 +24,7 @@ use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 use vitac_data::task::{Clock, InputKind, LabelSource, TaskSpec};
 
-use crate::io::{InputError, Inputs, Outputs};
+use crate::io::{CamMaps, InputError, Inputs, Outputs, TokenPlace};
 use crate::models::gvt::{GvtConfig, TactileFormat};
 use crate::models::str_cmfnet::{Modality, StrCmfNetConfig};
 use crate::nn::sequence::{last_step, FrameCnn};
@@ -238,8 +238,13 @@ impl CnnLstm {
         }
     }
 
-    /// Per-step features `[B, L, F]` of the present modalities, and the mask.
-    fn steps(&self, x: &Inputs) -> Result<(Tensor<3>, Option<Tensor<2>>), InputError> {
+    /// Per-step features `[B, L, F]` of the present modalities, and the mask;
+    /// with `cam`, each CNN's last maps recorded as Grad-CAM leaves.
+    fn steps(
+        &self,
+        x: &Inputs,
+        mut cam: Option<&mut Vec<CamMaps>>,
+    ) -> Result<(Tensor<3>, Option<Tensor<2>>), InputError> {
         let m = self.config.modality();
         let mut parts = Vec::new();
         let mut mask = None;
@@ -254,7 +259,28 @@ impl CnnLstm {
                     .as_ref()
                     .ok_or_else(|| InputError::Missing(name.into()))?,
             };
-            parts.push(cnn.forward(x.clip(name)?)); // [B, L, 4c]
+            let clip = x.clip(name)?;
+            let [b, l, ..] = clip.dims();
+            let maps = cnn.maps(clip); // [B*L, 4c, h, w]
+            let maps = match cam.as_deref_mut() {
+                Some(cams) => {
+                    let maps = maps.require_grad();
+                    let [_, _, rows, cols] = maps.dims();
+                    cams.push(CamMaps {
+                        name: format!("{name}_cnn"),
+                        maps: maps.clone(),
+                        place: TokenPlace::PerFrame {
+                            input: name.into(),
+                            frames: l,
+                            rows,
+                            cols,
+                        },
+                    });
+                    maps
+                }
+                None => maps,
+            };
+            parts.push(FrameCnn::pool(maps, b, l)); // [B, L, 4c]
             mask = mask.or_else(|| x.mask(name));
         }
         Ok((Tensor::cat(parts, 2), mask))
@@ -268,8 +294,20 @@ impl Network for CnnLstm {
 
     /// clips `[B, L, 3, H, W]` (and force `[B, P]`) -> logits `[B, classes]`.
     fn forward(&self, x: &Inputs) -> Outputs {
+        self.forward_inner(x, false)
+    }
+
+    /// The per-frame CNNs' last maps, per modality.
+    fn forward_cam(&self, x: &Inputs) -> Outputs {
+        self.forward_inner(x, true)
+    }
+}
+
+impl CnnLstm {
+    fn forward_inner(&self, x: &Inputs, cam: bool) -> Outputs {
+        let mut cams = Vec::new();
         let (mut h, mask) = self
-            .steps(x)
+            .steps(x, cam.then_some(&mut cams))
             .expect("inputs are checked against the task before the forward");
         for lstm in &self.lstms {
             h = lstm.forward(h, None).0; // [B, L, hidden]
@@ -281,7 +319,10 @@ impl Network for CnnLstm {
             }
         }
         let hidden = relu(self.fc1.forward(last));
-        Outputs::logits(vec![self.fc2.forward(hidden)])
+        Outputs {
+            cam: cams,
+            ..Outputs::logits(vec![self.fc2.forward(hidden)])
+        }
     }
 }
 

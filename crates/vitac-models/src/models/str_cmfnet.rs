@@ -901,6 +901,7 @@ impl StrCmfNet {
             aux_losses: vec![],
             attention,
             attention_complete: explain,
+            cam: vec![],
         }
     }
 }

@@ -59,7 +59,7 @@ use vitac_data::task::{
 };
 use vitac_data::StreamKind;
 
-use crate::io::{AttentionMap, InputError, Inputs, Outputs, TokenPlace};
+use crate::io::{AttentionMap, CamMaps, InputError, Inputs, Outputs, TokenPlace};
 use crate::nn::resnet::{ResNet, ResNetConfig};
 use crate::nn::sequence::last_step;
 use crate::zoo::{frozen_if, DataFacts, ModelSpec, Network, TrainDefaults};
@@ -776,19 +776,49 @@ impl Network for Vtfsa {
     /// vision `[B, 2, 3, H_v, W_v]`, tactile `[B, 2, 3, n H_t, W_t]` (before,
     /// during) -> outcome logits `[B, 2]`.
     fn forward(&self, x: &Inputs) -> Outputs {
-        self.forward_inner(x, self.config.attention_maps)
+        self.forward_inner(x, self.config.attention_maps, false)
     }
 
     fn forward_explained(&self, x: &Inputs) -> Outputs {
-        self.forward_inner(x, true)
+        self.forward_inner(x, true, false)
+    }
+
+    /// The encoders' maps M_V and M_T (the tactile one where it is an image),
+    /// on the "during" moment the encoders read.
+    fn forward_cam(&self, x: &Inputs) -> Outputs {
+        self.forward_inner(x, false, true)
     }
 }
 
 impl Vtfsa {
-    fn forward_inner(&self, x: &Inputs, keep: bool) -> Outputs {
+    fn forward_inner(&self, x: &Inputs, keep: bool, cam: bool) -> Outputs {
         let (vis, tac) = self
             .maps(x)
             .expect("inputs are checked against the task before the forward");
+        let mut cams = Vec::new();
+        let (vis, tac) = if cam {
+            let (vis, tac) = (vis.require_grad(), tac.require_grad());
+            let mut record = |name: &str, input: &str, maps: &Tensor<4>| {
+                let [_, _, rows, cols] = maps.dims();
+                cams.push(CamMaps {
+                    name: name.into(),
+                    maps: maps.clone(),
+                    place: TokenPlace::Frame {
+                        input: input.into(),
+                        frame: 1,
+                        rows,
+                        cols,
+                    },
+                });
+            };
+            record("vision_encoder", "vision", &vis);
+            if self.config.tactile == TactileInput::Images {
+                record("tactile_encoder", "tactile", &tac);
+            }
+            (vis, tac)
+        } else {
+            (vis, tac)
+        };
         let (fused, attention) = self.fuse_keeping(vis, tac, keep); // [B, C_F]
         let hidden = self.fc1.forward(fused); // [B, hidden]
         let hidden = if self.config.head_activation {
@@ -801,6 +831,7 @@ impl Vtfsa {
             aux_losses: vec![],
             attention,
             attention_complete: false,
+            cam: cams,
         }
     }
 }
@@ -839,6 +870,45 @@ mod tests {
                 Values::R5(Tensor::random([b, 2, 3, th, tw], u, device)),
                 None,
             )
+    }
+
+    /// Direct fusion with a linear head: logit_c = (W2 W1)[c, :] . [mean(M_V);
+    /// mean(M_T)] + b, so the gradient the Grad-CAM leaves receive is
+    /// (W2 W1)[c, k] / (h w) at every cell of channel k. The frozen model on
+    /// the autodiff device gives exactly that, and the same logits as the
+    /// plain forward.
+    #[test]
+    fn grad_cam_leaves_receive_the_gradient_of_a_linear_head() {
+        let device = Device::flex().autodiff();
+        let c = VtfsaConfig {
+            fusion: Fusion::Direct,
+            head_activation: false,
+            ..VtfsaConfig::micro()
+        };
+        let m = c.init(&device).freeze();
+        let x = inputs(&c, 1, &device);
+        let out = m.forward_cam(&x);
+        assert_eq!(out.cam.len(), 2);
+        let plain = m.forward(&x);
+        assert!(max_diff(out.logits[0].clone(), plain.logits[0].clone()) < 1e-6);
+        let class = 1;
+        let grads = out.logits[0].clone().narrow(1, class, 1).sum().backward();
+        // W2 W1 as [in, out] matrices: Burn's Linear holds weights as [in, out].
+        let w = m.fc1.weight.val().matmul(m.fc2.weight.val()); // [C_V + C_T, 2]
+        let row: Vec<f32> = values(w.narrow(1, class, 1));
+        let mut offset = 0;
+        for cam in &out.cam {
+            let [_, ch, h, wd] = cam.maps.dims();
+            let g = values(cam.maps.grad(&grads).expect("a gradient reaches the maps"));
+            for k in 0..ch {
+                let want = row[offset + k] / (h * wd) as f32;
+                for v in &g[k * h * wd..(k + 1) * h * wd] {
+                    assert!((v - want).abs() < 1e-6, "{}: {v} vs {want}", cam.name);
+                }
+            }
+            offset += ch;
+        }
+        assert_eq!(offset, row.len());
     }
 
     /// Eq. 4-5 on maps of 2 x 1 visual cells (channel 1) and 2 x 2 tactile

@@ -35,6 +35,12 @@ impl FrameCnn {
 
     /// clip `[B, L, 3, H, W]` in [0, 1] -> `[B, L, 4c]`.
     pub fn forward(&self, clip: Tensor<5>) -> Tensor<3> {
+        let [b, l, ..] = clip.dims();
+        Self::pool(self.maps(clip), b, l)
+    }
+
+    /// The last convolution's maps `[B*L, 4c, h, w]` (frame-major), before the global average.
+    pub fn maps(&self, clip: Tensor<5>) -> Tensor<4> {
         let [b, l, ch, h, w] = clip.dims();
         let frames = clip.reshape([b * l, ch, h * w]);
         // Standardise each frame's channels: no sensor's background or gain assumed.
@@ -50,8 +56,13 @@ impl FrameCnn {
         for conv in &self.convs {
             x = gelu(conv.forward(x));
         }
-        let [_, d, gh, gw] = x.dims();
-        x.reshape([b * l, d, gh * gw])
+        x
+    }
+
+    /// [`maps`](Self::maps) of `b` clips of `l` frames -> `[B, L, 4c]`.
+    pub fn pool(maps: Tensor<4>, b: usize, l: usize) -> Tensor<3> {
+        let [_, d, gh, gw] = maps.dims();
+        maps.reshape([b * l, d, gh * gw])
             .mean_dim(2)
             .reshape([b, l, d])
     }

@@ -677,8 +677,9 @@ fn explain(
         );
     }
     println!(
-        "{} rollout rows, {} attention maps painted{}; sheet {}, numbers {}",
+        "{} rollout rows, {} Grad-CAM rows, {} attention maps painted{}; sheet {}, numbers {}",
         e.rollout.len(),
+        e.cam.len(),
         written.layers.len(),
         if e.unplaced.is_empty() {
             String::new()

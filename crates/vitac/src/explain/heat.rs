@@ -199,7 +199,12 @@ impl Heat {
 }
 
 /// Adds token values `values` of group `group` of `place` to the heats.
-fn place_tokens(heats: &mut Vec<Heat>, place: &TokenPlace, group: usize, values: &[f64]) {
+pub(crate) fn place_tokens(
+    heats: &mut Vec<Heat>,
+    place: &TokenPlace,
+    group: usize,
+    values: &[f64],
+) {
     let mut heat = |input: &str, rows: usize, cols: usize| -> usize {
         match heats
             .iter()
@@ -281,6 +286,30 @@ pub fn received(map: &HostMap) -> Option<Vec<Heat>> {
         place_tokens(&mut heats, keys, g, &col_means);
     }
     Some(heats)
+}
+
+/// Grad-CAM (Selvaraju et al. 2017) of maps `A` `[N, C, h, w]` and the
+/// gradient `G` of the class score with respect to them (both row-major):
+/// per map n, ReLU(sum_k alpha_k A_k) with alpha_k the mean of G_k over the
+/// grid. Returns `[N][h w]`.
+pub fn grad_cam(maps: &[f32], grads: &[f32], dims: [usize; 4]) -> Vec<Vec<f64>> {
+    let [n, c, h, w] = dims;
+    let cells = h * w;
+    (0..n)
+        .map(|g| {
+            let mut cam = vec![0.0f64; cells];
+            for k in 0..c {
+                let at = (g * c + k) * cells;
+                let grad = &grads[at..at + cells];
+                let alpha = grad.iter().map(|&v| v as f64).sum::<f64>() / cells.max(1) as f64;
+                for (out, &a) in cam.iter_mut().zip(&maps[at..at + cells]) {
+                    *out += alpha * a as f64;
+                }
+            }
+            cam.iter_mut().for_each(|v| *v = v.max(0.0));
+            cam
+        })
+        .collect()
 }
 
 /// A stream's tokens in rollout: `frames x rows x cols`, frame-major.
@@ -730,6 +759,15 @@ mod tests {
         let of = |input: &str| heats.iter().find(|h| h.input == input).unwrap().frames[&1].clone();
         assert!(close(&of("vision"), &[3.0, 12.0]), "{:?}", of("vision"));
         assert!(close(&of("tactile"), &[5.0, 10.0]), "{:?}", of("tactile"));
+    }
+
+    /// Two channels on a 1 x 2 grid: A_0 = (1, 0), A_1 = (0, 2); gradients
+    /// with means alpha = (0.5, -1): cam = ReLU(0.5 (1, 0) - (0, 2)) = (0.5, 0).
+    #[test]
+    fn grad_cam_weights_channels_by_their_mean_gradient() {
+        let maps = [1.0, 0.0, 0.0, 2.0];
+        let grads = [1.0, 0.0, -1.0, -1.0];
+        assert_eq!(grad_cam(&maps, &grads, [1, 2, 1, 2]), vec![vec![0.5, 0.0]]);
     }
 
     #[test]

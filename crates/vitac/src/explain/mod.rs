@@ -21,7 +21,7 @@ use crate::batch::{collate, labels_of, make_inputs, HostInput};
 use crate::eval::{load_best, HeadPrediction};
 use crate::train::predict::{argmax, check_outputs, head_classes, softmax};
 use crate::train::{host_logits, to_inputs, TrainError};
-use heat::{flow_rollout, received, Heat, HeatError, HostMap};
+use heat::{flow_rollout, grad_cam, place_tokens, received, Heat, HeatError, HostMap};
 
 /// Why an episode could not be explained.
 #[derive(Debug, thiserror::Error)]
@@ -34,9 +34,7 @@ pub enum ExplainError {
     Heat(#[from] HeatError),
     #[error(transparent)]
     Draw(#[from] crate::figure::DrawError),
-    #[error(
-        "model {0} returns no attention maps to explain (Grad-CAM for the CNN models is not built yet)"
-    )]
+    #[error("model {0} returns no attention maps and no CNN maps to explain")]
     NoAttention(String),
     #[error("the episode has no sample for this model (no {0} window)")]
     NoSample(String),
@@ -84,6 +82,9 @@ pub struct Explanation {
     pub inputs: Vec<(String, HostInput)>,
     /// Rolled-out relevance per stream (models whose maps cover every mixing).
     pub rollout: Vec<HeatRow>,
+    /// Grad-CAM of the predicted class of the first head, per CNN (models
+    /// without attention maps).
+    pub cam: Vec<HeatRow>,
     /// Each placed map's received attention.
     pub layers: Vec<HeatRow>,
     /// Maps returned without a placement (listed, not painted).
@@ -165,7 +166,24 @@ pub fn explain_episode(
         Err(_) => vec![None; heads.len()],
     };
     if out.attention.is_empty() {
-        return Err(ExplainError::NoAttention(cfg.model.name().into()));
+        let collated = collate(&task, vec![sample.clone()])?;
+        let class = heads.first().map_or(0, |h| h.predicted);
+        let cam = grad_cam_rows(run_dir, &collated, class, device)?;
+        if cam.is_empty() {
+            return Err(ExplainError::NoAttention(cfg.model.name().into()));
+        }
+        return Ok(Explanation {
+            model: cfg.model.name().into(),
+            episode: ep.id.clone(),
+            span,
+            heads,
+            truth,
+            inputs: named_inputs(&task, sample.inputs),
+            rollout: vec![],
+            cam,
+            layers: vec![],
+            unplaced: vec![],
+        });
     }
     let maps = out
         .attention
@@ -197,23 +215,71 @@ pub fn explain_episode(
     } else {
         vec![]
     };
-    let inputs = task
-        .inputs
-        .iter()
-        .map(|i| i.name.clone())
-        .zip(sample.inputs)
-        .collect();
     Ok(Explanation {
         model: cfg.model.name().into(),
         episode: ep.id.clone(),
         span,
         heads,
         truth,
-        inputs,
+        inputs: named_inputs(&task, sample.inputs),
         rollout,
+        cam: vec![],
         layers,
         unplaced,
     })
+}
+
+fn named_inputs(
+    task: &vitac_data::task::TaskSpec,
+    inputs: Vec<HostInput>,
+) -> Vec<(String, HostInput)> {
+    task.inputs
+        .iter()
+        .map(|i| i.name.clone())
+        .zip(inputs)
+        .collect()
+}
+
+/// Grad-CAM rows of `class` (first head) for one collated sample: the run's
+/// best model, frozen (no dropout, BatchNorm on its running statistics), on
+/// the autodiff form of `device`; empty where the model has no CNN maps.
+fn grad_cam_rows(
+    run_dir: &Path,
+    batch: &crate::batch::HostBatch,
+    class: usize,
+    device: &Device,
+) -> Result<Vec<HeatRow>, ExplainError> {
+    let ad = device.clone().autodiff();
+    let (_, model) = load_best(run_dir, &ad)?;
+    let model = model.freeze();
+    let x = to_inputs(batch, &ad)?;
+    let out = model.forward_cam(&x);
+    let Some(logits) = out.logits.first().filter(|_| !out.cam.is_empty()) else {
+        return Ok(vec![]);
+    };
+    let grads = logits.clone().narrow(1, class, 1).sum().backward();
+    let mut rows = Vec::new();
+    for cam in &out.cam {
+        let dims = cam.maps.dims();
+        let read = |t: vitac_models::burn::tensor::Tensor<4>| {
+            t.try_into_vec_as::<f32>()
+                .map_err(|e| TrainError::Invalid(format!("reading {}: {e:?}", cam.name)))
+        };
+        let grad = cam.maps.grad(&grads).ok_or_else(|| {
+            TrainError::Invalid(format!("{}: no gradient reached the maps", cam.name))
+        })?;
+        let values = grad_cam(&read(cam.maps.clone())?, &read(grad)?, dims);
+        let mut heats = Vec::new();
+        for (g, cells) in values.iter().enumerate() {
+            place_tokens(&mut heats, &cam.place, g, cells);
+        }
+        rows.extend(heats.into_iter().map(|heat| HeatRow {
+            source: format!("grad-cam {}", cam.name),
+            cross: false,
+            heat,
+        }));
+    }
+    Ok(rows)
 }
 
 /// Where [`write`] put its files.
@@ -314,7 +380,13 @@ pub fn write(e: &Explanation, out: &Path) -> Result<Written, ExplainError> {
                     .collect(),
             })
             .collect(),
-        rows: e.rollout.iter().chain(&e.layers).map(row_json).collect(),
+        rows: e
+            .rollout
+            .iter()
+            .chain(&e.cam)
+            .chain(&e.layers)
+            .map(row_json)
+            .collect(),
         unplaced: &e.unplaced,
     };
     let text = serde_json::to_string_pretty(&json).map_err(|e| ExplainError::Io {

@@ -372,11 +372,14 @@ pub fn summary_sheet(e: &Explanation) -> Result<Canvas, DrawError> {
     let rows: Vec<&HeatRow> = e
         .rollout
         .iter()
+        .chain(&e.cam)
         .chain(cross)
         .chain(other)
         .take(SUMMARY_ROWS)
         .collect();
-    let title = if e.rollout.is_empty() {
+    let title = if !e.cam.is_empty() {
+        "vitac explain: Grad-CAM of the predicted class"
+    } else if e.rollout.is_empty() {
         "vitac explain: attention received"
     } else {
         "vitac explain: attention rollout, then the cross-modal maps"
