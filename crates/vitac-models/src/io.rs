@@ -246,13 +246,14 @@ impl AttentionMap {
     }
 }
 
-/// A CNN's last convolutional feature maps, for Grad-CAM (Selvaraju et al.
-/// 2017): `[N, C, h, w]`, placed on an input (the `N` axis and the `h x w`
-/// grid as a [`TokenPlace`] says). From `forward_cam` on a frozen model on
-/// an autodiff device the maps are a tracked leaf: the gradient of a logit
+/// Feature maps `[N, C, h, w]` placed on an input (the `N` axis and the
+/// `h x w` grid as a [`TokenPlace`] says): a CNN's last convolutional maps
+/// for Grad-CAM (Selvaraju et al. 2017), or features a model's paper shows
+/// as they are (VTFSA's Fig. 8). From `forward_cam` on a frozen model on an
+/// autodiff device the maps are a tracked leaf: the gradient of a logit
 /// with respect to them is read from them after its backward pass.
 #[derive(Debug, Clone)]
-pub struct CamMaps {
+pub struct PlacedMaps {
     pub name: String,
     pub maps: Tensor<4>,
     pub place: TokenPlace,
@@ -341,7 +342,10 @@ pub struct Outputs {
     /// (patch merges and token-wise layers aside).
     pub attention_complete: bool,
     /// Feature maps for Grad-CAM (only from `forward_cam`).
-    pub cam: Vec<CamMaps>,
+    pub cam: Vec<PlacedMaps>,
+    /// Feature maps to show as they are, strongest channel first picked by
+    /// the caller (only from `forward_explained`; VTFSA's Fig. 8).
+    pub features: Vec<PlacedMaps>,
 }
 
 impl Outputs {
@@ -352,6 +356,7 @@ impl Outputs {
             attention: vec![],
             attention_complete: false,
             cam: vec![],
+            features: vec![],
         }
     }
 }

@@ -105,7 +105,7 @@ pub trait Network {
         self.forward(x)
     }
     /// The forward pass returning the last convolutional maps of a CNN
-    /// model ([`crate::io::CamMaps`]), made tracked leaves for Grad-CAM.
+    /// model ([`crate::io::PlacedMaps`]), made tracked leaves for Grad-CAM.
     /// Call it on a frozen model (`Module::freeze`) on an autodiff device.
     /// The default: `forward`, no maps.
     fn forward_cam(&self, x: &Inputs) -> Outputs {

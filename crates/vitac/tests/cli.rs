@@ -595,7 +595,7 @@ fn explain_paints_the_rollout_of_str_cmfnet_and_the_cross_maps_of_gvt() {
     let (ok, stdout, err) = vitac(&["explain", &path("run-str"), &episode, "--out", &out]);
     assert!(ok, "{stdout}{err}");
     assert!(
-        stdout.contains("2 rollout rows, 0 Grad-CAM rows"),
+        stdout.contains("2 rollout rows, 0 Grad-CAM rows, 0 feature rows"),
         "{stdout}"
     );
     let json: serde_json::Value = serde_json::from_str(
@@ -636,7 +636,8 @@ fn explain_paints_the_rollout_of_str_cmfnet_and_the_cross_maps_of_gvt() {
     ]);
     assert!(ok, "{stdout}{err}");
     assert!(
-        stdout.contains("0 rollout rows, 0 Grad-CAM rows, 2 attention maps painted"),
+        stdout
+            .contains("0 rollout rows, 0 Grad-CAM rows, 0 feature rows, 2 attention maps painted"),
         "{stdout}"
     );
     let json: serde_json::Value = serde_json::from_str(
@@ -661,6 +662,37 @@ fn explain_paints_the_rollout_of_str_cmfnet_and_the_cross_maps_of_gvt() {
         ok && stdout.contains("0 rollout rows, 2 Grad-CAM rows"),
         "{stdout}{err}"
     );
+    // VTFSA: its slice attention on both images, Fig. 8's strongest
+    // channels; its direct-fusion baseline, Grad-CAM of both encoders.
+    let outcome = path("grasp-outcome");
+    let args = [
+        "simulate",
+        "--preset",
+        "grasp-outcome",
+        "--episodes",
+        "8",
+        "--out",
+        &outcome,
+        "--quiet",
+    ];
+    assert!(vitac(&args).0);
+    let outcome_episode = first_episode(&dir.path().join("grasp-outcome"));
+    for (sets, expect) in [
+        (
+            &[][..],
+            "0 rollout rows, 0 Grad-CAM rows, 2 feature rows, 1 attention maps painted",
+        ),
+        (
+            &["fusion=direct"][..],
+            "0 rollout rows, 2 Grad-CAM rows, 0 feature rows",
+        ),
+    ] {
+        let run = path(&format!("run-vtfsa{}", sets.len()));
+        train_one_epoch("vtfsa", "micro", sets, &outcome, &run);
+        let out = path(&format!("explain-vtfsa{}", sets.len()));
+        let (ok, stdout, err) = vitac(&["explain", &run, &outcome_episode, "--out", &out]);
+        assert!(ok && stdout.contains(expect), "{sets:?}: {stdout}{err}");
+    }
     // A model with neither: one clear line.
     train_one_epoch(
         "vivit",

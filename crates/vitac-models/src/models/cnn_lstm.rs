@@ -24,7 +24,7 @@ use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 use vitac_data::task::{Clock, InputKind, LabelSource, TaskSpec};
 
-use crate::io::{CamMaps, InputError, Inputs, Outputs, TokenPlace};
+use crate::io::{InputError, Inputs, Outputs, PlacedMaps, TokenPlace};
 use crate::models::gvt::{GvtConfig, TactileFormat};
 use crate::models::str_cmfnet::{Modality, StrCmfNetConfig};
 use crate::nn::sequence::{last_step, FrameCnn};
@@ -243,7 +243,7 @@ impl CnnLstm {
     fn steps(
         &self,
         x: &Inputs,
-        mut cam: Option<&mut Vec<CamMaps>>,
+        mut cam: Option<&mut Vec<PlacedMaps>>,
     ) -> Result<(Tensor<3>, Option<Tensor<2>>), InputError> {
         let m = self.config.modality();
         let mut parts = Vec::new();
@@ -266,7 +266,7 @@ impl CnnLstm {
                 Some(cams) => {
                     let maps = maps.require_grad();
                     let [_, _, rows, cols] = maps.dims();
-                    cams.push(CamMaps {
+                    cams.push(PlacedMaps {
                         name: format!("{name}_cnn"),
                         maps: maps.clone(),
                         place: TokenPlace::PerFrame {

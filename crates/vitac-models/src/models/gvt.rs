@@ -944,6 +944,7 @@ impl Network for Gvt {
             attention,
             attention_complete: false,
             cam: vec![],
+            features: vec![],
         }
     }
 }

@@ -368,6 +368,7 @@ impl Network for Mult {
             attention,
             attention_complete: false,
             cam: vec![],
+            features: vec![],
         }
     }
 }

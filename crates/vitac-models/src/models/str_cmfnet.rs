@@ -902,6 +902,7 @@ impl StrCmfNet {
             attention,
             attention_complete: explain,
             cam: vec![],
+            features: vec![],
         }
     }
 }

@@ -59,7 +59,7 @@ use vitac_data::task::{
 };
 use vitac_data::StreamKind;
 
-use crate::io::{AttentionMap, CamMaps, InputError, Inputs, Outputs, TokenPlace};
+use crate::io::{AttentionMap, InputError, Inputs, Outputs, PlacedMaps, TokenPlace};
 use crate::nn::resnet::{ResNet, ResNetConfig};
 use crate::nn::sequence::last_step;
 use crate::zoo::{frozen_if, DataFacts, ModelSpec, Network, TrainDefaults};
@@ -580,6 +580,46 @@ fn tokens(map: Tensor<4>) -> Tensor<3> {
     map.reshape([b, c, h * w]).swap_dims(1, 2)
 }
 
+/// Inverse of [`tokens`]: `[B, H W, C]` -> `[B, C, H, W]`.
+fn untokens(t: Tensor<3>, h: usize, w: usize) -> Tensor<4> {
+    let [b, _, c] = t.dims();
+    t.swap_dims(1, 2).reshape([b, c, h, w])
+}
+
+/// VTFSA's Fig. 8 split of the slice attention's output `[B, L, C_V + C_T]`
+/// (tokens in [`slice_concat`]'s order): the visual channels averaged over
+/// the tactile cells `[B, C_V, h_v, w_v]`, and the tactile channels over
+/// the visual cells `[B, C_T, h_t, w_t]`.
+pub fn split_slices(
+    y: Tensor<3>,
+    cv: usize,
+    (hv, wv): (usize, usize),
+    (ht, wt): (usize, usize),
+) -> (Tensor<4>, Tensor<4>) {
+    let [b, _, c] = y.dims();
+    // Token (i, j) with i = iv ht + it, j = jv wt + jt: [B, hv, ht, wv, wt, C].
+    let grid = |x: Tensor<3>, ch: usize| x.reshape([b, hv, ht, wv, wt, ch]);
+    let vision = grid(y.clone().narrow(2, 0, cv), cv)
+        .mean_dim(2)
+        .mean_dim(4) // [B, hv, 1, wv, 1, C_V]
+        .reshape([b, hv, wv, cv])
+        .permute([0, 3, 1, 2]);
+    let ct = c - cv;
+    let tactile = grid(y.narrow(2, cv, ct), ct)
+        .mean_dim(1)
+        .mean_dim(3) // [B, 1, ht, 1, wt, C_T]
+        .reshape([b, ht, wt, ct])
+        .permute([0, 3, 1, 2]);
+    (vision, tactile)
+}
+
+/// [`Vtfsa::fuse_keeping`]'s results.
+struct FusedOut {
+    pooled: Tensor<2>,
+    maps: Vec<AttentionMap>,
+    features: Vec<PlacedMaps>,
+}
+
 #[derive(Module, Debug)]
 pub struct Vtfsa {
     pub vision_encoder: ResNet,
@@ -651,18 +691,14 @@ impl Vtfsa {
 
     /// Feature maps -> pooled fused features `[B, C_F]` and attention maps.
     pub fn fuse(&self, vis: Tensor<4>, tac: Tensor<4>) -> (Tensor<2>, Vec<AttentionMap>) {
-        self.fuse_keeping(vis, tac, self.config.attention_maps)
+        let fused = self.fuse_keeping(vis, tac, self.config.attention_maps);
+        (fused.pooled, fused.maps)
     }
 
     /// [`fuse`](Self::fuse), keeping the maps when `keep`. Maps are placed
     /// on the "during" moment (index 1), the image the encoders read; the
     /// tactile side only where it is an image.
-    fn fuse_keeping(
-        &self,
-        vis: Tensor<4>,
-        tac: Tensor<4>,
-        keep: bool,
-    ) -> (Tensor<2>, Vec<AttentionMap>) {
+    fn fuse_keeping(&self, vis: Tensor<4>, tac: Tensor<4>, keep: bool) -> FusedOut {
         let pool = |t: Tensor<3>| {
             let [b, _, c] = t.dims();
             t.mean_dim(1).reshape([b, c])
@@ -686,6 +722,18 @@ impl Vtfsa {
                 });
             }
         };
+        let cv = vis.dims()[1];
+        // Fig. 8's features: the attention output's channels of each modality as maps.
+        let mut features = Vec::new();
+        let mut feature = |name: &str, maps: Tensor<4>, place: TokenPlace| {
+            if keep {
+                features.push(PlacedMaps {
+                    name: name.into(),
+                    maps,
+                    place,
+                });
+            }
+        };
         let fused = match self.config.fusion {
             Fusion::Direct => Tensor::cat(vec![pool(tokens(vis)), pool(tokens(tac))], 1),
             Fusion::SliceOnly => pool(tokens(slice_concat(vis, tac))),
@@ -697,6 +745,13 @@ impl Vtfsa {
                     tactile: (tr, tc),
                 };
                 name_map("fusion.slice_attention", w, images.then_some(pairs));
+                if keep {
+                    let (vision, tactile) = split_slices(y.clone(), cv, (vr, vc), (tr, tc));
+                    feature("fusion.vision_channels", vision, grid("vision", vr, vc));
+                    if images {
+                        feature("fusion.tactile_channels", tactile, grid("tactile", tr, tc));
+                    }
+                }
                 pool(y)
             }
             Fusion::SeparateAttention => {
@@ -704,11 +759,27 @@ impl Vtfsa {
                 let (yt, wt) = self.attention[1].forward(tokens(tac), keep);
                 name_map("fusion.vision_attention", wv, Some(grid("vision", vr, vc)));
                 let tactile = images.then(|| grid("tactile", tr, tc));
-                name_map("fusion.tactile_attention", wt, tactile);
+                name_map("fusion.tactile_attention", wt, tactile.clone());
+                feature(
+                    "fusion.vision_channels",
+                    untokens(yv.clone(), vr, vc),
+                    grid("vision", vr, vc),
+                );
+                if let Some(place) = tactile {
+                    feature(
+                        "fusion.tactile_channels",
+                        untokens(yt.clone(), tr, tc),
+                        place,
+                    );
+                }
                 Tensor::cat(vec![pool(yv), pool(yt)], 1)
             }
         };
-        (fused, maps)
+        FusedOut {
+            pooled: fused,
+            maps,
+            features,
+        }
     }
 
     /// The parts of [`VtfsaPart`] as the module's submodules are grouped.
@@ -800,7 +871,7 @@ impl Vtfsa {
             let (vis, tac) = (vis.require_grad(), tac.require_grad());
             let mut record = |name: &str, input: &str, maps: &Tensor<4>| {
                 let [_, _, rows, cols] = maps.dims();
-                cams.push(CamMaps {
+                cams.push(PlacedMaps {
                     name: name.into(),
                     maps: maps.clone(),
                     place: TokenPlace::Frame {
@@ -819,7 +890,11 @@ impl Vtfsa {
         } else {
             (vis, tac)
         };
-        let (fused, attention) = self.fuse_keeping(vis, tac, keep); // [B, C_F]
+        let FusedOut {
+            pooled: fused,
+            maps: attention,
+            features,
+        } = self.fuse_keeping(vis, tac, keep); // [B, C_F]
         let hidden = self.fc1.forward(fused); // [B, hidden]
         let hidden = if self.config.head_activation {
             relu(hidden)
@@ -832,6 +907,7 @@ impl Vtfsa {
             attention,
             attention_complete: false,
             cam: cams,
+            features,
         }
     }
 }
@@ -909,6 +985,20 @@ mod tests {
             offset += ch;
         }
         assert_eq!(offset, row.len());
+    }
+
+    /// Fig. 8's split on the hand-built pairs of the slice-concatenation test:
+    /// visual cells 1 and 2 each paired with 4 tactile cells come back as
+    /// themselves; tactile cell (r, c) = 10 r + c + 10 likewise.
+    #[test]
+    fn fig8_split_undoes_the_slice_concatenation() {
+        let device = Device::flex();
+        let vis = Tensor::<1>::from_floats([1.0, 2.0], &device).reshape([1, 1, 2, 1]);
+        let tac = Tensor::<1>::from_floats([10.0, 11.0, 20.0, 21.0], &device).reshape([1, 1, 2, 2]);
+        let y = tokens(slice_concat(vis.clone(), tac.clone()));
+        let (v, t) = split_slices(y, 1, (2, 1), (2, 2));
+        assert_eq!(values(v), values(vis));
+        assert_eq!(values(t), values(tac));
     }
 
     /// Eq. 4-5 on maps of 2 x 1 visual cells (channel 1) and 2 x 2 tactile

@@ -677,9 +677,10 @@ fn explain(
         );
     }
     println!(
-        "{} rollout rows, {} Grad-CAM rows, {} attention maps painted{}; sheet {}, numbers {}",
+        "{} rollout rows, {} Grad-CAM rows, {} feature rows, {} attention maps painted{}; sheet {}, numbers {}",
         e.rollout.len(),
         e.cam.len(),
+        e.features.len(),
         written.layers.len(),
         if e.unplaced.is_empty() {
             String::new()

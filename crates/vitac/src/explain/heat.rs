@@ -312,6 +312,28 @@ pub fn grad_cam(maps: &[f32], grads: &[f32], dims: [usize; 4]) -> Vec<Vec<f64>> 
         .collect()
 }
 
+/// The strongest channel of feature maps `[N, C, h, w]` (row-major): the
+/// one with the largest mean magnitude over every map and cell, as VTFSA's
+/// Fig. 8 shows one channel a modality. Returns the channel and its
+/// magnitudes `[N][h w]`.
+pub fn strongest_channel(maps: &[f32], dims: [usize; 4]) -> (usize, Vec<Vec<f64>>) {
+    let [n, c, h, w] = dims;
+    let cells = h * w;
+    let plane = |g: usize, k: usize| &maps[(g * c + k) * cells..][..cells];
+    let strength = |k: usize| -> f64 {
+        (0..n)
+            .map(|g| plane(g, k).iter().map(|v| v.abs() as f64).sum::<f64>())
+            .sum()
+    };
+    let best = (0..c)
+        .max_by(|&a, &b| strength(a).total_cmp(&strength(b)))
+        .unwrap_or(0);
+    let values = (0..n)
+        .map(|g| plane(g, best).iter().map(|v| v.abs() as f64).collect())
+        .collect();
+    (best, values)
+}
+
 /// A stream's tokens in rollout: `frames x rows x cols`, frame-major.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 struct Grid {
@@ -768,6 +790,14 @@ mod tests {
         let maps = [1.0, 0.0, 0.0, 2.0];
         let grads = [1.0, 0.0, -1.0, -1.0];
         assert_eq!(grad_cam(&maps, &grads, [1, 2, 1, 2]), vec![vec![0.5, 0.0]]);
+    }
+
+    /// Channel 1 has the larger mean magnitude (|-3| + 1 against 1 + 1).
+    #[test]
+    fn the_strongest_channel_is_the_largest_mean_magnitude() {
+        let maps = [1.0, 1.0, -3.0, 1.0];
+        let (k, v) = strongest_channel(&maps, [1, 2, 1, 2]);
+        assert_eq!((k, v), (1, vec![vec![3.0, 1.0]]));
     }
 
     #[test]

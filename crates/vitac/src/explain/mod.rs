@@ -21,7 +21,9 @@ use crate::batch::{collate, labels_of, make_inputs, HostInput};
 use crate::eval::{load_best, HeadPrediction};
 use crate::train::predict::{argmax, check_outputs, head_classes, softmax};
 use crate::train::{host_logits, to_inputs, TrainError};
-use heat::{flow_rollout, grad_cam, place_tokens, received, Heat, HeatError, HostMap};
+use heat::{
+    flow_rollout, grad_cam, place_tokens, received, strongest_channel, Heat, HeatError, HostMap,
+};
 
 /// Why an episode could not be explained.
 #[derive(Debug, thiserror::Error)]
@@ -85,6 +87,10 @@ pub struct Explanation {
     /// Grad-CAM of the predicted class of the first head, per CNN (models
     /// without attention maps).
     pub cam: Vec<HeatRow>,
+    /// The strongest channel of the feature maps a model shows as they are
+    /// (VTFSA's Fig. 8: the attention output's visual channels averaged over
+    /// the tactile cells, and the other way round).
+    pub features: Vec<HeatRow>,
     /// Each placed map's received attention.
     pub layers: Vec<HeatRow>,
     /// Maps returned without a placement (listed, not painted).
@@ -181,6 +187,7 @@ pub fn explain_episode(
             inputs: named_inputs(&task, sample.inputs),
             rollout: vec![],
             cam,
+            features: vec![],
             layers: vec![],
             unplaced: vec![],
         });
@@ -224,9 +231,33 @@ pub fn explain_episode(
         inputs: named_inputs(&task, sample.inputs),
         rollout,
         cam: vec![],
+        features: feature_rows(&out.features)?,
         layers,
         unplaced,
     })
+}
+
+/// Each placed feature map's strongest channel as a row.
+fn feature_rows(features: &[vitac_models::PlacedMaps]) -> Result<Vec<HeatRow>, ExplainError> {
+    let mut rows = Vec::new();
+    for f in features {
+        let values = f
+            .maps
+            .clone()
+            .try_into_vec_as::<f32>()
+            .map_err(|e| TrainError::Invalid(format!("reading {}: {e:?}", f.name)))?;
+        let (channel, groups) = strongest_channel(&values, f.maps.dims());
+        let mut heats = Vec::new();
+        for (g, cells) in groups.iter().enumerate() {
+            place_tokens(&mut heats, &f.place, g, cells);
+        }
+        rows.extend(heats.into_iter().map(|heat| HeatRow {
+            source: format!("{}, strongest channel {channel}", f.name),
+            cross: false,
+            heat,
+        }));
+    }
+    Ok(rows)
 }
 
 fn named_inputs(
@@ -384,6 +415,7 @@ pub fn write(e: &Explanation, out: &Path) -> Result<Written, ExplainError> {
             .rollout
             .iter()
             .chain(&e.cam)
+            .chain(&e.features)
             .chain(&e.layers)
             .map(row_json)
             .collect(),

@@ -373,6 +373,7 @@ pub fn summary_sheet(e: &Explanation) -> Result<Canvas, DrawError> {
         .rollout
         .iter()
         .chain(&e.cam)
+        .chain(&e.features)
         .chain(cross)
         .chain(other)
         .take(SUMMARY_ROWS)
