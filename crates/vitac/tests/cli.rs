@@ -693,6 +693,48 @@ fn explain_paints_the_rollout_of_str_cmfnet_and_the_cross_maps_of_gvt() {
         let (ok, stdout, err) = vitac(&["explain", &run, &outcome_episode, "--out", &out]);
         assert!(ok && stdout.contains(expect), "{sets:?}: {stdout}{err}");
     }
+    // VTN: Grad-CAM of its camera and tactile-image branches.
+    let material = path("material");
+    let args = [
+        "simulate",
+        "--preset",
+        "material",
+        "--episodes",
+        "81",
+        "--out",
+        &material,
+        "--quiet",
+    ];
+    assert!(vitac(&args).0);
+    let run = path("run-vtn");
+    let train = [
+        "--quiet",
+        "train",
+        "--model",
+        "vtn",
+        "--preset",
+        "micro",
+        "--data",
+        &material,
+        "--split",
+        "within-object",
+        "--val-fraction",
+        "0.34",
+        "--test-fraction",
+        "0.34",
+        "--epochs",
+        "1",
+        "--out",
+        &run,
+    ];
+    let (ok, stdout, err) = vitac(&train);
+    assert!(ok, "{stdout}{err}");
+    let vtn_episode = first_episode(&dir.path().join("material"));
+    let (ok, stdout, err) = vitac(&["explain", &run, &vtn_episode, "--out", &path("explain-vtn")]);
+    assert!(
+        ok && stdout.contains("0 rollout rows, 2 Grad-CAM rows"),
+        "{stdout}{err}"
+    );
     // A model with neither: one clear line.
     train_one_epoch(
         "vivit",

@@ -62,7 +62,7 @@ use vitac_data::task::{
 };
 use vitac_data::StreamKind;
 
-use crate::io::{InputError, Inputs, Outputs};
+use crate::io::{InputError, Inputs, Outputs, PlacedMaps, TokenPlace};
 use crate::models::str_cmfnet::Modality;
 use crate::zoo::{frozen_if, DataFacts, ModelSpec, Network, TrainDefaults};
 
@@ -448,13 +448,50 @@ impl ConvBranch {
     }
 
     fn forward(&self, x: Tensor<4>) -> Tensor<2> {
+        self.pooled(self.maps(x))
+    }
+
+    /// The last convolution's maps (after its pool), `[B, c, H', W']`.
+    fn maps(&self, x: Tensor<4>) -> Tensor<4> {
         let mut x = x;
         for conv in &self.convs {
             x = self.pool.forward(relu(conv.forward(x))); // [B, c, H / 2, W / 2]
         }
-        let x = self.grid.forward(x); // [B, c, g0, g1]
+        x
+    }
+
+    /// [`maps`](Self::maps) -> the grid average, flattened `[B, c g0 g1]`.
+    fn pooled(&self, maps: Tensor<4>) -> Tensor<2> {
+        let x = self.grid.forward(maps); // [B, c, g0, g1]
         let [b, c, g0, g1] = x.dims();
         x.reshape([b, c * g0 * g1])
+    }
+
+    /// The branch on `x`; with `cam`, its last maps recorded as a Grad-CAM
+    /// leaf placed on frame 0 of `input`.
+    fn forward_recording(
+        &self,
+        x: Tensor<4>,
+        input: &str,
+        cam: Option<&mut Vec<PlacedMaps>>,
+    ) -> Tensor<2> {
+        let maps = self.maps(x);
+        let Some(cams) = cam else {
+            return self.pooled(maps);
+        };
+        let maps = maps.require_grad();
+        let [_, _, rows, cols] = maps.dims();
+        cams.push(PlacedMaps {
+            name: format!("{input}_branch"),
+            maps: maps.clone(),
+            place: TokenPlace::Frame {
+                input: input.into(),
+                frame: 0,
+                rows,
+                cols,
+            },
+        });
+        self.pooled(maps)
     }
 }
 
@@ -554,13 +591,18 @@ impl Vtn {
 
     /// Each present modality's normalised features `[B, F_m]`, and each
     /// judger's (logits, lambda).
-    fn features(&self, x: &Inputs) -> Result<Features, InputError> {
+    fn features(
+        &self,
+        x: &Inputs,
+        mut cam: Option<&mut Vec<PlacedMaps>>,
+    ) -> Result<Features, InputError> {
         let mut f = Features::default();
         if let Some(branch) = &self.vision_branch {
             let img = x.clip("vision")?;
             let [b, _, ch, h, w] = img.dims();
             let img = img.reshape([b, ch, h, w]);
-            f.vision = Some(l2_normalise(branch.forward(img.clone())));
+            let features = branch.forward_recording(img.clone(), "vision", cam.as_deref_mut());
+            f.vision = Some(l2_normalise(features));
             f.vision_judged = self.vision_judger.as_ref().map(|j| j.forward(img));
         }
         if self.config.modality.tactile() {
@@ -573,7 +615,7 @@ impl Vtn {
                 }
             };
             let features = match (&self.tactile_branch, &self.tactile_lstm) {
-                (Some(branch), _) => branch.forward(img.clone()),
+                (Some(branch), _) => branch.forward_recording(img.clone(), "tactile", cam),
                 (None, Some(lstm)) => {
                     let [b, _, rows, sensors] = img.dims();
                     let (_, state) = lstm.forward(img.clone().reshape([b, rows, sensors]), None);
@@ -594,6 +636,22 @@ impl Vtn {
         vision: Option<(Tensor<2>, Option<Tensor<1>>)>,
         tactile: Option<(Tensor<2>, Option<Tensor<1>>)>,
     ) -> Tensor<2> {
+        let training = vision
+            .as_ref()
+            .or(tactile.as_ref())
+            .is_some_and(|(f, _)| f.device().is_autodiff());
+        self.fusion_input_sampled(vision, tactile, training)
+    }
+
+    /// [`fusion_input`](Self::fusion_input), drawing the keep mask only when
+    /// `sampled` (training); otherwise features are scaled by their keep
+    /// probabilities, as at inference.
+    fn fusion_input_sampled(
+        &self,
+        vision: Option<(Tensor<2>, Option<Tensor<1>>)>,
+        tactile: Option<(Tensor<2>, Option<Tensor<1>>)>,
+        sampled: bool,
+    ) -> Tensor<2> {
         let w = self.fc[0].weight.val(); // [F_v + F_t, out]
         let mut parts = Vec::new();
         let mut offset = 0;
@@ -602,7 +660,7 @@ impl Vtn {
             let dropped = match lambda {
                 Some(lambda) if self.config.adaptive_dropout => {
                     let keep = keep_probability(lambda, w.clone().narrow(0, offset, n));
-                    if feat.device().is_autodiff() {
+                    if sampled {
                         // Training: a Bernoulli keep mask, no rescaling.
                         let u = Tensor::<2>::random(
                             [b, n],
@@ -660,14 +718,30 @@ impl Network for Vtn {
     /// of object `[B, classes]`, hardness `[B, 3]`, and with the judgers
     /// vision and tactile quality `[B, 3]` each.
     fn forward(&self, x: &Inputs) -> Outputs {
+        self.forward_inner(x, false)
+    }
+
+    /// Each convolutional branch's last maps (camera key frame, tactile
+    /// image); adaptive dropout as at inference (the model is frozen).
+    fn forward_cam(&self, x: &Inputs) -> Outputs {
+        self.forward_inner(x, true)
+    }
+}
+
+impl Vtn {
+    fn forward_inner(&self, x: &Inputs, cam: bool) -> Outputs {
+        let mut cams = Vec::new();
         let f = self
-            .features(x)
+            .features(x, cam.then_some(&mut cams))
             .expect("inputs are checked against the task before the forward");
         let lambda = |j: &Option<(Tensor<2>, Tensor<1>)>| j.as_ref().map(|(_, l)| l.clone());
-        let mut h = self.fusion_input(
-            f.vision.map(|v| (v, lambda(&f.vision_judged))),
-            f.tactile.map(|t| (t, lambda(&f.tactile_judged))),
-        );
+        let vision = f.vision.map(|v| (v, lambda(&f.vision_judged)));
+        let tactile = f.tactile.map(|t| (t, lambda(&f.tactile_judged)));
+        let mut h = if cam {
+            self.fusion_input_sampled(vision, tactile, false)
+        } else {
+            self.fusion_input(vision, tactile)
+        };
         for layer in &self.fc {
             h = relu(layer.forward(h));
         }
@@ -678,7 +752,10 @@ impl Network for Vtn {
         for (judged, _) in [f.vision_judged, f.tactile_judged].into_iter().flatten() {
             logits.push(judged);
         }
-        Outputs::logits(logits)
+        Outputs {
+            cam: cams,
+            ..Outputs::logits(logits)
+        }
     }
 }
 

@@ -64,26 +64,40 @@ pub enum Pictures {
     },
 }
 
-/// The pictures of one sample's input (`[L, 3, H, W]` clips and moments,
-/// `[L, C]` series, each with or without a batch axis of 1).
+/// The pictures of one sample's input: clips and moments `[L, 3, H, W]`
+/// (or with a batch axis of 1), one-channel images `[1, H, W]` (a tactile
+/// image of sensors over time, grey, scaled to its range), series `[L, C]`.
 pub fn pictures(input: &HostInput) -> Option<Pictures> {
-    let shape: &[usize] = match input.shape.first() {
-        Some(1) if input.shape.len() >= 3 => &input.shape[1..],
-        _ => &input.shape,
+    let shape: &[usize] = match input.shape.as_slice() {
+        [1, rest @ ..] if rest.len() == 4 => rest,
+        s => s,
     };
+    let byte = |v: f32| (v.clamp(0.0, 1.0) * 255.0).round() as u8;
     match *shape {
         [l, 3, h, w] => {
             let frames = (0..l)
                 .map(|k| {
                     let plane = |c: usize| &input.values[((k * 3 + c) * h) * w..][..h * w];
                     let (r, g, b) = (plane(0), plane(1), plane(2));
-                    let byte = |v: f32| (v.clamp(0.0, 1.0) * 255.0).round() as u8;
                     (0..h * w)
                         .flat_map(|i| [byte(r[i]), byte(g[i]), byte(b[i])])
                         .collect()
                 })
                 .collect();
             Some(Pictures::Frames { w, h, frames })
+        }
+        [1, h, w] => {
+            let v = &input.values[..h * w];
+            let (lo, hi) = v
+                .iter()
+                .fold((f32::MAX, f32::MIN), |(a, b), &x| (a.min(x), b.max(x)));
+            let scale = |x: f32| if hi > lo { (x - lo) / (hi - lo) } else { 0.5 };
+            let grey = v.iter().flat_map(|&x| [byte(scale(x)); 3]).collect();
+            Some(Pictures::Frames {
+                w,
+                h,
+                frames: vec![grey],
+            })
         }
         [steps, channels] => Some(Pictures::Series {
             steps,
@@ -420,6 +434,19 @@ mod tests {
 
     #[test]
     fn clips_and_series_become_pictures() {
+        // A one-channel image [1, 2, 2] is grey, scaled to its range.
+        let image = HostInput {
+            shape: vec![1, 2, 2],
+            values: vec![0.0, 2.0, 4.0, 4.0],
+            keys: None,
+        };
+        let Some(Pictures::Frames { frames, .. }) = pictures(&image) else {
+            panic!("not an image");
+        };
+        assert_eq!(
+            frames[0],
+            vec![0, 0, 0, 128, 128, 128, 255, 255, 255, 255, 255, 255]
+        );
         // [1, 2, 3, 1, 2]: two frames of 1 x 2 pixels.
         let values: Vec<f32> = (0..12).map(|k| k as f32 / 11.0).collect();
         let clip = HostInput {
