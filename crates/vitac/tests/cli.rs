@@ -735,7 +735,7 @@ fn explain_paints_the_rollout_of_str_cmfnet_and_the_cross_maps_of_gvt() {
         ok && stdout.contains("0 rollout rows, 2 Grad-CAM rows"),
         "{stdout}{err}"
     );
-    // A model with neither: one clear line.
+    // ViViT's factorised heads: rolled out like STR-CMFNet, per stream.
     train_one_epoch(
         "vivit",
         "micro",
@@ -743,7 +743,25 @@ fn explain_paints_the_rollout_of_str_cmfnet_and_the_cross_maps_of_gvt() {
         &path("fruit-grasp"),
         &path("run-vivit"),
     );
-    let (ok, _, err) = vitac(&["explain", &path("run-vivit"), &episode, "--out", &path("x")]);
+    let out = path("explain-vivit");
+    let (ok, stdout, err) = vitac(&["explain", &path("run-vivit"), &episode, "--out", &out]);
+    assert!(ok && stdout.contains("2 rollout rows"), "{stdout}{err}");
+    // A model with neither: one clear line.
+    train_one_epoch(
+        "early-fusion",
+        "small",
+        &[],
+        &path("slip-taxel"),
+        &path("run-ef"),
+    );
+    let slip_episode = first_episode(&dir.path().join("slip-taxel"));
+    let (ok, _, err) = vitac(&[
+        "explain",
+        &path("run-ef"),
+        &slip_episode,
+        "--out",
+        &path("x"),
+    ]);
     assert!(
         !ok && err.trim().lines().count() == 1 && err.contains("no attention maps"),
         "{err}"

@@ -33,7 +33,9 @@ use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 use vitac_data::task::TaskSpec;
 
-use crate::io::{InputError, Inputs, Outputs};
+use std::cell::RefCell;
+
+use crate::io::{AttentionMap, InputError, Inputs, Outputs, TokenPlace};
 use crate::models::cnn_lstm::SamplesOf;
 use crate::models::gvt::{GvtConfig, SelfBlock, TactileFormat};
 use crate::models::str_cmfnet::{clip_shapes, summaries_and_force, ClipShape, StrCmfNetConfig};
@@ -251,14 +253,23 @@ impl ModelSpec for VivitConfig {
 
 /// Scaled dot-product attention of `[G, h, L, dh]` queries, keys and
 /// values; `keys` `[G, L]` (1 real, 0 padding) masks padded keys out.
-fn attend(q: Tensor<4>, k: Tensor<4>, v: Tensor<4>, keys: Option<Tensor<2>>) -> Tensor<4> {
+fn attend(
+    q: Tensor<4>,
+    k: Tensor<4>,
+    v: Tensor<4>,
+    keys: Option<Tensor<2>>,
+) -> (Tensor<4>, Tensor<4>) {
     let [g, _, l, dh] = q.dims();
     let mut scores = q.matmul(k.swap_dims(2, 3)) / (dh as f64).sqrt();
     if let Some(m) = keys {
         scores = scores + (m.reshape([g, 1, 1, l]) - 1.0) * 1e9;
     }
-    softmax(scores, 3).matmul(v)
+    let weights = softmax(scores, 3);
+    (weights.clone().matmul(v), weights)
 }
+
+/// A layer's space maps `[B*T, h/2, N, N]` and time maps `[B*N, h/2, T, T]`.
+type FactorisedMaps = (Tensor<4>, Tensor<4>);
 
 /// Factorised dot-product attention: heads `0 .. h/2` over each frame's
 /// tokens, `h/2 .. h` over each token position's frames.
@@ -284,8 +295,9 @@ impl FactorisedAttention {
         }
     }
 
-    /// x `[B, T, N, d]`, frames `[B, T]` (1 real, 0 padding) -> `[B, T, N, d]`.
-    fn forward(&self, x: Tensor<4>, frames: Option<Tensor<2>>) -> Tensor<4> {
+    /// x `[B, T, N, d]`, frames `[B, T]` (1 real, 0 padding) -> `[B, T, N, d]`,
+    /// and the space and time heads' maps.
+    fn forward(&self, x: Tensor<4>, frames: Option<Tensor<2>>) -> (Tensor<4>, FactorisedMaps) {
         let [b, t, n, d] = x.dims();
         let (h, dh) = (self.heads, d / self.heads);
         let half = h / 2;
@@ -309,16 +321,17 @@ impl FactorisedAttention {
                 .reshape([b * n, t, h - half, dh])
                 .swap_dims(1, 2) // [BN, h/2, T, dh]
         };
-        let s = attend(space(&q), space(&k), space(&v), None)
-            .swap_dims(1, 2)
-            .reshape([b, t, n, half * dh]);
+        let (s, space_maps) = attend(space(&q), space(&k), space(&v), None);
+        let s = s.swap_dims(1, 2).reshape([b, t, n, half * dh]);
         // Each token position's time heads see its sample's real frames.
         let keys = frames.map(|m| m.reshape([b, 1, t]).expand([b, n, t]).reshape([b * n, t]));
-        let tm = attend(time(&q), time(&k), time(&v), keys)
+        let (tm, time_maps) = attend(time(&q), time(&k), time(&v), keys);
+        let tm = tm
             .swap_dims(1, 2) // [BN, T, h/2, dh]
             .reshape([b, n, t, (h - half) * dh])
             .swap_dims(1, 2); // [B, T, N, h/2 dh]
-        self.out.forward(Tensor::cat(vec![s, tm], 3))
+        let y = self.out.forward(Tensor::cat(vec![s, tm], 3));
+        (y, (space_maps, time_maps))
     }
 }
 
@@ -341,10 +354,13 @@ impl FactorisedBlock {
         }
     }
 
-    /// x `[B, T, N, d]`, frames `[B, T]` -> `[B, T, N, d]`.
-    fn forward(&self, x: Tensor<4>, frames: Option<Tensor<2>>) -> Tensor<4> {
-        let x = x.clone() + self.attention.forward(self.norm1.forward(x), frames);
-        x.clone() + self.mlp.forward(self.norm2.forward(x))
+    /// x `[B, T, N, d]`, frames `[B, T]` -> `[B, T, N, d]`, and the layer's maps.
+    fn forward(&self, x: Tensor<4>, frames: Option<Tensor<2>>) -> (Tensor<4>, FactorisedMaps) {
+        let (context, maps) = self
+            .attention
+            .forward(self.norm1.forward(x.clone()), frames);
+        let x = x + context;
+        (x.clone() + self.mlp.forward(self.norm2.forward(x)), maps)
     }
 }
 
@@ -391,8 +407,17 @@ impl Stream {
         }
     }
 
-    /// clip `[B, T, 3, H, W]`, frames `[B, T]` (1 real, 0 padding) -> summary `[B, dim]`.
-    fn forward(&self, clip: Tensor<5>, frames: Option<Tensor<2>>) -> Tensor<2> {
+    /// clip `[B, T, 3, H, W]`, frames `[B, T]` (1 real, 0 padding) -> summary
+    /// `[B, dim]`; with `record` (the input's name and a list), each
+    /// factorised layer's space and time maps as placed attention maps, the
+    /// two of a layer one rollout step into the stream (its context
+    /// concatenates both head groups before one projection).
+    fn forward(
+        &self,
+        clip: Tensor<5>,
+        frames: Option<Tensor<2>>,
+        record: Option<(&str, &RefCell<Vec<AttentionMap>>)>,
+    ) -> Tensor<2> {
         let [b, t, ch, h, w] = clip.dims();
         let patches = patch_linear(vec![clip.reshape([b * t, ch, h, w])], &[&self.embed]); // [BT, d, gh, gw]
         let [_, d, gh, gw] = patches.dims();
@@ -400,8 +425,35 @@ impl Stream {
         let tokens = patches.reshape([b, t, d, n]).swap_dims(2, 3); // [B, T, N, d]
         let pos_time = self.pos_time.val().narrow(1, 0, t);
         let mut x = tokens + self.pos_space.val() + pos_time;
-        for block in &self.blocks {
-            x = block.forward(x, frames.clone());
+        for (layer, block) in self.blocks.iter().enumerate() {
+            let (y, (space, time)) = block.forward(x, frames.clone());
+            x = y;
+            if let Some((input, maps)) = record {
+                let (rows, cols) = (gh, gw);
+                let frame_grid = TokenPlace::PerFrame {
+                    input: input.into(),
+                    frames: t,
+                    rows,
+                    cols,
+                };
+                let cell_time = TokenPlace::PerCell {
+                    input: input.into(),
+                    frames: t,
+                    rows,
+                    cols,
+                };
+                let mut maps = maps.borrow_mut();
+                maps.push(
+                    AttentionMap::new(format!("layer{layer}.{input}.space"), space)
+                        .placed(frame_grid.clone(), frame_grid)
+                        .flowing(layer, &[input]),
+                );
+                maps.push(
+                    AttentionMap::new(format!("layer{layer}.{input}.time"), time)
+                        .placed(cell_time.clone(), cell_time)
+                        .flowing(layer, &[input]),
+                );
+            }
         }
         // Mean over real frames (all frames without a mask).
         let weights = frames.unwrap_or_else(|| Tensor::ones([b, t], &x.device())); // [B, T]
@@ -456,17 +508,28 @@ impl Vivit {
         }
     }
 
-    fn summaries(&self, x: &Inputs) -> Result<Tensor<2>, InputError> {
+    /// The streams' summaries (and the force parameters on grasp states);
+    /// with `record`, every factorised layer's maps.
+    fn summaries(
+        &self,
+        x: &Inputs,
+        record: Option<&RefCell<Vec<AttentionMap>>>,
+    ) -> Result<Tensor<2>, InputError> {
         let streams = (self.vision.as_ref(), self.tactile.as_ref());
+        let name_of = |s: &Stream| match self.vision.as_ref() {
+            Some(v) if std::ptr::eq(v, s) => "vision",
+            _ => "tactile",
+        };
         match self.config.samples {
-            SamplesOf::GraspState(_) => {
-                summaries_and_force(x, streams, |s: &Stream, clip| s.forward(clip, None))
-            }
+            SamplesOf::GraspState(_) => summaries_and_force(x, streams, |s: &Stream, clip| {
+                s.forward(clip, None, record.map(|r| (name_of(s), r)))
+            }),
             SamplesOf::Slip(_) => {
                 let mut parts = Vec::new();
                 for (name, stream) in [("vision", streams.0), ("tactile", streams.1)] {
                     if let Some(s) = stream {
-                        parts.push(s.forward(x.clip(name)?, x.mask(name)));
+                        let rec = record.map(|r| (name, r));
+                        parts.push(s.forward(x.clip(name)?, x.mask(name), rec));
                     }
                 }
                 Ok(Tensor::cat(parts, 1))
@@ -485,9 +548,27 @@ impl Network for Vivit {
     /// state) or `[B, 2]` (slip).
     fn forward(&self, x: &Inputs) -> Outputs {
         let z = self
-            .summaries(x)
+            .summaries(x, None)
             .expect("inputs are checked against the task before the forward");
         Outputs::logits(vec![self.head.forward(z)])
+    }
+
+    /// Every factorised layer's space and time maps; with the factorised
+    /// heads they are all of the stream's token mixing (the summary is a
+    /// mean), so the rollout covers the model. The factorised encoder's
+    /// layers are not returned.
+    fn forward_explained(&self, x: &Inputs) -> Outputs {
+        let maps = RefCell::new(Vec::new());
+        let z = self
+            .summaries(x, Some(&maps))
+            .expect("inputs are checked against the task before the forward");
+        let attention = maps.into_inner();
+        Outputs {
+            attention_complete: self.config.factorisation == Factorisation::Heads
+                && !attention.is_empty(),
+            attention,
+            ..Outputs::logits(vec![self.head.forward(z)])
+        }
     }
 }
 
@@ -606,6 +687,7 @@ mod tests {
         );
         let frame0 = |a: &FactorisedAttention, x: Tensor<4>| {
             a.forward(x, None)
+                .0
                 .narrow(1, 0, 1)
                 .into_data()
                 .try_to_vec::<f32>()
@@ -637,6 +719,43 @@ mod tests {
             a.v.bias = Some(Param::from_tensor(bias.val() * keep));
         }
         assert!(changed(&a) < 1e-6, "space heads see frame 0 alone");
+    }
+
+    /// The explained pass gives the same logits and, with factorised heads,
+    /// a space and a time map per layer and stream, placed on the patch grid
+    /// (map counts: [frames] and [cells] a sample), the pair of a layer one step.
+    #[test]
+    fn the_explained_forward_returns_each_layers_space_and_time_maps() {
+        let device = Device::flex();
+        let c = VivitConfig::micro();
+        let m = c.init(&device);
+        let x = grasp_state_inputs(grasp(&c), 1, &device);
+        let (plain, explained) = (m.forward(&x), m.forward_explained(&x));
+        let diff = (plain.logits[0].clone() - explained.logits[0].clone())
+            .abs()
+            .max()
+            .into_scalar::<f32>();
+        assert!(diff < 1e-5, "{diff}");
+        assert!(explained.attention_complete);
+        assert_eq!(explained.attention.len(), 2 * 2 * c.depth);
+        for pair in explained.attention.chunks(2) {
+            assert_eq!(pair[0].flow, pair[1].flow, "{}", pair[0].name);
+            let Some(TokenPlace::PerFrame {
+                frames, rows, cols, ..
+            }) = pair[0].queries.clone()
+            else {
+                panic!("{} not per frame", pair[0].name);
+            };
+            assert_eq!(pair[0].weights.dims()[0], frames);
+            assert_eq!(pair[1].weights.dims()[0], rows * cols);
+            assert_eq!(pair[1].weights.dims()[2], frames);
+        }
+        let encoder = VivitConfig {
+            factorisation: Factorisation::Encoder,
+            ..VivitConfig::micro()
+        };
+        let out = encoder.init(&device).forward_explained(&x);
+        assert!(!out.attention_complete && out.attention.is_empty());
     }
 
     #[test]
