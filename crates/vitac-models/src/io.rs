@@ -266,21 +266,25 @@ pub struct PlacedMaps {
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum TokenPlace {
     /// `N = batch x frames`: map `n` is frame `n % frames` of sample
-    /// `n / frames`; its tokens a `rows x cols` grid, row-major.
+    /// `n / frames`; its tokens `lead` tokens of no place (a frame's CLS),
+    /// then a `rows x cols` grid, row-major.
     PerFrame {
         input: String,
         frames: usize,
         rows: usize,
         cols: usize,
+        lead: usize,
     },
-    /// `N = batch x rows x cols`: map `n` is cell `n % (rows cols)`
-    /// (row-major) of sample `n / (rows cols)`; its tokens are that cell in
-    /// each of `frames` frames (attention over time).
+    /// `N = batch x (lead + rows x cols)`: map `n` is position
+    /// `n % (lead + rows cols)` of sample `n / (lead + rows cols)`, the
+    /// `lead` positions first, then the cells row-major; its tokens are that
+    /// position in each of `frames` frames (attention over time).
     PerCell {
         input: String,
         frames: usize,
         rows: usize,
         cols: usize,
+        lead: usize,
     },
     /// `N = batch`; tokens a `rows x cols` grid over frame `frame` of the input.
     Frame {
@@ -316,6 +320,16 @@ impl TokenPlace {
     }
 }
 
+/// One place the head reads a stream from, for attention rollout: the
+/// stream's tokens after rollout step `after_step` (the maps of later steps
+/// do not reach it), laid out as `tokens` says, averaged by the head. Each
+/// readout gets an equal share of the output's relevance.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Readout {
+    pub after_step: usize,
+    pub tokens: TokenPlace,
+}
+
 /// Where a map's attended values go, for attention rollout: maps of one
 /// `step` read the streams as they were before the step, and each adds its
 /// context (at the query tokens' positions) to every stream named in `into`
@@ -341,6 +355,9 @@ pub struct Outputs {
     /// [`Flow`]), so a rollout over them accounts for the whole network
     /// (patch merges and token-wise layers aside).
     pub attention_complete: bool,
+    /// Where the head reads the streams, for rollout (empty: the last
+    /// tokens of each stream, averaged).
+    pub readouts: Vec<Readout>,
     /// Feature maps for Grad-CAM (only from `forward_cam`).
     pub cam: Vec<PlacedMaps>,
     /// Feature maps to show as they are, strongest channel first picked by
@@ -355,6 +372,7 @@ impl Outputs {
             aux_losses: vec![],
             attention: vec![],
             attention_complete: false,
+            readouts: vec![],
             cam: vec![],
             features: vec![],
         }

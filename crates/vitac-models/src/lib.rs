@@ -12,6 +12,8 @@ pub mod nn;
 pub mod zoo;
 
 pub use burn;
-pub use io::{AttentionMap, Flow, InputError, Inputs, Outputs, PlacedMaps, TokenPlace, Values};
+pub use io::{
+    AttentionMap, Flow, InputError, Inputs, Outputs, PlacedMaps, Readout, TokenPlace, Values,
+};
 pub use vitac_data::task;
 pub use zoo::{DataFacts, Model, ModelConfig, ModelSpec, Network, TrainDefaults, ZooError, MODELS};

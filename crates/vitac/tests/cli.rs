@@ -735,6 +735,17 @@ fn explain_paints_the_rollout_of_str_cmfnet_and_the_cross_maps_of_gvt() {
         ok && stdout.contains("0 rollout rows, 2 Grad-CAM rows"),
         "{stdout}{err}"
     );
+    // TimeSformer (a CLS token a frame): rolled out from the CLS tokens.
+    train_one_epoch(
+        "timesformer",
+        "micro",
+        &[],
+        &path("fruit-grasp"),
+        &path("run-tsf"),
+    );
+    let out = path("explain-tsf");
+    let (ok, stdout, err) = vitac(&["explain", &path("run-tsf"), &episode, "--out", &out]);
+    assert!(ok && stdout.contains("2 rollout rows"), "{stdout}{err}");
     // ViViT's factorised heads: rolled out like STR-CMFNet, per stream.
     train_one_epoch(
         "vivit",

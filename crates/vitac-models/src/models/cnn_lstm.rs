@@ -274,6 +274,7 @@ impl CnnLstm {
                             frames: l,
                             rows,
                             cols,
+                            lead: 0,
                         },
                     });
                     maps

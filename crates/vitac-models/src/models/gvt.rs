@@ -943,6 +943,7 @@ impl Network for Gvt {
             aux_losses: vec![],
             attention,
             attention_complete: false,
+            readouts: vec![],
             cam: vec![],
             features: vec![],
         }

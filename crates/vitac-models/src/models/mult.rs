@@ -367,6 +367,7 @@ impl Network for Mult {
             aux_losses: vec![],
             attention,
             attention_complete: false,
+            readouts: vec![],
             cam: vec![],
             features: vec![],
         }

@@ -74,7 +74,7 @@ use vitac_data::task::{
 };
 use vitac_data::StreamKind;
 
-use crate::io::{AttentionMap, InputError, Inputs, Outputs, TokenPlace};
+use crate::io::{AttentionMap, InputError, Inputs, Outputs, Readout, TokenPlace};
 use crate::nn::cross_modal::CrossModalFusion;
 use crate::nn::frm::FeatureRectification;
 use crate::nn::patch::{merged, ChangeEmbedding, PatchEmbed, PatchMerge};
@@ -772,12 +772,14 @@ impl StrCmfNet {
             frames,
             rows,
             cols,
+            lead: 0,
         };
         let per_cell = TokenPlace::PerCell {
             input: input.into(),
             frames,
             rows,
             cols,
+            lead: 0,
         };
         attention.push(
             AttentionMap::new(format!("{name}.{input}.space"), space)
@@ -792,6 +794,33 @@ impl StrCmfNet {
         y
     }
 
+    /// The FRM as two maps of one rollout step (`v` gives the shapes): each
+    /// stream's token takes the other stream's token at the same grid
+    /// position (eq. 2-7 add the gated other stream); its gates are not
+    /// attention, so the rollout gives the two the rule's equal weights.
+    fn frm_maps(name: &str, v: &Tensor<5>, step: usize) -> Vec<AttentionMap> {
+        let [b, frames, _, rows, cols] = v.dims();
+        let n = rows * cols;
+        let same_place = Tensor::<2>::eye(n, &v.device())
+            .reshape([1, 1, n, n])
+            .expand([b * frames, 1, n, n]);
+        let grid = |input: &str| TokenPlace::PerFrame {
+            input: input.into(),
+            frames,
+            rows,
+            cols,
+            lead: 0,
+        };
+        vec![
+            AttentionMap::new(format!("{name}.tactile_into_vision"), same_place.clone())
+                .placed(grid("vision"), grid("tactile"))
+                .flowing(step, &["vision"]),
+            AttentionMap::new(format!("{name}.vision_into_tactile"), same_place)
+                .placed(grid("tactile"), grid("vision"))
+                .flowing(step, &["tactile"]),
+        ]
+    }
+
     fn forward_inner(&self, x: &Inputs, explain: bool) -> Outputs {
         let c = &self.config;
         let mut v = match (&self.vision_embed, x.clip("vision")) {
@@ -804,6 +833,7 @@ impl StrCmfNet {
         };
         let mut pooled: Vec<Tensor<2>> = Vec::new();
         let mut attention = Vec::new();
+        let mut readouts = Vec::new();
         let mut block = 0;
         // Rollout steps: a block's space maps, then its time maps, then the fusion.
         let mut step = 0;
@@ -811,6 +841,11 @@ impl StrCmfNet {
             for _ in 0..c.blocks[s] {
                 if let (Some(frm), Some(vv), Some(tt)) = (&self.frms[block], v.clone(), t.clone()) {
                     let (a, b) = frm.forward(vv, tt);
+                    if explain {
+                        let name = format!("stage{}.block{block}.frm", s + 1);
+                        attention.extend(Self::frm_maps(&name, &a, step));
+                        step += 1;
+                    }
                     v = Some(a);
                     t = Some(b);
                 }
@@ -833,6 +868,7 @@ impl StrCmfNet {
                         frames,
                         rows,
                         cols,
+                        lead: 0,
                     };
                     let fused = ca.forward(vv, tt);
                     let both = ["vision", "tactile"];
@@ -859,6 +895,23 @@ impl StrCmfNet {
                 block += 1;
             }
             let read = s >= 4 - c.head_stages.clamp(1, 4);
+            if read && explain {
+                for (input, stream) in [("vision", &v), ("tactile", &t)] {
+                    if let Some(x) = stream {
+                        let [_, frames, _, rows, cols] = x.dims();
+                        readouts.push(Readout {
+                            after_step: step.saturating_sub(1),
+                            tokens: TokenPlace::PerFrame {
+                                input: input.into(),
+                                frames,
+                                rows,
+                                cols,
+                                lead: 0,
+                            },
+                        });
+                    }
+                }
+            }
             for stream in [&v, &t].into_iter().flatten().filter(|_| read) {
                 let [b, frames, d, h, w] = stream.dims();
                 // [B, T, C, H, W] -> [B, T, HW, C] -> norm over C -> mean over HW, T -> [B, C].
@@ -901,6 +954,7 @@ impl StrCmfNet {
             aux_losses: vec![],
             attention,
             attention_complete: explain,
+            readouts,
             cam: vec![],
             features: vec![],
         }
@@ -1010,12 +1064,27 @@ mod tests {
             assert!(explained.attention_complete && !plain.attention_complete);
             let streams = if modality == Modality::Both { 2 } else { 1 };
             let blocks: usize = c.blocks.iter().sum();
+            // The fusion's two maps, and the FRM's two, at each fusion block.
             let fusion = if modality == Modality::Both {
-                2 * c.fusion_blocks().len()
+                4 * c.fusion_blocks().len()
             } else {
                 0
             };
             assert_eq!(explained.attention.len(), 2 * streams * blocks + fusion);
+            // A readout per stream and read stage, in step order.
+            assert_eq!(
+                explained.readouts.len(),
+                streams * c.head_stages.clamp(1, 4)
+            );
+            let steps: Vec<usize> = explained.readouts.iter().map(|r| r.after_step).collect();
+            assert!(steps.windows(2).all(|w| w[0] <= w[1]), "{steps:?}");
+            let last = explained
+                .attention
+                .iter()
+                .filter_map(|m| m.flow.as_ref())
+                .map(|f| f.step)
+                .max();
+            assert_eq!(steps.last().copied(), last);
             // Steps grow along each stream (the streams' blocks run side by side).
             let mut last_step = std::collections::BTreeMap::new();
             let (mut rows, mut cols) = (c.grid().1, c.grid().0);

@@ -23,7 +23,9 @@ use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 use vitac_data::task::TaskSpec;
 
-use crate::io::{InputError, Inputs, Outputs};
+use std::cell::RefCell;
+
+use crate::io::{AttentionMap, InputError, Inputs, Outputs, TokenPlace};
 use crate::models::str_cmfnet::{
     clip_shapes, clip_streams, summaries_and_force, ClipShape, StrCmfNetConfig,
 };
@@ -193,6 +195,19 @@ impl Stream {
 
     /// clip `[B, T, 3, H, W]` -> summary `[B, dim]`.
     fn forward(&self, clip: Tensor<5>) -> Tensor<2> {
+        self.forward_recording(clip, None)
+    }
+
+    /// [`forward`](Self::forward); with `record` (the input's name and a
+    /// list), every block's space and time maps placed on the patch grid, a
+    /// frame's CLS token as its lead token, each map its own rollout step
+    /// into the stream. The single-CLS summary records nothing (its CLS is
+    /// shared by the frames' space attention: no place on one frame).
+    fn forward_recording(
+        &self,
+        clip: Tensor<5>,
+        record: Option<(&str, &RefCell<Vec<AttentionMap>>)>,
+    ) -> Tensor<2> {
         let [b, t, ch, h, w] = clip.dims();
         let patches = patch_linear(vec![clip.reshape([b * t, ch, h, w])], &[&self.embed]); // [BT, d, gh, gw]
         let [_, d, gh, gw] = patches.dims();
@@ -217,8 +232,44 @@ impl Stream {
             x = Tensor::cat(vec![cls.val().expand([b, t, d, 1, 1]), x], 4);
         }
         let mut x = x + self.pos_space.val() + self.pos_time.val();
-        for block in &self.blocks {
-            x = block.forward(x); // [B, T, d, 1, n]
+        for (k, block) in self.blocks.iter().enumerate() {
+            let Some((input, maps)) = record else {
+                x = block.forward(x); // [B, T, d, 1, n]
+                continue;
+            };
+            let (y, space, time) = block.forward_with_weights(x);
+            x = y;
+            let lead = self.cls.is_some() as usize;
+            let place = |per_frame: bool| {
+                let (input, frames, rows, cols) = (input.to_string(), t, gh, gw);
+                match per_frame {
+                    true => TokenPlace::PerFrame {
+                        input,
+                        frames,
+                        rows,
+                        cols,
+                        lead,
+                    },
+                    false => TokenPlace::PerCell {
+                        input,
+                        frames,
+                        rows,
+                        cols,
+                        lead,
+                    },
+                }
+            };
+            let mut maps = maps.borrow_mut();
+            maps.push(
+                AttentionMap::new(format!("block{k}.{input}.space"), space)
+                    .placed(place(true), place(true))
+                    .flowing(2 * k, &[input]),
+            );
+            maps.push(
+                AttentionMap::new(format!("block{k}.{input}.time"), time)
+                    .placed(place(false), place(false))
+                    .flowing(2 * k + 1, &[input]),
+            );
         }
         let n = x.dims()[4];
         let tokens = x.reshape([b, t, d, n]).swap_dims(2, 3); // [B, T, n, d]
@@ -314,6 +365,31 @@ impl Network for Timesformer {
             .expect("inputs are checked against the task before the forward");
         Outputs::logits(vec![self.head.forward(z)])
     }
+
+    /// Every block's space and time maps per stream (frame-CLS and mean
+    /// summaries): all of the streams' token mixing, so the rollout covers
+    /// the model, starting from the frames' CLS tokens or every token.
+    fn forward_explained(&self, x: &Inputs) -> Outputs {
+        let maps = RefCell::new(Vec::new());
+        let z = summaries_and_force(
+            x,
+            (self.vision.as_ref(), self.tactile.as_ref()),
+            |s: &Stream, clip| {
+                let input = match self.vision.as_ref() {
+                    Some(v) if std::ptr::eq(v, s) => "vision",
+                    _ => "tactile",
+                };
+                s.forward_recording(clip, Some((input, &maps)))
+            },
+        )
+        .expect("inputs are checked against the task before the forward");
+        let attention = maps.into_inner();
+        Outputs {
+            attention_complete: !attention.is_empty(),
+            attention,
+            ..Outputs::logits(vec![self.head.forward(z)])
+        }
+    }
 }
 
 #[cfg(test)]
@@ -339,6 +415,41 @@ mod tests {
             assert_eq!(out.logits[0].dims(), [2, 3]);
         }
         assert!(TimesformerConfig::small().validate().is_ok());
+    }
+
+    /// The explained pass gives the same logits and, for frame-CLS and mean
+    /// summaries, a space and a time map a block and stream, the space maps
+    /// over the frame's CLS and patches; the single CLS records none.
+    #[test]
+    fn the_explained_forward_returns_each_blocks_maps_with_the_cls_as_lead() {
+        let device = Device::flex();
+        for summary in [Summary::FrameCls, Summary::Mean, Summary::SingleCls] {
+            let c = TimesformerConfig {
+                summary,
+                ..TimesformerConfig::micro()
+            };
+            let m = c.init(&device);
+            let x = inputs(&c, 1, &device);
+            let (plain, explained) = (m.forward(&x), m.forward_explained(&x));
+            let diff = (plain.logits[0].clone() - explained.logits[0].clone())
+                .abs()
+                .max()
+                .into_scalar::<f32>();
+            assert!(diff < 1e-4, "{summary:?}: {diff}");
+            if summary == Summary::SingleCls {
+                assert!(explained.attention.is_empty() && !explained.attention_complete);
+                continue;
+            }
+            assert_eq!(explained.attention.len(), 2 * c.depth * c.streams().len());
+            let Some(TokenPlace::PerFrame {
+                rows, cols, lead, ..
+            }) = explained.attention[0].queries.clone()
+            else {
+                panic!("space maps are per frame");
+            };
+            assert_eq!(lead, (summary == Summary::FrameCls) as usize);
+            assert_eq!(explained.attention[0].weights.dims()[2], lead + rows * cols);
+        }
     }
 
     /// With no time positions, the single CLS token's summary ignores the

@@ -435,12 +435,14 @@ impl Stream {
                     frames: t,
                     rows,
                     cols,
+                    lead: 0,
                 };
                 let cell_time = TokenPlace::PerCell {
                     input: input.into(),
                     frames: t,
                     rows,
                     cols,
+                    lead: 0,
                 };
                 let mut maps = maps.borrow_mut();
                 maps.push(

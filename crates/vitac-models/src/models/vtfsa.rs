@@ -906,6 +906,7 @@ impl Vtfsa {
             aux_losses: vec![],
             attention,
             attention_complete: false,
+            readouts: vec![],
             cam: cams,
             features,
         }
@@ -990,6 +991,9 @@ mod tests {
     /// Fig. 8's split on the hand-built pairs of the slice-concatenation test:
     /// visual cells 1 and 2 each paired with 4 tactile cells come back as
     /// themselves; tactile cell (r, c) = 10 r + c + 10 likewise.
+    ///
+    /// And on grids whose four sizes all differ (2 x 3 visual, 4 x 5 tactile
+    /// cells, 2 and 3 channels), where any mix-up of the axes would show.
     #[test]
     fn fig8_split_undoes_the_slice_concatenation() {
         let device = Device::flex();
@@ -999,6 +1003,12 @@ mod tests {
         let (v, t) = split_slices(y, 1, (2, 1), (2, 2));
         assert_eq!(values(v), values(vis));
         assert_eq!(values(t), values(tac));
+        let vis = Tensor::<4>::random([2, 2, 2, 3], Distribution::Normal(0.0, 1.0), &device);
+        let tac = Tensor::<4>::random([2, 3, 4, 5], Distribution::Normal(0.0, 1.0), &device);
+        let y = tokens(slice_concat(vis.clone(), tac.clone()));
+        let (v, t) = split_slices(y, 2, (2, 3), (4, 5));
+        assert!(max_diff(v, vis) < 1e-6);
+        assert!(max_diff(t, tac) < 1e-6);
     }
 
     /// Eq. 4-5 on maps of 2 x 1 visual cells (channel 1) and 2 x 2 tactile

@@ -9,7 +9,8 @@
 //! - rollout walks the maps' steps from the last to the first, carrying a
 //!   relevance row vector per stream: at the end, uniform over each stream's
 //!   tokens (the heads pool by means: without a CLS token, relevance is the
-//!   mean of the output rows), the streams sharing it equally. A step whose
+//!   mean of the output rows; with a CLS token a frame, on the CLS tokens
+//!   the head reads), the streams sharing it equally. A step whose
 //!   maps add their contexts to a stream keeps half of its relevance on the
 //!   residual and gives the other half to the keys of those maps, in equal
 //!   shares per map: 0.5 I + 0.5 A for one self-attention map. Two maps of
@@ -68,8 +69,25 @@ pub struct HostMap {
 fn groups_of(place: &TokenPlace) -> usize {
     match place {
         TokenPlace::PerFrame { frames, .. } => *frames,
-        TokenPlace::PerCell { rows, cols, .. } => rows * cols,
+        TokenPlace::PerCell {
+            rows, cols, lead, ..
+        } => lead + rows * cols,
         _ => 1,
+    }
+}
+
+/// The tokens of one group a placement places (None: any number, steps).
+fn tokens_of(place: &TokenPlace) -> Option<usize> {
+    match place {
+        TokenPlace::PerFrame {
+            rows, cols, lead, ..
+        } => Some(lead + rows * cols),
+        TokenPlace::PerCell { frames, .. } => Some(*frames),
+        TokenPlace::Frame { rows, cols, .. } => Some(rows * cols),
+        TokenPlace::SlicePairs {
+            vision, tactile, ..
+        } => Some(vision.0 * vision.1 * tactile.0 * tactile.1),
+        TokenPlace::Steps { .. } => None,
     }
 }
 
@@ -106,13 +124,23 @@ impl HostMap {
         if values.len() != groups * heads * lq * lk || heads == 0 {
             return Err(map_error(&shell.name, "weights do not match their dims"));
         }
-        for place in shell.queries.iter().chain(&shell.keys) {
+        for (place, len) in [(&shell.queries, lq), (&shell.keys, lk)] {
+            let Some(place) = place else { continue };
             if groups_of(place) != groups {
                 return Err(map_error(
                     &shell.name,
                     format!(
                         "{groups} maps for one sample, but its placement {place:?} gives {}",
                         groups_of(place)
+                    ),
+                ));
+            }
+            if tokens_of(place).is_some_and(|n| n != len) {
+                return Err(map_error(
+                    &shell.name,
+                    format!(
+                        "{len} tokens, but its placement {place:?} places {:?}",
+                        tokens_of(place)
                     ),
                 ));
             }
@@ -219,19 +247,31 @@ pub(crate) fn place_tokens(
     };
     match place {
         TokenPlace::PerFrame {
-            input, rows, cols, ..
+            input,
+            rows,
+            cols,
+            lead,
+            ..
         } => {
             let h = heat(input, *rows, *cols);
-            for (cell, &v) in values.iter().enumerate() {
+            for (cell, &v) in values.iter().skip(*lead).enumerate() {
                 heats[h].add(group, cell, v);
             }
         }
         TokenPlace::PerCell {
-            input, rows, cols, ..
+            input,
+            rows,
+            cols,
+            lead,
+            ..
         } => {
             let h = heat(input, *rows, *cols);
+            // A lead position (a CLS token) has no cell to paint.
+            let Some(cell) = group.checked_sub(*lead) else {
+                return;
+            };
             for (frame, &v) in values.iter().enumerate() {
-                heats[h].add(frame, group, v);
+                heats[h].add(frame, cell, v);
             }
         }
         TokenPlace::Frame {
@@ -334,12 +374,14 @@ pub fn strongest_channel(maps: &[f32], dims: [usize; 4]) -> (usize, Vec<Vec<f64>
     (best, values)
 }
 
-/// A stream's tokens in rollout: `frames x rows x cols`, frame-major.
+/// A stream's tokens in rollout: `frames x (lead + rows x cols)`,
+/// frame-major, each frame's `lead` tokens (CLS) first.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 struct Grid {
     frames: usize,
     rows: usize,
     cols: usize,
+    lead: usize,
 }
 
 impl Grid {
@@ -350,42 +392,58 @@ impl Grid {
                 frames,
                 rows,
                 cols,
+                lead,
             }
             | TokenPlace::PerCell {
                 input,
                 frames,
                 rows,
                 cols,
+                lead,
             } => Some((
                 input.clone(),
                 Grid {
                     frames: *frames,
                     rows: *rows,
                     cols: *cols,
+                    lead: *lead,
                 },
             )),
             _ => None,
         }
     }
+    /// Tokens of one frame.
+    fn per_frame(&self) -> usize {
+        self.lead + self.rows * self.cols
+    }
     fn tokens(&self) -> usize {
-        self.frames * self.rows * self.cols
+        self.frames * self.per_frame()
     }
 }
 
 /// Token `i` of group `g` of `place` as an index into its stream's vector.
 fn token_index(place: &TokenPlace, g: usize, i: usize) -> usize {
     match place {
-        TokenPlace::PerCell { rows, cols, .. } => i * rows * cols + g,
-        TokenPlace::PerFrame { rows, cols, .. } => g * rows * cols + i,
+        TokenPlace::PerCell {
+            rows, cols, lead, ..
+        } => i * (lead + rows * cols) + g,
+        TokenPlace::PerFrame {
+            rows, cols, lead, ..
+        } => g * (lead + rows * cols) + i,
         _ => unreachable!("rollout checks placements first"),
     }
 }
 
 /// Relevance on a coarse grid passed to the finer grid it was merged from.
 fn refine(r: &[f64], from: Grid, to: Grid) -> Result<Vec<f64>, String> {
+    // One 2x2 merge (ceil(n / 2)) or none along each axis; anything else is
+    // not a merge this rule knows.
     let factor = |fine: usize, coarse: usize| -> Option<usize> {
-        let f = fine.div_ceil(coarse.max(1));
-        (coarse > 0 && fine.div_ceil(f) == coarse).then_some(f)
+        match coarse {
+            c if c == fine => Some(1),
+            c if c == fine.div_ceil(2) && c > 0 => Some(2),
+            _ => None,
+        }
     };
     let (Some(fr), Some(fc)) = (factor(to.rows, from.rows), factor(to.cols, from.cols)) else {
         return Err(format!(
@@ -393,8 +451,8 @@ fn refine(r: &[f64], from: Grid, to: Grid) -> Result<Vec<f64>, String> {
             from.rows, from.cols, to.rows, to.cols
         ));
     };
-    if from.frames != to.frames {
-        return Err("frames change between steps".into());
+    if from.frames != to.frames || from.lead != to.lead {
+        return Err("frames or CLS tokens change between steps".into());
     }
     let parent = |row: usize, col: usize| (row / fr) * from.cols + col / fc;
     let mut children = vec![0usize; from.rows * from.cols];
@@ -403,14 +461,15 @@ fn refine(r: &[f64], from: Grid, to: Grid) -> Result<Vec<f64>, String> {
             children[parent(row, col)] += 1;
         }
     }
-    let cells = to.rows * to.cols;
+    let lead = to.lead;
     let mut out = vec![0.0; to.tokens()];
     for f in 0..to.frames {
+        let (fine, coarse) = (f * to.per_frame(), f * from.per_frame());
+        out[fine..fine + lead].copy_from_slice(&r[coarse..coarse + lead]);
         for row in 0..to.rows {
             for col in 0..to.cols {
                 let p = parent(row, col);
-                out[f * cells + row * to.cols + col] =
-                    r[f * from.rows * from.cols + p] / children[p] as f64;
+                out[fine + lead + row * to.cols + col] = r[coarse + lead + p] / children[p] as f64;
             }
         }
     }
@@ -439,10 +498,42 @@ fn targets(m: &HostMap) -> impl Iterator<Item = &String> {
     m.flow.iter().flat_map(|f| f.into.iter())
 }
 
+/// A readout of [`Outputs::readouts`](vitac_models::Outputs) on the host.
+#[derive(Debug, Clone, PartialEq)]
+pub struct HostReadout {
+    pub after_step: usize,
+    pub tokens: TokenPlace,
+}
+
+/// Adds `share` of relevance over the tokens `grid` the head reads: the CLS
+/// tokens where the stream has them, else every token; an earlier relevance
+/// of the stream on a coarser grid is refined to `grid` first.
+fn inject(streams: &mut Streams, (name, grid): Placed, share: f64) -> Result<(), HeatError> {
+    let entry = streams
+        .entry(name.clone())
+        .or_insert_with(|| (grid, vec![0.0; grid.tokens()]));
+    if entry.0 != grid {
+        entry.1 = refine(&entry.1, entry.0, grid)
+            .map_err(|e| rollout_error(&format!("readout of {name}: {e}")))?;
+        entry.0 = grid;
+    }
+    let read = |k: usize| grid.lead == 0 || k % grid.per_frame() < grid.lead;
+    let count = (0..grid.tokens()).filter(|&k| read(k)).count().max(1);
+    for (k, v) in entry.1.iter_mut().enumerate() {
+        if read(k) {
+            *v += share / count as f64;
+        }
+    }
+    Ok(())
+}
+
 /// Rollout over maps that each carry a [`Flow`] and grid placements
-/// (`PerFrame` / `PerCell`); the module doc states the rules. Returns one
-/// heat a stream, on its first (finest) grid; relevance sums to 1 over all.
-pub fn flow_rollout(maps: &[HostMap]) -> Result<Vec<Heat>, HeatError> {
+/// (`PerFrame` / `PerCell`); the module doc states the rules. Relevance
+/// enters at `readouts` (equal shares), or where there are none, at the
+/// last grid of each stream (equal shares per stream). Returns one heat a
+/// stream, on its first (finest) grid, CLS tokens left out; without CLS
+/// tokens relevance sums to 1 over all.
+pub fn flow_rollout(maps: &[HostMap], readouts: &[HostReadout]) -> Result<Vec<Heat>, HeatError> {
     let mut steps: BTreeMap<usize, Vec<&HostMap>> = BTreeMap::new();
     for m in maps {
         let flow = m
@@ -451,32 +542,45 @@ pub fn flow_rollout(maps: &[HostMap]) -> Result<Vec<Heat>, HeatError> {
             .ok_or_else(|| rollout_error("a map without a flow"))?;
         steps.entry(flow.step).or_default().push(m);
     }
-    // Each stream starts at the grid of the last map touching it.
-    let mut streams: Streams = BTreeMap::new();
-    for m in steps.values().rev().flatten() {
-        let (q, k) = placed(m)?;
-        for (name, grid) in [q, k] {
-            streams.entry(name).or_insert((grid, vec![]));
-        }
+    let mut entries: Vec<(usize, Placed)> = Vec::new();
+    for r in readouts {
+        let placed = Grid::of(&r.tokens).ok_or_else(|| rollout_error("a readout not on a grid"))?;
+        entries.push((r.after_step, placed));
     }
-    if streams.is_empty() {
+    if entries.is_empty() {
+        // The last grid of each stream.
+        let mut last: BTreeMap<String, Grid> = BTreeMap::new();
+        for m in steps.values().rev().flatten() {
+            let (q, k) = placed(m)?;
+            for (name, grid) in [q, k] {
+                last.entry(name).or_insert(grid);
+            }
+        }
+        entries = last.into_iter().map(|p| (usize::MAX, p)).collect();
+    }
+    if entries.is_empty() {
         return Err(rollout_error("no maps"));
     }
-    let share = 1.0 / streams.len() as f64;
-    for (grid, r) in streams.values_mut() {
-        *r = vec![share / grid.tokens() as f64; grid.tokens()];
-    }
-    for step in steps.values().rev() {
+    let share = 1.0 / entries.len() as f64;
+    entries.sort_by_key(|e| std::cmp::Reverse(e.0));
+    let mut streams: Streams = BTreeMap::new();
+    let mut pending = entries.into_iter().peekable();
+    for (&k, step) in steps.iter().rev() {
+        while let Some(entry) = pending.next_if(|e| e.0 >= k) {
+            inject(&mut streams, entry.1, share)?;
+        }
         back_through_step(&mut streams, step)?;
+    }
+    for entry in pending {
+        inject(&mut streams, entry.1, share)?;
     }
     Ok(streams
         .into_iter()
         .map(|(name, (grid, r))| {
             let mut heat = Heat::new(&name, grid.rows, grid.cols);
-            let cells = grid.rows * grid.cols;
             for f in 0..grid.frames {
-                for c in 0..cells {
-                    heat.add(f, c, r[f * cells + c]);
+                for c in 0..grid.rows * grid.cols {
+                    heat.add(f, c, r[f * grid.per_frame() + grid.lead + c]);
                 }
             }
             heat
@@ -491,9 +595,10 @@ fn back_through_step(streams: &mut Streams, step: &[&HostMap]) -> Result<(), Hea
         let (q, k) = placed(m)?;
         let written: Vec<Placed> = targets(m).map(|s| (s.clone(), q.1)).collect();
         for (name, grid) in [q, k].into_iter().chain(written) {
+            // A stream no readout has reached yet holds no relevance.
             let (cur, r) = streams
-                .get_mut(&name)
-                .ok_or_else(|| rollout_error(&format!("{}: no stream {name}", m.name)))?;
+                .entry(name)
+                .or_insert_with(|| (grid, vec![0.0; grid.tokens()]));
             if *cur != grid {
                 *r = refine(r, *cur, grid)
                     .map_err(|e| rollout_error(&format!("{}: {e}", m.name)))?;
@@ -555,6 +660,7 @@ mod tests {
             frames,
             rows,
             cols,
+            lead: 0,
         }
     }
 
@@ -620,7 +726,7 @@ mod tests {
                 &["tactile"],
             ),
         ];
-        let heats = flow_rollout(&maps).unwrap();
+        let heats = flow_rollout(&maps, &[]).unwrap();
         let want =
             relevance(&rollout(&[layer_step(&l1).unwrap(), layer_step(&l2).unwrap()]).unwrap());
         assert_eq!(heats.len(), 1);
@@ -665,7 +771,7 @@ mod tests {
                 &both,
             ),
         ];
-        let heats = flow_rollout(&maps).unwrap();
+        let heats = flow_rollout(&maps, &[]).unwrap();
         let of = |input: &str| heats.iter().find(|h| h.input == input).unwrap().frames[&0].clone();
         assert!(close(&of("vision"), &[0.125, 0.375]), "{:?}", of("vision"));
         assert!(
@@ -699,7 +805,7 @@ mod tests {
                 &["vision"],
             ),
         ];
-        let heats = flow_rollout(&maps).unwrap();
+        let heats = flow_rollout(&maps, &[]).unwrap();
         let r = &heats[0].frames[&0];
         #[rustfmt::skip]
         let want = [1.0 / 16.0, 1.0 / 16.0, 1.0 / 8.0,
@@ -707,6 +813,79 @@ mod tests {
                     1.0 / 8.0,  1.0 / 8.0,  1.0 / 4.0];
         assert!(close(r, &want), "{r:?}");
         assert!((heats[0].total() - 1.0).abs() < 1e-12);
+    }
+
+    /// Readouts at two stages: half the relevance enters the fine grid after
+    /// step 0 (1/18 a token), half the coarse one after step 1 and reaches the
+    /// fine grid in the merge's shares (half of the previous test's values).
+    #[test]
+    fn readouts_at_two_stages_share_the_relevance() {
+        let fine = grid("vision", 1, 3, 3);
+        let coarse = grid("vision", 1, 2, 2);
+        let eye = |n: usize| -> Vec<f32> {
+            (0..n * n)
+                .map(|k| if k / n == k % n { 1.0 } else { 0.0 })
+                .collect()
+        };
+        let maps = [
+            flowing(
+                map("fine", fine.clone(), fine.clone(), [1, 9, 9], &[eye(9)]),
+                0,
+                &["vision"],
+            ),
+            flowing(
+                map(
+                    "coarse",
+                    coarse.clone(),
+                    coarse.clone(),
+                    [1, 4, 4],
+                    &[eye(4)],
+                ),
+                1,
+                &["vision"],
+            ),
+        ];
+        let readouts = [
+            HostReadout {
+                after_step: 0,
+                tokens: fine,
+            },
+            HostReadout {
+                after_step: 1,
+                tokens: coarse,
+            },
+        ];
+        let heats = flow_rollout(&maps, &readouts).unwrap();
+        let r = &heats[0].frames[&0];
+        let merged = [
+            1.0 / 16.0,
+            1.0 / 16.0,
+            1.0 / 8.0,
+            1.0 / 16.0,
+            1.0 / 16.0,
+            1.0 / 8.0,
+            1.0 / 8.0,
+            1.0 / 8.0,
+            1.0 / 4.0,
+        ];
+        let want: Vec<f64> = merged.iter().map(|m| 1.0 / 18.0 + 0.5 * m).collect();
+        assert!(close(r, &want), "{r:?}");
+        // A grid that is not one merge of the next (6 -> 2) is refused.
+        let six = grid("vision", 1, 6, 6);
+        let two = grid("vision", 1, 2, 2);
+        let maps = [
+            flowing(
+                map("six", six.clone(), six, [1, 36, 36], &[eye(36)]),
+                0,
+                &["vision"],
+            ),
+            flowing(
+                map("two", two.clone(), two, [1, 4, 4], &[eye(4)]),
+                1,
+                &["vision"],
+            ),
+        ];
+        assert!(flow_rollout(&maps, &[]).is_err());
     }
 
     /// Attention forced onto one patch: every query of every frame attends
@@ -738,6 +917,7 @@ mod tests {
             frames,
             rows,
             cols,
+            lead: 0,
         };
         let time = map(
             "time",
@@ -748,10 +928,13 @@ mod tests {
         );
         let time_heat = received(&time).unwrap();
         assert_eq!(time_heat[0].peak().map(|(f, _, _)| f), Some(1));
-        let rolled = flow_rollout(&[
-            flowing(space, 0, &["tactile"]),
-            flowing(time, 1, &["tactile"]),
-        ])
+        let rolled = flow_rollout(
+            &[
+                flowing(space, 0, &["tactile"]),
+                flowing(time, 1, &["tactile"]),
+            ],
+            &[],
+        )
         .unwrap();
         assert_eq!(rolled[0].peak(), Some((1, 1, 2)));
         assert!((rolled[0].total() - 1.0).abs() < 1e-12);
@@ -800,6 +983,73 @@ mod tests {
         assert_eq!((k, v), (1, vec![vec![3.0, 1.0]]));
     }
 
+    /// `SlicePairs` against VTFSA's own slice concatenation: on a 2 x 3
+    /// visual and 4 x 5 tactile grid whose cells hold their own indices,
+    /// every token's placement names the cells its channels came from.
+    #[test]
+    fn slice_pairs_place_each_token_where_vtfsas_concatenation_took_it() {
+        use vitac_models::burn::tensor::{Device, Tensor};
+        use vitac_models::models::vtfsa::slice_concat;
+        let device = Device::flex();
+        let (vision, tactile) = ((2, 3), (4, 5));
+        let index = |n: usize, (r, c): (usize, usize)| {
+            let v: Vec<f32> = (0..n).map(|k| k as f32).collect();
+            Tensor::<1>::from_floats(v.as_slice(), &device).reshape([1, 1, r, c])
+        };
+        let m = slice_concat(index(6, vision), index(20, tactile)); // [1, 2, 8, 15]
+        let cells: Vec<f32> = m.into_data().try_to_vec::<f32>().unwrap();
+        let n = 8 * 15;
+        let pairs = TokenPlace::SlicePairs {
+            frame: 0,
+            vision,
+            tactile,
+        };
+        for k in 0..n {
+            let mut heats = Vec::new();
+            let mut one = vec![0.0; n];
+            one[k] = 1.0;
+            place_tokens(&mut heats, &pairs, 0, &one);
+            let at = |input: &str| {
+                let h = heats.iter().find(|h| h.input == input).unwrap();
+                h.frames[&0].iter().position(|&v| v == 1.0).unwrap() as f32
+            };
+            assert_eq!(at("vision"), cells[k], "token {k}");
+            assert_eq!(at("tactile"), cells[n + k], "token {k}");
+        }
+    }
+
+    /// A frame's CLS token as lead: the rollout starts on it, and its
+    /// attention onto patch b gives b half the relevance (the residual keeps
+    /// the other half on the CLS, which is not painted); the received
+    /// attention leaves the CLS column out.
+    #[test]
+    fn a_cls_lead_token_starts_the_rollout_and_is_not_painted() {
+        let g = TokenPlace::PerFrame {
+            input: "vision".into(),
+            frames: 1,
+            rows: 1,
+            cols: 2,
+            lead: 1,
+        };
+        #[rustfmt::skip]
+        let a = vec![0.0, 0.0, 1.0,
+                     0.0, 1.0, 0.0,
+                     0.0, 0.0, 1.0];
+        let m = flowing(map("cls", g.clone(), g, [1, 3, 3], &[a]), 0, &["vision"]);
+        let heats = flow_rollout(std::slice::from_ref(&m), &[]).unwrap();
+        assert!(
+            close(&heats[0].frames[&0], &[0.0, 0.5]),
+            "{:?}",
+            heats[0].frames
+        );
+        let got = received(&m).unwrap();
+        assert!(
+            close(&got[0].frames[&0], &[1.0 / 3.0, 2.0 / 3.0]),
+            "{:?}",
+            got[0].frames
+        );
+    }
+
     #[test]
     fn maps_that_disagree_with_their_placement_are_refused() {
         let shell = HostMap {
@@ -824,6 +1074,6 @@ mod tests {
             [1, 1, 1],
             &[vec![1.0]],
         );
-        assert!(flow_rollout(&[m]).is_err());
+        assert!(flow_rollout(&[m], &[]).is_err());
     }
 }

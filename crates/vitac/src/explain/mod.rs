@@ -23,6 +23,7 @@ use crate::train::predict::{argmax, check_outputs, head_classes, softmax};
 use crate::train::{host_logits, to_inputs, TrainError};
 use heat::{
     flow_rollout, grad_cam, place_tokens, received, strongest_channel, Heat, HeatError, HostMap,
+    HostReadout,
 };
 
 /// Why an episode could not be explained.
@@ -52,8 +53,8 @@ pub enum ExplainError {
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub enum Pick {
     /// Per-episode tasks: the one sample. Windowed tasks: the window where
-    /// the first head gives its last class (slip, for slip heads) the
-    /// highest probability.
+    /// the first head gives its class `slip` (its last class where it has
+    /// none) the highest probability.
     #[default]
     Surest,
     /// The window ending nearest this time (seconds on the episode clock).
@@ -97,7 +98,76 @@ pub struct Explanation {
     pub unplaced: Vec<String>,
 }
 
-/// Explains one sample of `ep` with run `run_dir`'s best checkpoint.
+/// What the attention maps of one explained forward give.
+struct AttentionRows {
+    rollout: Vec<HeatRow>,
+    layers: Vec<HeatRow>,
+    unplaced: Vec<String>,
+}
+
+/// Each placed map's received attention, and the rollout where the maps
+/// cover the model.
+fn attention_rows(out: &vitac_models::Outputs) -> Result<AttentionRows, ExplainError> {
+    let maps = out
+        .attention
+        .iter()
+        .map(HostMap::from_map)
+        .collect::<Result<Vec<_>, _>>()?;
+    let mut layers = Vec::new();
+    let mut unplaced = Vec::new();
+    for m in &maps {
+        let cross = m.is_cross_modal();
+        match received(m) {
+            Some(heats) => layers.extend(heats.into_iter().map(|heat| HeatRow {
+                source: m.name.clone(),
+                cross,
+                heat,
+            })),
+            None => unplaced.push(m.name.clone()),
+        }
+    }
+    let mut rollout = Vec::new();
+    if out.attention_complete {
+        let readouts: Vec<HostReadout> = out
+            .readouts
+            .iter()
+            .map(|r| HostReadout {
+                after_step: r.after_step,
+                tokens: r.tokens.clone(),
+            })
+            .collect();
+        rollout = flow_rollout(&maps, &readouts)?
+            .into_iter()
+            .map(|heat| HeatRow {
+                source: "rollout".into(),
+                cross: false,
+                heat,
+            })
+            .collect();
+    }
+    Ok(AttentionRows {
+        rollout,
+        layers,
+        unplaced,
+    })
+}
+
+/// The index of the class named `slip` in the first head (its last class
+/// where there is none).
+fn slip_class(task: &vitac_data::task::TaskSpec, object_classes: &[String]) -> usize {
+    let names = task
+        .heads
+        .first()
+        .map(|h| h.label.class_names(object_classes))
+        .unwrap_or_default();
+    names
+        .iter()
+        .position(|c| c == "slip")
+        .unwrap_or(names.len().saturating_sub(1))
+}
+
+/// Explains one sample of `ep` with run `run_dir`'s best checkpoint: its
+/// attention maps where they paint anything, else Grad-CAM of its CNNs.
 pub fn explain_episode(
     run_dir: &Path,
     ep: &vitac_data::Episode,
@@ -139,13 +209,13 @@ pub fn explain_episode(
             .min_by(|a, b| (a.1 - t).abs().total_cmp(&(b.1 - t).abs()))
             .expect("spans are not empty"),
         (Pick::Surest, _) => {
+            let slip = slip_class(&task, object_classes);
             let mut best = (f64::NEG_INFINITY, spans[0]);
             for &span in &spans {
                 let (_, logits, _) = run(span, false)?;
-                let p = softmax(&logits[0]);
-                let last = p.last().copied().unwrap_or(0.0);
-                if last > best.0 {
-                    best = (last, span);
+                let p = softmax(&logits[0]).get(slip).copied().unwrap_or(0.0);
+                if p > best.0 {
+                    best = (p, span);
                 }
             }
             best.1
@@ -171,57 +241,20 @@ pub fn explain_episode(
             .collect(),
         Err(_) => vec![None; heads.len()],
     };
-    if out.attention.is_empty() {
+    let rows = attention_rows(&out)?;
+    let features = feature_rows(&out.features)?;
+    // Nothing painted from attention: Grad-CAM, where the model has CNN maps.
+    let painted = !(rows.rollout.is_empty() && rows.layers.is_empty() && features.is_empty());
+    let cam = if painted {
+        vec![]
+    } else {
         let collated = collate(&task, vec![sample.clone()])?;
         let class = heads.first().map_or(0, |h| h.predicted);
-        let cam = grad_cam_rows(run_dir, &collated, class, device)?;
-        if cam.is_empty() {
-            return Err(ExplainError::NoAttention(cfg.model.name().into()));
-        }
-        return Ok(Explanation {
-            model: cfg.model.name().into(),
-            episode: ep.id.clone(),
-            span,
-            heads,
-            truth,
-            inputs: named_inputs(&task, sample.inputs),
-            rollout: vec![],
-            cam,
-            features: vec![],
-            layers: vec![],
-            unplaced: vec![],
-        });
-    }
-    let maps = out
-        .attention
-        .iter()
-        .map(HostMap::from_map)
-        .collect::<Result<Vec<_>, _>>()?;
-    let mut layers = Vec::new();
-    let mut unplaced = Vec::new();
-    for m in &maps {
-        let cross = m.is_cross_modal();
-        match received(m) {
-            Some(heats) => layers.extend(heats.into_iter().map(|heat| HeatRow {
-                source: m.name.clone(),
-                cross,
-                heat,
-            })),
-            None => unplaced.push(m.name.clone()),
-        }
-    }
-    let rollout = if out.attention_complete {
-        flow_rollout(&maps)?
-            .into_iter()
-            .map(|heat| HeatRow {
-                source: "rollout".into(),
-                cross: false,
-                heat,
-            })
-            .collect()
-    } else {
-        vec![]
+        grad_cam_rows(run_dir, &collated, class, device)?
     };
+    if !painted && cam.is_empty() {
+        return Err(ExplainError::NoAttention(cfg.model.name().into()));
+    }
     Ok(Explanation {
         model: cfg.model.name().into(),
         episode: ep.id.clone(),
@@ -229,11 +262,11 @@ pub fn explain_episode(
         heads,
         truth,
         inputs: named_inputs(&task, sample.inputs),
-        rollout,
-        cam: vec![],
-        features: feature_rows(&out.features)?,
-        layers,
-        unplaced,
+        rollout: rows.rollout,
+        cam,
+        features,
+        layers: rows.layers,
+        unplaced: rows.unplaced,
     })
 }
 

@@ -2,9 +2,10 @@
 //! stretched over its frame, tints the frame in a dark-to-bright ramp whose
 //! opacity grows with relevance, scaled from the row's smallest cell (left
 //! as it is) to its largest, over all of the row's frames, so that how
-//! relevance moves along time shows and a uniform map paints nothing. Series inputs (taxel arrays) are drawn as channels x steps images,
-//! each channel scaled to its own range, with the relevance of each step
-//! tinting its column.
+//! relevance moves along time shows and a uniform map paints nothing.
+//! Series inputs (taxel arrays) are drawn as channels x steps images, each
+//! channel scaled to its own range, with the relevance of each step tinting
+//! its column.
 
 use crate::batch::HostInput;
 use crate::figure::{fit, text, Canvas, DrawError, Rect, Rgb};
@@ -202,6 +203,8 @@ struct Thumb {
     h: usize,
     px: Vec<u8>,
     caption: String,
+    /// A series picture: given a wide box.
+    wide: bool,
 }
 
 /// The thumbnails of one heat row over its input's pictures.
@@ -228,6 +231,7 @@ fn thumbs(heat: &Heat, pics: &Pictures) -> Vec<Thumb> {
                         h: *h,
                         px,
                         caption: format!("#{f}  {:.0}%", 100.0 * share),
+                        wide: false,
                     }
                 })
                 .collect()
@@ -257,6 +261,7 @@ fn thumbs(heat: &Heat, pics: &Pictures) -> Vec<Thumb> {
                 h,
                 px,
                 caption: format!("{steps} steps x {channels} channels, peak at step {peak}"),
+                wide: true,
             }]
         }
     }
@@ -323,8 +328,7 @@ pub fn rows_sheet(e: &Explanation, title: &str, rows: &[&HeatRow]) -> Result<Can
         .collect();
     // Each thumbnail fitted in its box; series pictures get a wide box.
     let boxed = |t: &Thumb| {
-        let wide = t.caption.contains("steps");
-        let max_w = if wide {
+        let max_w = if t.wide {
             MAX_THUMBS * THUMB_W / 2
         } else {
             THUMB_W
@@ -381,8 +385,10 @@ pub fn rows_sheet(e: &Explanation, title: &str, rows: &[&HeatRow]) -> Result<Can
 /// The summary: the rollout rows (where the model has them), then the
 /// cross-modal maps, then the other maps, at most [`SUMMARY_ROWS`] rows.
 pub fn summary_sheet(e: &Explanation) -> Result<Canvas, DrawError> {
-    let cross: Vec<&HeatRow> = e.layers.iter().filter(|r| r.cross).collect();
-    let other: Vec<&HeatRow> = e.layers.iter().filter(|r| !r.cross).collect();
+    // Uniform maps (the FRM's same-place maps, a 1 x 1 grid) show nothing.
+    let shows = |r: &&HeatRow| Scale::of(&r.heat).is_some();
+    let cross: Vec<&HeatRow> = e.layers.iter().filter(|r| r.cross).filter(shows).collect();
+    let other: Vec<&HeatRow> = e.layers.iter().filter(|r| !r.cross).filter(shows).collect();
     let rows: Vec<&HeatRow> = e
         .rollout
         .iter()
