@@ -406,27 +406,7 @@ fn tactile_only_recordings_train_each_sequence_model() {
         ),
     ];
     for (model, preset, sets, data) in runs {
-        let run = path(&format!("run-{model}"));
-        let mut args = vec!["--quiet", "train", "--model", model, "--preset", preset];
-        for set in sets {
-            args.extend(["--set", set]);
-        }
-        args.extend([
-            "--data",
-            data,
-            "--split",
-            "stratified",
-            "--val-fraction",
-            "0.25",
-            "--test-fraction",
-            "0.25",
-            "--epochs",
-            "1",
-            "--out",
-            &run,
-        ]);
-        let (ok, out, err) = vitac(&args);
-        assert!(ok && out.contains("test accuracy"), "{model}: {out}{err}");
+        train_one_epoch(model, preset, sets, data, &path(&format!("run-{model}")));
     }
 }
 

@@ -75,7 +75,7 @@ use vitac_data::task::{
 use vitac_data::StreamKind;
 
 use crate::io::{AttentionMap, InputError, Inputs, Outputs, Readout, TokenPlace};
-use crate::nn::cross_modal::CrossModalFusion;
+use crate::nn::cross_modal::{CrossModalFusion, Fused};
 use crate::nn::frm::FeatureRectification;
 use crate::nn::patch::{merged, ChangeEmbedding, PatchEmbed, PatchMerge};
 use crate::nn::space_time::SpaceTimeBlock;
@@ -821,6 +821,43 @@ impl StrCmfNet {
         ]
     }
 
+    /// The cross-modal fusion's two maps, one rollout step into both streams
+    /// (both directions' contexts are concatenated into each stream).
+    fn fusion_maps(name: &str, fused: &Fused, step: usize) -> Vec<AttentionMap> {
+        let [_, _, lq, _] = fused.vision_to_tactile.dims();
+        let [_, frames, _, rows, cols] = fused.vision.dims();
+        debug_assert_eq!(lq, rows * cols);
+        let grid = |input: &str| TokenPlace::PerFrame {
+            input: input.into(),
+            frames,
+            rows,
+            cols,
+            lead: 0,
+        };
+        let both = ["vision", "tactile"];
+        [
+            (
+                "vision_to_tactile",
+                &fused.vision_to_tactile,
+                "vision",
+                "tactile",
+            ),
+            (
+                "tactile_to_vision",
+                &fused.tactile_to_vision,
+                "tactile",
+                "vision",
+            ),
+        ]
+        .into_iter()
+        .map(|(what, weights, queries, keys)| {
+            AttentionMap::new(format!("{name}.{what}"), weights.clone())
+                .placed(grid(queries), grid(keys))
+                .flowing(step, &both)
+        })
+        .collect()
+    }
+
     fn forward_inner(&self, x: &Inputs, explain: bool) -> Outputs {
         let c = &self.config;
         let mut v = match (&self.vision_embed, x.clip("vision")) {
@@ -862,32 +899,10 @@ impl StrCmfNet {
                 });
                 step += 2;
                 if let (Some(ca), Some(vv), Some(tt)) = (&self.cross[block], v.clone(), t.clone()) {
-                    let [_, frames, _, rows, cols] = vv.dims();
-                    let grid = |input: &str| TokenPlace::PerFrame {
-                        input: input.into(),
-                        frames,
-                        rows,
-                        cols,
-                        lead: 0,
-                    };
                     let fused = ca.forward(vv, tt);
-                    let both = ["vision", "tactile"];
-                    attention.push(
-                        AttentionMap::new(
-                            format!("stage{}.block{}.vision_to_tactile", s + 1, block),
-                            fused.vision_to_tactile,
-                        )
-                        .placed(grid("vision"), grid("tactile"))
-                        .flowing(step, &both),
-                    );
-                    attention.push(
-                        AttentionMap::new(
-                            format!("stage{}.block{}.tactile_to_vision", s + 1, block),
-                            fused.tactile_to_vision,
-                        )
-                        .placed(grid("tactile"), grid("vision"))
-                        .flowing(step, &both),
-                    );
+                    // The fusion's weights are computed anyway: always returned.
+                    let name = format!("stage{}.block{block}", s + 1);
+                    attention.extend(Self::fusion_maps(&name, &fused, step));
                     step += 1;
                     v = Some(fused.vision);
                     t = Some(fused.tactile);
