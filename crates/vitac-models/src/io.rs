@@ -241,7 +241,16 @@ impl AttentionMap {
         self.flow = Some(Flow {
             step,
             into: into.iter().map(|s| s.to_string()).collect(),
+            mixing: Mixing::Attention,
         });
+        self
+    }
+    /// The map as exact mixing weights of one step into `into` (see [`Mixing::Exact`]).
+    pub fn mixing_exactly(mut self, step: usize, into: &[&str]) -> Self {
+        self = self.flowing(step, into);
+        if let Some(flow) = &mut self.flow {
+            flow.mixing = Mixing::Exact;
+        }
         self
     }
 }
@@ -340,6 +349,19 @@ pub struct Readout {
 pub struct Flow {
     pub step: usize,
     pub into: Vec<String>,
+    pub mixing: Mixing,
+}
+
+/// How a rollout step weighs a map against the residual.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Mixing {
+    /// Attention: the residual keeps half, the maps of the step share the
+    /// other half (Abnar and Zuidema's 0.5 A + 0.5 I).
+    Attention,
+    /// The map's rows are the shares each query token takes from the keys,
+    /// the rest of the row staying on the residual (a gated sum whose gates
+    /// the model knows, e.g. STR-CMFNet's FRM).
+    Exact,
 }
 
 /// Model outputs: logits per head (`[B, classes_h]`, in the order of the

@@ -13,7 +13,8 @@ pub mod zoo;
 
 pub use burn;
 pub use io::{
-    AttentionMap, Flow, InputError, Inputs, Outputs, PlacedMaps, Readout, TokenPlace, Values,
+    AttentionMap, Flow, InputError, Inputs, Mixing, Outputs, PlacedMaps, Readout, TokenPlace,
+    Values,
 };
 pub use vitac_data::task;
 pub use zoo::{DataFacts, Model, ModelConfig, ModelSpec, Network, TrainDefaults, ZooError, MODELS};

@@ -794,16 +794,25 @@ impl StrCmfNet {
         y
     }
 
-    /// The FRM as two maps of one rollout step (`v` gives the shapes): each
-    /// stream's token takes the other stream's token at the same grid
-    /// position (eq. 2-7 add the gated other stream); its gates are not
-    /// attention, so the rollout gives the two the rule's equal weights.
-    fn frm_maps(name: &str, v: &Tensor<5>, step: usize) -> Vec<AttentionMap> {
+    /// The FRM as two maps of one rollout step: each stream's token takes
+    /// the other stream's token at the same grid position with the share
+    /// g / (1 + g) of its gate g (eq. 7 adds g times the other stream's
+    /// feature to the stream's own), the rest staying on its own token.
+    fn frm_maps(
+        frm: &FeatureRectification,
+        (v, t): (&Tensor<5>, &Tensor<5>),
+        name: &str,
+        step: usize,
+    ) -> Vec<AttentionMap> {
         let [b, frames, _, rows, cols] = v.dims();
         let n = rows * cols;
-        let same_place = Tensor::<2>::eye(n, &v.device())
-            .reshape([1, 1, n, n])
-            .expand([b * frames, 1, n, n]);
+        let (into_v, into_t) = frm.gates(v, t);
+        let eye = Tensor::<2>::eye(n, &v.device()).reshape([1, 1, n, n]);
+        // Row i of the same-place map: share g_i / (1 + g_i) on key i.
+        let same_place = |g: Tensor<4>| {
+            let share = g.clone() / (g + 1.0);
+            eye.clone() * share.reshape([b * frames, 1, n, 1])
+        };
         let grid = |input: &str| TokenPlace::PerFrame {
             input: input.into(),
             frames,
@@ -812,12 +821,12 @@ impl StrCmfNet {
             lead: 0,
         };
         vec![
-            AttentionMap::new(format!("{name}.tactile_into_vision"), same_place.clone())
+            AttentionMap::new(format!("{name}.tactile_into_vision"), same_place(into_v))
                 .placed(grid("vision"), grid("tactile"))
-                .flowing(step, &["vision"]),
-            AttentionMap::new(format!("{name}.vision_into_tactile"), same_place)
+                .mixing_exactly(step, &["vision"]),
+            AttentionMap::new(format!("{name}.vision_into_tactile"), same_place(into_t))
                 .placed(grid("tactile"), grid("vision"))
-                .flowing(step, &["tactile"]),
+                .mixing_exactly(step, &["tactile"]),
         ]
     }
 
@@ -877,12 +886,12 @@ impl StrCmfNet {
         for s in 0..4 {
             for _ in 0..c.blocks[s] {
                 if let (Some(frm), Some(vv), Some(tt)) = (&self.frms[block], v.clone(), t.clone()) {
-                    let (a, b) = frm.forward(vv, tt);
                     if explain {
                         let name = format!("stage{}.block{block}.frm", s + 1);
-                        attention.extend(Self::frm_maps(&name, &a, step));
+                        attention.extend(Self::frm_maps(frm, (&vv, &tt), &name, step));
                         step += 1;
                     }
+                    let (a, b) = frm.forward(vv, tt);
                     v = Some(a);
                     t = Some(b);
                 }

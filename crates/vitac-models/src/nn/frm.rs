@@ -97,6 +97,29 @@ impl FeatureRectification {
         (maps.clone().narrow(2, 0, 1), maps.narrow(2, 1, 1))
     }
 
+    /// The gates on the other stream at each frame and grid position,
+    /// `[B, T, H, W]` each: (into vision, into tactile) = lambda_T W^T +
+    /// lambda_S W^S of the other modality (eq. 7 with eq. 2-6), the weight
+    /// of the other stream's feature added to this one's.
+    pub fn gates(&self, v: &Tensor<5>, t: &Tensor<5>) -> (Tensor<4>, Tensor<4>) {
+        let [b, frames, _, h, w] = v.dims();
+        let device = v.device();
+        let mut into_v = Tensor::<4>::zeros([b, frames, h, w], &device);
+        let mut into_t = into_v.clone();
+        if self.lambda_t != 0.0 {
+            let (wv, wt) = self.temporal_weights(v, t);
+            let spread = |g: Tensor<2>| g.reshape([b, frames, 1, 1]).expand([b, frames, h, w]);
+            into_v = into_v + spread(wt).mul_scalar(self.lambda_t);
+            into_t = into_t + spread(wv).mul_scalar(self.lambda_t);
+        }
+        if self.lambda_s != 0.0 {
+            let (wv, wt) = self.spatial_weights(v, t);
+            into_v = into_v + wt.reshape([b, frames, h, w]).mul_scalar(self.lambda_s);
+            into_t = into_t + wv.reshape([b, frames, h, w]).mul_scalar(self.lambda_s);
+        }
+        (into_v, into_t)
+    }
+
     /// v, t: `[B, T, C, H, W]` -> rectified (v, t), same shapes.
     pub fn forward(&self, v: Tensor<5>, t: Tensor<5>) -> (Tensor<5>, Tensor<5>) {
         let [b, frames, _, _, _] = v.dims();
@@ -162,7 +185,14 @@ mod tests {
         // sigmoid(0) = 0.5 everywhere: Out_v = v + 0.5 * 0.5 t + 0.5 * 0.5 t = v + 0.5 t (eq. 7).
         let (ov, ot) = frm.forward(v.clone(), t.clone());
         assert!(close(ov, v.clone() + t.clone().mul_scalar(0.5)) < 1e-5);
-        assert!(close(ot, t + v.mul_scalar(0.5)) < 1e-5);
+        assert!(close(ot, t.clone() + v.clone().mul_scalar(0.5)) < 1e-5);
+        // The gates the rollout reads are those weights: 0.5 at every place.
+        let (gv, gt) = frm.gates(&v, &t);
+        assert_eq!(gv.dims(), [2, frames, 2, 3]);
+        for g in [gv, gt] {
+            assert!((g.clone().min().into_scalar::<f32>() - 0.5).abs() < 1e-6);
+            assert!((g.max().into_scalar::<f32>() - 0.5).abs() < 1e-6);
+        }
     }
 
     #[test]

@@ -25,13 +25,16 @@
 //!   ceil(n / 2)) passes each coarse token's relevance to the fine tokens
 //!   under it in equal shares: the merge is a learned linear map of its 2x2
 //!   children, and equal shares are the rollout's assumption for it;
-//! - token-wise layers (MLPs, norms, STR-CMFNet's FRM, a gated sum at one
-//!   grid position) are the identity.
+//! - a gated sum whose gates the model knows (STR-CMFNet's FRM adds g times
+//!   the other stream's feature at the same grid position) is a map of
+//!   exact shares ([`Mixing::Exact`]): g / (1 + g) to the other stream's
+//!   token, the rest to the stream's own;
+//! - token-wise layers (MLPs, norms) are the identity.
 
 use std::collections::BTreeMap;
 
 use vitac_models::burn::tensor::Tensor;
-use vitac_models::{AttentionMap, Flow, TokenPlace};
+use vitac_models::{AttentionMap, Flow, Mixing, TokenPlace};
 
 /// Why relevance could not be placed.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -612,17 +615,41 @@ fn back_through_step(streams: &mut Streams, step: &[&HostMap]) -> Result<(), Hea
             *into_count.entry(s.clone()).or_default() += 1;
         }
     }
+    let is_exact = |m: &&HostMap| m.flow.as_ref().is_some_and(|f| f.mixing == Mixing::Exact);
+    let exact = step.iter().all(is_exact);
+    if !exact && step.iter().any(is_exact) || exact && into_count.values().any(|&n| n > 1) {
+        return Err(rollout_error(
+            "a step mixes exact maps with attention, or has two exact maps into one stream",
+        ));
+    }
     let after: BTreeMap<String, Vec<f64>> = streams
         .iter()
         .map(|(n, (_, r))| (n.clone(), r.clone()))
         .collect();
-    // The residual keeps half of each written stream's relevance ...
-    for name in into_count.keys() {
-        if let Some((_, r)) = streams.get_mut(name) {
-            r.iter_mut().for_each(|v| *v *= 0.5);
+    if exact {
+        // The residual keeps what each query token's row leaves.
+        for m in step {
+            let queries = m.queries.as_ref().expect("placed");
+            for target in targets(m) {
+                let (_, r) = streams.get_mut(target).expect("placed streams exist");
+                for g in 0..m.groups {
+                    for i in 0..m.lq {
+                        let taken: f64 = (0..m.lk).map(|j| m.at(g, i, j)).sum();
+                        r[token_index(queries, g, i)] -=
+                            taken * after[target][token_index(queries, g, i)];
+                    }
+                }
+            }
+        }
+    } else {
+        // The residual keeps half of each written stream's relevance ...
+        for name in into_count.keys() {
+            if let Some((_, r)) = streams.get_mut(name) {
+                r.iter_mut().for_each(|v| *v *= 0.5);
+            }
         }
     }
-    // ... and each map gives its share of the other half to its keys.
+    // ... and each map gives its share (exact: its rows) to its keys.
     for m in step {
         let (queries, keys) = (m.queries.as_ref(), m.keys.as_ref());
         let (Some(queries), Some(keys)) = (queries, keys) else {
@@ -630,7 +657,11 @@ fn back_through_step(streams: &mut Streams, step: &[&HostMap]) -> Result<(), Hea
         };
         let key_stream = placed(m)?.1 .0;
         for target in targets(m) {
-            let weight = 0.5 / into_count[target] as f64;
+            let weight = if exact {
+                1.0
+            } else {
+                0.5 / into_count[target] as f64
+            };
             let from = &after[target];
             let (_, r) = streams.get_mut(&key_stream).expect("placed streams exist");
             for g in 0..m.groups {
@@ -697,6 +728,7 @@ mod tests {
         m.flow = Some(Flow {
             step,
             into: into.iter().map(|s| s.to_string()).collect(),
+            mixing: Mixing::Attention,
         });
         m
     }
@@ -886,6 +918,26 @@ mod tests {
             ),
         ];
         assert!(flow_rollout(&maps, &[]).is_err());
+    }
+
+    /// An exact same-place map with shares 0.2 and 0.6 (gates 0.25 and 1.5):
+    /// vision keeps 0.8 and 0.4 of its relevance (1/4 a token), tactile gets
+    /// the rest on top of its own (0.25 + 0.05, 0.25 + 0.15).
+    #[test]
+    fn an_exact_map_moves_its_row_shares_and_keeps_the_rest() {
+        let (v, t) = (grid("vision", 1, 1, 2), grid("tactile", 1, 1, 2));
+        let mut m = map("frm", v, t, [1, 2, 2], &[vec![0.2, 0.0, 0.0, 0.6]]);
+        m.flow = Some(Flow {
+            step: 0,
+            into: vec!["vision".into()],
+            mixing: Mixing::Exact,
+        });
+        let heats = flow_rollout(&[m], &[]).unwrap();
+        let of = |input: &str| heats.iter().find(|h| h.input == input).unwrap().frames[&0].clone();
+        // f32 shares: equal to float tolerance.
+        let near = |a: &[f64], b: &[f64]| a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-7);
+        assert!(near(&of("vision"), &[0.2, 0.1]), "{:?}", of("vision"));
+        assert!(near(&of("tactile"), &[0.3, 0.4]), "{:?}", of("tactile"));
     }
 
     /// Attention forced onto one patch: every query of every frame attends
