@@ -30,6 +30,17 @@ pub fn grasp_state_inputs(s: &StrCmfNetConfig, n: usize, device: &Device) -> Inp
         .with("force", Values::R2(force), None)
 }
 
+static AUTODIFF: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+/// Runs `f` while no other test of this crate that takes the lock runs its
+/// backward passes: the overfit tests and the tests that build tracked
+/// leaves from intermediate tensors (Grad-CAM) do not interleave their
+/// autodiff graphs.
+pub fn autodiff_exclusive<T>(f: impl FnOnce() -> T) -> T {
+    let _guard = AUTODIFF.lock().unwrap_or_else(|p| p.into_inner());
+    f()
+}
+
 /// Trains `model` for `steps` Adam steps at `lr` on `x` with `labels` for
 /// its first head, and returns how many of `labels` the trained model gets.
 /// `device` is the autodiff device `model` and `x` live on.
@@ -43,6 +54,7 @@ pub fn fit_first_head<M>(
 where
     M: Network + Module,
 {
+    let _guard = AUTODIFF.lock().unwrap_or_else(|p| p.into_inner());
     let n = labels.len();
     let y = Tensor::<1, Int>::from_data(TensorData::new(labels.to_vec(), [n]), device);
     let ce = CrossEntropyLossConfig::new().init(device);

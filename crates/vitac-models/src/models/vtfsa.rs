@@ -956,6 +956,10 @@ mod tests {
     /// plain forward.
     #[test]
     fn grad_cam_leaves_receive_the_gradient_of_a_linear_head() {
+        crate::models::fit_test::autodiff_exclusive(grad_cam_leaves_check);
+    }
+
+    fn grad_cam_leaves_check() {
         let device = Device::flex().autodiff();
         let c = VtfsaConfig {
             fusion: Fusion::Direct,
