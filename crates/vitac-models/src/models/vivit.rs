@@ -766,6 +766,10 @@ mod tests {
         let c = VivitConfig::micro();
         let n = 32;
         let labels: Vec<i64> = (0..n as i64).map(|i| (i * 7 / 3) % 3).collect();
+        // Seeded: at this size and step count 1 init in 24 stalls at 16 of 32
+        // (a scan of seeds 0-23), so the generator's state left by other
+        // tests must not pick the init.
+        device.seed(0);
         let x = grasp_state_inputs(grasp(&c), n, &device);
         let correct = fit_first_head(c.init(&device), &x, &labels, (400, 1e-3), &device);
         // Chance is about 11 of 32.
