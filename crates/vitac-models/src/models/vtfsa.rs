@@ -760,17 +760,16 @@ impl Vtfsa {
                 name_map("fusion.vision_attention", wv, Some(grid("vision", vr, vc)));
                 let tactile = images.then(|| grid("tactile", tr, tc));
                 name_map("fusion.tactile_attention", wt, tactile.clone());
-                feature(
-                    "fusion.vision_channels",
-                    untokens(yv.clone(), vr, vc),
-                    grid("vision", vr, vc),
-                );
-                if let Some(place) = tactile {
-                    feature(
-                        "fusion.tactile_channels",
-                        untokens(yt.clone(), tr, tc),
-                        place,
-                    );
+                if keep {
+                    let vision = untokens(yv.clone(), vr, vc);
+                    feature("fusion.vision_channels", vision, grid("vision", vr, vc));
+                    if let Some(place) = tactile {
+                        feature(
+                            "fusion.tactile_channels",
+                            untokens(yt.clone(), tr, tc),
+                            place,
+                        );
+                    }
                 }
                 Tensor::cat(vec![pool(yv), pool(yt)], 1)
             }

@@ -280,17 +280,30 @@ fn feature_rows(features: &[vitac_models::PlacedMaps]) -> Result<Vec<HeatRow>, E
             .try_into_vec_as::<f32>()
             .map_err(|e| TrainError::Invalid(format!("reading {}: {e:?}", f.name)))?;
         let (channel, groups) = strongest_channel(&values, f.maps.dims());
-        let mut heats = Vec::new();
-        for (g, cells) in groups.iter().enumerate() {
-            place_tokens(&mut heats, &f.place, g, cells);
-        }
-        rows.extend(heats.into_iter().map(|heat| HeatRow {
-            source: format!("{}, strongest channel {channel}", f.name),
-            cross: false,
-            heat,
-        }));
+        let source = format!("{}, strongest channel {channel}", f.name);
+        rows.extend(placed_rows(&f.place, &groups, &source));
     }
     Ok(rows)
+}
+
+/// Rows of per-group cell values (`[groups][cells]`) placed by `place`.
+fn placed_rows(
+    place: &vitac_models::TokenPlace,
+    groups: &[Vec<f64>],
+    source: &str,
+) -> Vec<HeatRow> {
+    let mut heats = Vec::new();
+    for (g, cells) in groups.iter().enumerate() {
+        place_tokens(&mut heats, place, g, cells);
+    }
+    heats
+        .into_iter()
+        .map(|heat| HeatRow {
+            source: source.into(),
+            cross: false,
+            heat,
+        })
+        .collect()
 }
 
 fn named_inputs(
@@ -333,15 +346,11 @@ fn grad_cam_rows(
             TrainError::Invalid(format!("{}: no gradient reached the maps", cam.name))
         })?;
         let values = grad_cam(&read(cam.maps.clone())?, &read(grad)?, dims);
-        let mut heats = Vec::new();
-        for (g, cells) in values.iter().enumerate() {
-            place_tokens(&mut heats, &cam.place, g, cells);
-        }
-        rows.extend(heats.into_iter().map(|heat| HeatRow {
-            source: format!("grad-cam {}", cam.name),
-            cross: false,
-            heat,
-        }));
+        rows.extend(placed_rows(
+            &cam.place,
+            &values,
+            &format!("grad-cam {}", cam.name),
+        ));
     }
     Ok(rows)
 }
