@@ -325,6 +325,9 @@ mod stem_tests {
     #[test]
     fn change_stem_responds_only_where_pixels_changed() {
         let device = Device::flex();
+        // Seeded: the trace of one pixel depends on the stem's random weights,
+        // which must not be whatever state the other tests leave.
+        device.seed(0);
         let change = ChangeEmbedding {
             magnitude: true,
             gain: 4.0,
