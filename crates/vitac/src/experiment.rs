@@ -35,6 +35,10 @@ pub const SPECS: &[(&str, &str)] = &[
         include_str!("../experiments/str-cmfnet-table1.toml"),
     ),
     (
+        "str-cmfnet-table1-extended",
+        include_str!("../experiments/str-cmfnet-table1-extended.toml"),
+    ),
+    (
         "str-cmfnet-table2",
         include_str!("../experiments/str-cmfnet-table2.toml"),
     ),
@@ -360,19 +364,27 @@ pub fn run(
         // A row is kept only if trained as asked now: a quick run, other
         // seeds or other data do not count as finished.
         let stamp = serde_json::json!({ "flags": flags, "seeds": seeds, "data": data }).to_string();
+        let path = dir.join(ROW_STAMP);
         if finished(&dir, base_seed(&flags), seeds, &stamp) {
             skipped.push(row.name.clone());
         } else {
-            // A half-finished row starts again: its seeds must stay paired.
-            if dir.exists() {
-                std::fs::remove_dir_all(&dir).map_err(|e| TrainError::file(&dir, e))?;
-            }
             let mut args = flags;
             args.extend(["--seeds".to_string(), seeds.to_string()]);
             args.extend(["--out".to_string(), dir.display().to_string()]);
+            // A row begun with these flags, seeds and data continues: its
+            // finished seeds are kept, an interrupted one resumes from its
+            // last epoch (exactly: see `train`), the rest start. Anything
+            // else in the folder was trained otherwise and starts again.
+            if std::fs::read_to_string(&path).ok().as_deref() == Some(stamp.as_str()) {
+                args.push("--resume".to_string());
+            } else {
+                if dir.exists() {
+                    std::fs::remove_dir_all(&dir).map_err(|e| TrainError::file(&dir, e))?;
+                }
+                std::fs::create_dir_all(&dir).map_err(|e| TrainError::file(&dir, e))?;
+                std::fs::write(&path, &stamp).map_err(|e| TrainError::file(&path, e))?;
+            }
             train_row(&args, &source)?;
-            let path = dir.join(ROW_STAMP);
-            std::fs::write(&path, &stamp).map_err(|e| TrainError::file(&path, e))?;
             trained.push(row.name.clone());
         }
         rows.push(Row::parse(&format!("{}={}", row.name, dir.display()))?);

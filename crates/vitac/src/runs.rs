@@ -284,6 +284,12 @@ pub fn train_seeds(
             out.to_path_buf()
         };
         std::fs::create_dir_all(&dir).map_err(|e| TrainError::file(&dir, e))?;
+        // Resuming: a run not begun yet (a seed after the interrupted one)
+        // starts.
+        let opts = &TrainOptions {
+            resume: opts.resume && RunDir::new(&dir).holds_run(),
+            ..opts.clone()
+        };
         let o = train::train(&c, source, &dir, opts)?;
         let saved = RunDir::new(&dir).read_config()?;
         write_run_report(&o, &saved, &source.name())?;

@@ -493,7 +493,10 @@ fn every_experiment_runs_at_quick_size_and_an_interrupted_one_resumes() {
         "{stdout}{err}"
     );
     let first = fs::read_to_string(out.join("table.md")).unwrap();
-    fs::remove_dir_all(out.join("early-fusion").join("seed-1")).unwrap();
+    let row = out.join("early-fusion");
+    // Per-epoch records hold wall times: a retrained seed would not match.
+    let seed0_history = fs::read_to_string(row.join("seed-0").join("metrics.jsonl")).unwrap();
+    fs::remove_dir_all(row.join("seed-1")).unwrap();
     let (ok, stdout, err) = vitac(&args);
     assert!(
         ok && stdout.contains("trained 1 rows, kept 1 finished"),
@@ -501,6 +504,11 @@ fn every_experiment_runs_at_quick_size_and_an_interrupted_one_resumes() {
     );
     let second = fs::read_to_string(out.join("table.md")).unwrap();
     assert_eq!(first, second, "the same table after resuming");
+    assert_eq!(
+        fs::read_to_string(row.join("seed-0").join("metrics.jsonl")).unwrap(),
+        seed0_history,
+        "the row's finished seed is kept, not trained again"
+    );
     // Other seeds are not the finished rows.
     let mut one_seed = args;
     one_seed[5] = "1";

@@ -312,7 +312,8 @@ struct TrainArgs {
     /// compare seeds or models on one split (`vitac compare`).
     #[arg(long)]
     split_seed: Option<u64>,
-    /// Continue the run in --out from its last checkpoint.
+    /// Continue the run in --out from its last checkpoint (with --seeds, each
+    /// seed's; a seed not begun yet starts).
     #[arg(long)]
     resume: bool,
     /// Start from another run's weights (what matches is loaded, the rest re-initialised).
