@@ -208,6 +208,11 @@ pub enum InputKind {
         /// (e.g. the taxel readings before the "during" image of a grasp).
         #[serde(default, skip_serializing_if = "Option::is_none")]
         until: Option<Moment>,
+        /// Append each channel's change since the sample before it (the one
+        /// before the window for the first): `[L, 2C]`, each step's C values
+        /// then their C changes (why: [`InputKind::Stacked`]'s `change`).
+        #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+        change: bool,
     },
     /// A series as a one-channel image `[1, rows, C]`: rows = the last `rows`
     /// samples of the span (time downwards), columns = channels (sensors).
@@ -233,6 +238,14 @@ pub enum InputKind {
         length: Length,
         #[serde(default)]
         normalise: bool,
+        /// Each sample followed by its change since the sample before it
+        /// (`[L, per_step * 2C]`): slip shows in how fast shear changes
+        /// more than in its level, and a change is hard for a network to
+        /// form from standardised levels whose spread across grasps dwarfs
+        /// it. The first sample of the recording has no change (0); the
+        /// changes get their own training-set statistics.
+        #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+        change: bool,
     },
     /// Scalars `[P]` from the force parameters.
     Scalars {
@@ -791,6 +804,7 @@ mod tests {
             length: Length::UpTo(4),
             normalise: false,
             until: None,
+            change: false,
         };
         let e = wrong_kind.validate().unwrap_err();
         assert!(

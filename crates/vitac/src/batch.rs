@@ -291,6 +291,7 @@ impl Reader<'_> {
                 streams,
                 length,
                 until,
+                change,
                 ..
             } => {
                 let found = self.streams(streams)?;
@@ -307,7 +308,7 @@ impl Reader<'_> {
                     None => self.span,
                 };
                 let idx = self.indices_in(found[0], span, *length, shift)?;
-                let (c, values) = series_rows(&found, &idx);
+                let (c, values) = series_rows_changing(&found, &idx, *change);
                 Ok((
                     HostInput {
                         shape: vec![idx.len(), c],
@@ -346,6 +347,7 @@ impl Reader<'_> {
                 streams,
                 follow,
                 per_step,
+                change,
                 ..
             } => {
                 let found = self.streams(streams)?;
@@ -367,7 +369,7 @@ impl Reader<'_> {
                     let idx: Vec<usize> = (0..*per_step)
                         .map(|k| (past + k).saturating_sub(*per_step))
                         .collect();
-                    let (width, rows) = series_rows(&found, &idx);
+                    let (width, rows) = series_rows_changing(&found, &idx, *change);
                     c = width;
                     values.extend(rows);
                 }
@@ -538,6 +540,23 @@ impl FrameKey {
 
 /// Rows of the first stream's samples `idx`, each followed by the other
 /// streams' nearest samples: (channels, `[L, C]` values).
+/// [`series_rows`], with each row followed by its change since the sample
+/// before it when `change` (0 at the recording's first sample): `2C` a row.
+fn series_rows_changing(streams: &[&Stream], idx: &[usize], change: bool) -> (usize, Vec<f32>) {
+    let (c, rows) = series_rows(streams, idx);
+    if !change {
+        return (c, rows);
+    }
+    let before: Vec<usize> = idx.iter().map(|i| i.saturating_sub(1)).collect();
+    let (_, earlier) = series_rows(streams, &before);
+    let mut values = Vec::with_capacity(2 * rows.len());
+    for (row, prev) in rows.chunks(c.max(1)).zip(earlier.chunks(c.max(1))) {
+        values.extend_from_slice(row);
+        values.extend(row.iter().zip(prev).map(|(x, p)| x - p));
+    }
+    (2 * c, values)
+}
+
 fn series_rows(streams: &[&Stream], idx: &[usize]) -> (usize, Vec<f32>) {
     let c: usize = streams.iter().map(|s| s.sample_len()).sum();
     let mut values = Vec::with_capacity(idx.len() * c);
@@ -750,6 +769,7 @@ mod tests {
                         per_step: 2,
                         length: Length::Fixed(20),
                         normalise: false,
+                        change: false,
                     },
                 ),
             ],
@@ -979,6 +999,7 @@ mod tests {
                     length: Length::UpTo(8),
                     normalise: false,
                     until: None,
+                    change: false,
                 },
             )],
             heads: vec![HeadSpec::new("outcome", LabelSource::Outcome)],
@@ -1025,6 +1046,7 @@ mod tests {
                     length: Length::UpTo(3),
                     normalise: false,
                     until: None,
+                    change: false,
                 },
             )],
             heads: vec![HeadSpec::new("slip", LabelSource::SlipAtEnd)],
@@ -1051,6 +1073,60 @@ mod tests {
         let span = whole.sampling.spans(&ep)[0];
         let s = make_sample(&ep, &whole, span, &Normalisation::new(), None).unwrap();
         assert_eq!(s.labels, vec![1]);
+    }
+
+    #[test]
+    fn a_series_with_changes_holds_each_sample_then_its_change_since_the_one_before() {
+        let mut ep = toy();
+        let t: Vec<f64> = (0..20).map(|i| i as f64 * 0.1).collect();
+        ep.streams[1] = Stream {
+            t,
+            data: StreamData::Array((0..60).map(|v| (v as f32).powi(2)).collect()),
+            ..ep.streams[1].clone()
+        };
+        ep.labels.slip = Some(SlipTrack {
+            t: vec![0.0],
+            slip: vec![0],
+        });
+        let task = |length| TaskSpec {
+            sampling: Sampling::Windows {
+                within: Window::All,
+                length_s: 0.3,
+                stride_s: 0.3,
+            },
+            inputs: vec![InputSpec::new(
+                "fsr",
+                InputKind::Series {
+                    streams: StreamSel::kind(StreamKind::ForceArray),
+                    length,
+                    normalise: false,
+                    until: None,
+                    change: true,
+                },
+            )],
+            heads: vec![HeadSpec::new("slip", LabelSource::SlipAtEnd)],
+        };
+        // Channel k of sample i reads (3 i + k)^2, so its change since sample
+        // i - 1 is (3 i + k)^2 - (3 i + k - 3)^2 = 18 i + 6 k - 9.
+        let read = |length| {
+            let spec = task(length);
+            let first = samples_of(&ep, 0, &spec)[0];
+            make_sample(&ep, &spec, first.span, &Normalisation::new(), None).unwrap()
+        };
+        // The last 3 samples up to 0.3 s (1, 2, 3): the first's change is
+        // since sample 0, outside the window.
+        let s = read(Length::UpTo(3));
+        assert_eq!(s.inputs[0].shape, vec![3, 6]);
+        let row = |r: usize| &s.inputs[0].values[6 * r..6 * r + 6];
+        assert_eq!(row(0), &[9.0, 16.0, 25.0, 9.0, 15.0, 21.0]);
+        assert_eq!(row(2), &[81.0, 100.0, 121.0, 45.0, 51.0, 57.0]);
+        // From the recording's first sample: no change before it.
+        let s = read(Length::UpTo(4));
+        assert_eq!(&s.inputs[0].values[..6], &[0.0, 1.0, 4.0, 0.0, 0.0, 0.0]);
+        assert_eq!(
+            &s.inputs[0].values[6..12],
+            &[9.0, 16.0, 25.0, 9.0, 15.0, 21.0]
+        );
     }
 
     #[test]

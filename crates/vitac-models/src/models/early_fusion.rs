@@ -129,6 +129,7 @@ impl ModelSpec for EarlyFusionConfig {
                         per_step: self.taxels_per_frame,
                         length,
                         normalise: true,
+                        change: g.taxel_change,
                     },
                     TactileFormat::Images => InputKind::Clip {
                         streams: StreamSel::kind(StreamKind::TactileImage),

@@ -94,6 +94,12 @@ pub struct GvtConfig {
     pub cnn_channels: usize,
     /// Hidden width of an MLP on taxel vectors (0: no operation, as the paper).
     pub taxel_hidden: usize,
+    /// Taxel vectors with each channel's change since the previous sample
+    /// beside them (`InputKind::Series`'s `change`; early fusion's stacked
+    /// samples too). Not in the paper; on by default in `small`, since a
+    /// window's shear rate separates slip far better than its level.
+    #[serde(default)]
+    pub taxel_change: bool,
     /// Conv1D output channels (visual, tactile): the widths of the two
     /// modalities' transformers.
     pub conv_channels: (usize, usize),
@@ -152,6 +158,7 @@ impl GvtConfig {
             stride_s: 0.05,
             cnn_channels: 16,
             taxel_hidden: 0,
+            taxel_change: false,
             conv_channels: (64, 32),
             conv_kernel: 1,
             conv_padding: 0,
@@ -201,7 +208,8 @@ impl GvtConfig {
     }
 
     /// Test and quick-start size on taxels: one layer each, narrow widths,
-    /// a learning rate that trains in a few epochs.
+    /// a learning rate that trains in a few epochs, and each taxel sample's
+    /// change beside it (`taxel_change`, not the paper's).
     pub fn small() -> Self {
         GvtConfig {
             vision_size: (32, 24),
@@ -215,6 +223,7 @@ impl GvtConfig {
             fc_hidden: 32,
             lr: 1e-3,
             batch_size: 32,
+            taxel_change: true,
             ..Self::d1()
         }
     }
@@ -323,6 +332,7 @@ impl ModelSpec for GvtConfig {
                         length: Length::UpTo(self.tactile_steps),
                         normalise: true,
                         until: None,
+                        change: self.taxel_change,
                     },
                     TactileFormat::Images => InputKind::Clip {
                         streams: StreamSel::kind(StreamKind::TactileImage),

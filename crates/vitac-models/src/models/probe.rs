@@ -109,6 +109,7 @@ impl ProbeConfig {
                     length: Length::UpTo(32),
                     normalise: true,
                     until: None,
+                    change: false,
                 },
             )],
             heads: vec![HeadSpec::new("slip", LabelSource::SlipAtEnd)],

@@ -383,6 +383,7 @@ impl ModelSpec for VtfsaConfig {
                             length: Length::UpTo(self.taxel_readings),
                             normalise: true,
                             until: Some(Moment::DURING),
+                            change: false,
                         },
                     },
                 ),
