@@ -211,7 +211,7 @@ pub enum InputKind {
         /// Append each channel's change since the sample before it (the one
         /// before the window for the first): `[L, 2C]`, each step's C values
         /// then their C changes (why: [`InputKind::Stacked`]'s `change`).
-        #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+        #[serde(default)]
         change: bool,
     },
     /// A series as a one-channel image `[1, rows, C]`: rows = the last `rows`
@@ -244,7 +244,7 @@ pub enum InputKind {
         /// form from standardised levels whose spread across grasps dwarfs
         /// it. The first sample of the recording has no change (0); the
         /// changes get their own training-set statistics.
-        #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+        #[serde(default)]
         change: bool,
     },
     /// Scalars `[P]` from the force parameters.

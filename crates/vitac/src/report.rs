@@ -298,6 +298,16 @@ pub fn metrics_markdown(m: &Metrics) -> String {
     );
     let _ = writeln!(s, "| macro recall | {:.1} % |", 100.0 * m.macro_recall);
     let _ = writeln!(s, "| macro F1 | {:.1} % |", 100.0 * m.macro_f1);
+    if let (Some(r), Some(c)) = (&m.ranking, m.per_class.get(1)) {
+        let _ = writeln!(s, "| {} ROC AUC | {:.3} |", c.name, r.roc_auc);
+        let _ = writeln!(
+            s,
+            "| {} average precision | {:.3} (chance {:.3}) |",
+            c.name,
+            r.average_precision,
+            r.positives as f64 / m.samples.max(1) as f64
+        );
+    }
     let _ = writeln!(s, "| samples | {} |\n", m.samples);
     if !m.absent_classes.is_empty() {
         let _ = writeln!(

@@ -1,5 +1,8 @@
 //! Classification metrics the papers report: accuracy, macro and per-class
-//! precision / recall / F1, and the confusion matrix.
+//! precision / recall / F1, and the confusion matrix; for two-class heads
+//! also the threshold-free ranking figures ([`Ranking`]), which a rare class
+//! (slip windows are 1-3 %) needs: with a few dozen positives, an F1 at the
+//! argmax threshold swings by the choice of checkpoint more than by the model.
 //!
 //! Macro averages run over the classes present in the true labels (as
 //! scikit-learn's `labels=` of the classes seen): a head with more classes
@@ -34,6 +37,65 @@ pub struct Metrics {
     /// Classes of the head with no sample in the labels (left out of the macro averages).
     #[serde(default)]
     pub absent_classes: Vec<String>,
+    /// Two-class heads with scores: how the second class's probability ranks the samples.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ranking: Option<Ranking>,
+}
+
+/// How well scores of the positive class (the second, e.g. slip) rank the
+/// positives above the negatives, at no particular threshold.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Ranking {
+    /// Area under the ROC curve: the chance that a random positive scores
+    /// above a random negative (ties count half; Mann-Whitney U / (P N)).
+    pub roc_auc: f64,
+    /// Average precision: sum over thresholds of (R_k - R_k-1) P_k, a tie
+    /// of scores one threshold (scikit-learn's `average_precision_score`).
+    /// Chance level is the positives' share.
+    pub average_precision: f64,
+    pub positives: usize,
+}
+
+impl Ranking {
+    /// From labels (positive: 1) and scores; None without both classes.
+    pub fn of(labels: &[usize], scores: &[f64]) -> Option<Ranking> {
+        let positives = labels.iter().filter(|&&y| y == 1).count();
+        let negatives = labels.len() - positives;
+        if positives == 0 || negatives == 0 || labels.len() != scores.len() {
+            return None;
+        }
+        let mut order: Vec<usize> = (0..labels.len()).collect();
+        order.sort_by(|&a, &b| scores[b].total_cmp(&scores[a]));
+        // Walk down the scores a tie group at a time.
+        let (mut tp, mut fp) = (0usize, 0usize);
+        let (mut u, mut ap, mut last_recall) = (0.0, 0.0, 0.0);
+        let mut k = 0;
+        while k < order.len() {
+            let mut end = k;
+            let (mut group_tp, mut group_fp) = (0usize, 0usize);
+            while end < order.len() && scores[order[end]] == scores[order[k]] {
+                match labels[order[end]] == 1 {
+                    true => group_tp += 1,
+                    false => group_fp += 1,
+                }
+                end += 1;
+            }
+            // Negatives of this group sit below every earlier positive, and
+            // tie with the group's own positives.
+            u += group_fp as f64 * (tp as f64 + 0.5 * group_tp as f64);
+            tp += group_tp;
+            fp += group_fp;
+            let recall = tp as f64 / positives as f64;
+            ap += (recall - last_recall) * tp as f64 / (tp + fp) as f64;
+            last_recall = recall;
+            k = end;
+        }
+        Some(Ranking {
+            roc_auc: u / (positives as f64 * negatives as f64),
+            average_precision: ap,
+            positives,
+        })
+    }
 }
 
 impl Metrics {
@@ -95,6 +157,7 @@ impl Metrics {
             confusion,
             samples: n,
             absent_classes,
+            ranking: None,
         }
     }
 }
@@ -116,6 +179,27 @@ pub fn mean_std(xs: &[f64]) -> (f64, f64) {
 
 #[cfg(test)]
 mod tests {
+    /// Sorted scores 0.9 (+), 0.8 (-), 0.7 (+), 0.1 (-): 3 of the 4
+    /// positive-negative pairs are in order, AUC 3/4; precision at each
+    /// positive is 1 and 2/3, recall steps of 1/2: AP = 1/2 + 1/3.
+    #[test]
+    fn ranking_figures_equal_the_hand_computation_with_ties_counted_half() {
+        let r = Ranking::of(&[1, 0, 1, 0], &[0.9, 0.8, 0.7, 0.1]).unwrap();
+        assert!((r.roc_auc - 0.75).abs() < 1e-12, "{r:?}");
+        assert!(
+            (r.average_precision - (0.5 + 1.0 / 3.0)).abs() < 1e-12,
+            "{r:?}"
+        );
+        assert_eq!(r.positives, 2);
+        // A tie of a positive and a negative is half a pair, and one threshold.
+        let t = Ranking::of(&[1, 0], &[0.5, 0.5]).unwrap();
+        assert_eq!((t.roc_auc, t.average_precision), (0.5, 0.5));
+        // Reversed scores: every pair out of order.
+        let w = Ranking::of(&[1, 0, 1, 0], &[0.1, 0.7, 0.2, 0.9]).unwrap();
+        assert_eq!(w.roc_auc, 0.0);
+        assert!(Ranking::of(&[0, 0], &[0.1, 0.2]).is_none());
+    }
+
     use super::*;
 
     #[test]

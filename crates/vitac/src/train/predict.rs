@@ -121,6 +121,8 @@ pub fn head_classes(task: &TaskSpec, object_classes: &[String]) -> Vec<usize> {
 pub struct HeadPredictions {
     pub labels: Vec<usize>,
     pub predicted: Vec<usize>,
+    /// Probability of the second class per sample (two-class heads only).
+    pub scores: Vec<f64>,
     /// Mean cross-entropy.
     pub loss: f64,
 }
@@ -293,13 +295,17 @@ impl Predictions {
         task.heads
             .iter()
             .zip(&self.heads)
-            .map(|(h, p)| HeadMetrics {
-                head: h.name.clone(),
-                metrics: Metrics::from_predictions(
+            .map(|(h, p)| {
+                let mut metrics = Metrics::from_predictions(
                     &p.labels,
                     &p.predicted,
                     &h.label.class_names(object_classes),
-                ),
+                );
+                metrics.ranking = crate::eval::metrics::Ranking::of(&p.labels, &p.scores);
+                HeadMetrics {
+                    head: h.name.clone(),
+                    metrics,
+                }
             })
             .collect()
     }
@@ -340,6 +346,9 @@ pub fn predict(
             for (row, &y) in l.chunks(k.max(1)).zip(&b.labels[h]) {
                 head.loss += cross_entropy(row, y);
                 head.predicted.push(argmax(row));
+                if k == 2 {
+                    head.scores.push(softmax(row)[1]);
+                }
                 head.labels.push(y);
             }
         }
