@@ -101,6 +101,9 @@ pub struct RowResult {
     pub macro_f1: (f64, f64),
     /// Precision, recall and F1 of the class asked for, means over runs.
     pub class: Option<(f64, f64, f64)>,
+    /// ROC AUC and average precision of a two-class head's second class,
+    /// means over the runs that kept scores.
+    pub ranking: Option<(f64, f64)>,
     /// None for the reference row.
     pub against_reference: Option<PairedDifference>,
     /// Accuracy per value of each grouping of the test samples (`object`,
@@ -236,6 +239,7 @@ pub fn compare(
                 .collect();
             let f1s: Vec<f64> = metrics.iter().map(|m| m.macro_f1).collect();
             let class = class.and_then(|name| class_means(&metrics, name));
+            let ranking = ranking_means(&metrics);
             let against_reference = (i != r).then(|| {
                 let pairs = runs
                     .iter()
@@ -255,6 +259,7 @@ pub fn compare(
                 accuracy: mean_std(&accuracies),
                 macro_f1: mean_std(&f1s),
                 class,
+                ranking,
                 accuracies,
                 against_reference,
             }
@@ -315,7 +320,21 @@ fn head_metrics(hr: &crate::train::predict::HeadRecord) -> Metrics {
     let names: Vec<String> = (0..k)
         .map(|c| hr.classes.get(c).cloned().unwrap_or_else(|| c.to_string()))
         .collect();
-    Metrics::from_predictions(&hr.labels, &hr.predicted, &names)
+    let mut m = Metrics::from_predictions(&hr.labels, &hr.predicted, &names);
+    m.ranking = crate::eval::metrics::Ranking::of(&hr.labels, &hr.scores);
+    m
+}
+
+/// Mean ROC AUC and average precision over the runs that have them.
+fn ranking_means(metrics: &[Metrics]) -> Option<(f64, f64)> {
+    let r: Vec<_> = metrics.iter().filter_map(|m| m.ranking.as_ref()).collect();
+    let n = r.len() as f64;
+    (n > 0.0).then(|| {
+        (
+            r.iter().map(|r| r.roc_auc).sum::<f64>() / n,
+            r.iter().map(|r| r.average_precision).sum::<f64>() / n,
+        )
+    })
 }
 
 /// Mean precision, recall and F1 of class `name` over runs that have it.
@@ -394,11 +413,20 @@ impl Comparison {
             .class
             .as_ref()
             .map_or(String::new(), |c| format!(" {c} precision / recall / F1 |"));
+        let ranked = self.rows.iter().any(|r| r.ranking.is_some());
+        let ranking_header = match ranked {
+            true => " ROC AUC / average precision |",
+            false => "",
+        };
         let _ = writeln!(
             md,
-            "| row | runs | accuracy mean (sd) | macro F1 mean (sd) |{class_header} difference vs reference [95 % CI] | only reference right / only row right | McNemar p |"
+            "| row | runs | accuracy mean (sd) | macro F1 mean (sd) |{class_header}{ranking_header} difference vs reference [95 % CI] | only reference right / only row right | McNemar p |"
         );
-        let rule = if self.class.is_some() { "---|" } else { "" };
+        let rule = match (self.class.is_some(), ranked) {
+            (true, true) => "---|---|",
+            (true, false) | (false, true) => "---|",
+            (false, false) => "",
+        };
         let _ = writeln!(md, "|---|---|---|---|{rule}---|---|---|");
         for r in &self.rows {
             let distinct = r.runs > 1;
@@ -429,9 +457,14 @@ impl Comparison {
                 (Some(_), None) => " - |".into(),
                 (None, _) => String::new(),
             };
+            let ranking = match (ranked, r.ranking) {
+                (true, Some((auc, ap))) => format!(" {auc:.3} / {ap:.3} |"),
+                (true, None) => " - |".into(),
+                (false, _) => String::new(),
+            };
             let _ = writeln!(
                 md,
-                "| {} | {} | {} | {} |{class} {diff} | {disc} | {p} |",
+                "| {} | {} | {} | {} |{class}{ranking} {diff} | {disc} | {p} |",
                 r.name,
                 r.runs,
                 pct(r.accuracy),
@@ -479,13 +512,13 @@ impl Comparison {
     /// The table as CSV (fractions, not percentages).
     pub fn csv(&self) -> String {
         let mut out = String::from(
-            "row,runs,accuracy_mean,accuracy_sd,macro_f1_mean,macro_f1_sd,class_precision,class_recall,class_f1,difference,ci_low,ci_high,reference_only,row_only,mcnemar_p\n",
+            "row,runs,accuracy_mean,accuracy_sd,macro_f1_mean,macro_f1_sd,class_precision,class_recall,class_f1,roc_auc,average_precision,difference,ci_low,ci_high,reference_only,row_only,mcnemar_p\n",
         );
         for r in &self.rows {
             let d = r.against_reference.as_ref();
             let _ = writeln!(
                 out,
-                "{},{},{:.4},{:.4},{:.4},{:.4},{},{},{},{},{},{},{},{},{}",
+                "{},{},{:.4},{:.4},{:.4},{:.4},{},{},{},{},{},{},{},{},{},{},{}",
                 r.name,
                 r.runs,
                 r.accuracy.0,
@@ -495,6 +528,8 @@ impl Comparison {
                 r.class.map_or(String::new(), |c| format!("{:.4}", c.0)),
                 r.class.map_or(String::new(), |c| format!("{:.4}", c.1)),
                 r.class.map_or(String::new(), |c| format!("{:.4}", c.2)),
+                r.ranking.map_or(String::new(), |c| format!("{:.4}", c.0)),
+                r.ranking.map_or(String::new(), |c| format!("{:.4}", c.1)),
                 d.map_or(String::new(), |d| format!("{:.4}", d.difference)),
                 d.map_or(String::new(), |d| format!("{:.4}", d.interval.0)),
                 d.map_or(String::new(), |d| format!("{:.4}", d.interval.1)),
@@ -549,6 +584,7 @@ mod tests {
                 classes: vec![],
                 labels: vec![1, 0, 1],
                 predicted,
+                scores: vec![],
             }],
         };
         let runs = [(run(vec![1, 1, 1]), 0), (run(vec![1, 0, 0]), 0)];
@@ -561,5 +597,27 @@ mod tests {
             per_group_means(&runs)["object"],
             vec![("cup".to_string(), 0.5), ("mug".to_string(), 0.75)]
         );
+    }
+
+    /// Labels 1, 0, 1 scored 0.9, 0.8, 0.1: one of the two positives above
+    /// the negative, AUC 1/2; precision 1 at recall 1/2, 2/3 at recall 1:
+    /// AP 1/2 + 1/3. Scores 0.9, 0.2, 0.8 rank perfectly: AUC 1, AP 1.
+    /// The row's figures are the means over its runs.
+    #[test]
+    fn ranking_figures_of_a_row_are_means_over_its_runs() {
+        let head = |scores: Vec<f64>| crate::train::predict::HeadRecord {
+            head: "slip".into(),
+            classes: vec!["no_slip".into(), "slip".into()],
+            labels: vec![1, 0, 1],
+            predicted: vec![1, 1, 0],
+            scores,
+        };
+        let metrics =
+            [head(vec![0.9, 0.8, 0.1]), head(vec![0.9, 0.2, 0.8])].map(|h| head_metrics(&h));
+        let (auc, ap) = ranking_means(&metrics).unwrap();
+        assert!((auc - 0.75).abs() < 1e-12, "{auc}");
+        assert!((ap - (0.5 + 1.0 / 3.0 + 1.0) / 2.0).abs() < 1e-12, "{ap}");
+        // Files without scores have no ranking.
+        assert!(ranking_means(&[head_metrics(&head(vec![]))]).is_none());
     }
 }

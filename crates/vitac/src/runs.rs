@@ -394,6 +394,7 @@ pub fn baseline_run(
             classes: head.label.class_names(&classes),
             labels: test_labels.clone(),
             predicted: predicted.clone(),
+            scores: vec![],
         }],
     };
     std::fs::create_dir_all(out).map_err(|e| TrainError::file(out, e))?;

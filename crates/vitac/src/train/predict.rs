@@ -194,6 +194,10 @@ pub struct HeadRecord {
     pub classes: Vec<String>,
     pub labels: Vec<usize>,
     pub predicted: Vec<usize>,
+    /// Probability of the second class per sample (two-class heads of runs
+    /// trained since it was kept), for the ranking figures.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub scores: Vec<f64>,
 }
 
 impl SamplePredictions {
@@ -222,6 +226,7 @@ impl SamplePredictions {
                 classes: h.label.class_names(&source.classes()),
                 labels: hp.labels.clone(),
                 predicted: hp.predicted.clone(),
+                scores: hp.scores.clone(),
             })
             .collect();
         Ok(SamplePredictions {
