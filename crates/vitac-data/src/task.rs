@@ -450,11 +450,22 @@ pub enum Sampling {
     /// One sample per episode, spanning a phase window.
     PerEpisode { window: Window },
     /// Windows of `length_s` seconds ending at t = start + length_s,
-    /// start + length_s + stride_s, ... up to the end of `within`.
+    /// start + length_s + stride_s, ... up to the end of `within`; with
+    /// `reach_back`, ending at t = start + stride_s, start + 2 stride_s, ...
+    /// instead (never before the recording's first second of `length_s`),
+    /// each reading the `length_s` before t even where that lies before
+    /// `within` starts.
     Windows {
         within: Window,
         length_s: f64,
         stride_s: f64,
+        /// Only the windows' ends lie within `within`: "slip now" at every
+        /// moment of the lift, the first ones included. Without it, the
+        /// first `length_s` of `within` end no window, and on `slip-taxel`
+        /// that is where most slip is (measured: 63 % of slipping steps
+        /// come in the first 0.4 s of lift).
+        #[serde(default)]
+        reach_back: bool,
     },
 }
 
@@ -485,17 +496,30 @@ impl Sampling {
         match *self {
             Sampling::PerEpisode { .. } => vec![(start, end)],
             Sampling::Windows {
-                length_s, stride_s, ..
+                length_s,
+                stride_s,
+                reach_back,
+                ..
             } => {
                 if !(length_s > 0.0 && stride_s > 0.0) {
                     return vec![];
                 }
                 let mut v = Vec::new();
-                let mut k = 0usize;
+                let first = match reach_back {
+                    // The first end after `start` that leaves length_s of recording behind it.
+                    true => ((length_s - start).max(0.0) / stride_s - TIME_EPS)
+                        .ceil()
+                        .max(1.0) as usize,
+                    false => 0,
+                };
+                let mut k = first;
                 loop {
                     // Multiples of the stride rather than a running sum keep
                     // window ends free of accumulated rounding.
-                    let t = start + length_s + k as f64 * stride_s;
+                    let t = match reach_back {
+                        true => start + k as f64 * stride_s,
+                        false => start + length_s + k as f64 * stride_s,
+                    };
                     if t > end + TIME_EPS {
                         break;
                     }
@@ -724,6 +748,7 @@ mod tests {
             within: Window::Lift,
             length_s: 0.3,
             stride_s: 0.1,
+            reach_back: false,
         };
         let spans = s.spans(&ep);
         // Ends at 1.3, 1.4, ..., 2.0: 8 windows, each 0.3 s long.
@@ -751,8 +776,39 @@ mod tests {
             within: Window::Lift,
             length_s: 1.5,
             stride_s: 0.1,
+            reach_back: false,
         };
         assert!(long.spans(&ep).is_empty());
+        // Reaching back, every stride of the lift ends a window: 1.1 ... 2.0,
+        // the first ones reading from before the lift (0.8 - 1.1) ...
+        let back = Sampling::Windows {
+            within: Window::Lift,
+            length_s: 0.3,
+            stride_s: 0.1,
+            reach_back: true,
+        };
+        let spans = back.spans(&ep);
+        assert_eq!(spans.len(), 10, "{spans:?}");
+        assert!((spans[0].1 - 1.1).abs() < 1e-9 && (spans[0].0 - 0.8).abs() < 1e-9);
+        assert!((spans[9].1 - 2.0).abs() < 1e-9);
+        // ... but none reaching before the recording starts: 1.5 s windows
+        // end at 1.5 ... 2.0.
+        let spans = Sampling::Windows {
+            within: Window::Lift,
+            length_s: 1.5,
+            stride_s: 0.1,
+            reach_back: true,
+        }
+        .spans(&ep);
+        assert_eq!(spans.len(), 6, "{spans:?}");
+        assert!(spans[0].0.abs() < 1e-9 && (spans[0].1 - 1.5).abs() < 1e-9);
+        let whole = Sampling::Windows {
+            within: Window::All,
+            length_s: 0.35,
+            stride_s: 0.1,
+            reach_back: true,
+        };
+        assert!((whole.spans(&ep)[0].1 - 0.4).abs() < 1e-9);
     }
 
     #[test]

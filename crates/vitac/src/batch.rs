@@ -802,6 +802,7 @@ mod tests {
                 within: Window::All,
                 length_s: 0.5,
                 stride_s: 0.1,
+                reach_back: false,
             },
             inputs: vec![InputSpec::new(
                 "vision",
@@ -991,6 +992,7 @@ mod tests {
                 within: Window::All,
                 length_s: 0.2,
                 stride_s: 0.5,
+                reach_back: false,
             },
             inputs: vec![InputSpec::new(
                 "fsr",
@@ -1055,6 +1057,7 @@ mod tests {
             within: Window::All,
             length_s: 0.3,
             stride_s: 0.3,
+            reach_back: false,
         });
         let first = samples_of(&ep, 0, &windows)[0];
         let s = make_sample(&ep, &windows, first.span, &Normalisation::new(), None).unwrap();
@@ -1093,6 +1096,7 @@ mod tests {
                 within: Window::All,
                 length_s: 0.3,
                 stride_s: 0.3,
+                reach_back: false,
             },
             inputs: vec![InputSpec::new(
                 "fsr",

@@ -325,6 +325,7 @@ fn a_dataset_folder_gives_the_samples_of_the_same_episodes_in_memory() {
         within: vitac::data::prep::Window::All,
         length_s: 0.5,
         stride_s: 0.25,
+        reach_back: false,
     };
     let all: Vec<usize> = (0..src.len()).collect();
     let a = train::samples(&src, &task, &all).unwrap();

@@ -90,6 +90,11 @@ pub struct GvtConfig {
     /// hold; long enough to hold `vision_frames` at the camera's rate.
     pub window_s: f64,
     pub stride_s: f64,
+    /// Windows end at every stride of lift and hold, the first reading the
+    /// grasp before the lift (`Sampling::Windows`'s `reach_back`): most
+    /// slip comes as the lift starts. Off in runs saved before it existed.
+    #[serde(default)]
+    pub reach_back: bool,
     /// Channels of the per-frame CNN's three stride-2 convolutions: c, 2c, 4c.
     pub cnn_channels: usize,
     /// Hidden width of an MLP on taxel vectors (0: no operation, as the paper).
@@ -156,6 +161,7 @@ impl GvtConfig {
             tactile_size: (64, 48),
             window_s: 0.4,
             stride_s: 0.05,
+            reach_back: true,
             cnn_channels: 16,
             taxel_hidden: 0,
             taxel_change: false,
@@ -348,6 +354,7 @@ impl ModelSpec for GvtConfig {
                 within: Window::Lift,
                 length_s: self.window_s,
                 stride_s: self.stride_s,
+                reach_back: self.reach_back,
             },
             inputs,
             heads: vec![HeadSpec {

@@ -101,6 +101,7 @@ impl ProbeConfig {
                 within: Window::Lift,
                 length_s: 0.3,
                 stride_s: 0.1,
+                reach_back: true,
             },
             inputs: vec![InputSpec::new(
                 "taxel",
