@@ -207,9 +207,10 @@ fn windows_follow_the_slip_track_and_never_straddle_the_split() {
         .iter()
         .map(|p| train::samples(&src, &task, p).unwrap())
         .collect();
-    // Lift 1.0 - 2.0 s, windows of 0.3 s every 0.1 s: ends 1.3 .. 2.0, 8 per episode.
+    // Lift 1.0 - 2.0 s, windows of 0.3 s every 0.1 s reaching back before
+    // the lift: ends 1.1 .. 2.0, 10 per episode.
     for (part, eps) in parts.iter().zip([&split.train, &split.val, &split.test]) {
-        assert_eq!(part.len(), 8 * eps.len());
+        assert_eq!(part.len(), 10 * eps.len());
     }
     let episodes = |p: &[vitac::batch::SampleRef]| -> std::collections::BTreeSet<usize> {
         p.iter().map(|r| r.episode).collect()
@@ -227,16 +228,16 @@ fn windows_follow_the_slip_track_and_never_straddle_the_split() {
     let dir = tempfile::tempdir().unwrap();
     let out = train::train(&cfg, &src, dir.path(), &quiet()).unwrap();
     let m = &out.test.as_ref().unwrap()[0].metrics;
-    assert_eq!(m.samples, 8 * split.test.len());
-    // Slipping windows: ends 1.5 .. 2.0 of the slipping half, 6 / 16 of all;
-    // the model must beat calling every window "no slip" (62.5 %).
+    assert_eq!(m.samples, 10 * split.test.len());
+    // Slipping windows: ends 1.5 .. 2.0 of the slipping half, 6 / 20 of all;
+    // the model must beat calling every window "no slip" (70 %).
     assert!(m.accuracy > 0.8, "accuracy {:.3}", m.accuracy);
     // A deployed model reads an episode without labels: one prediction a window.
     let mut ep = src.get(split.test[0]).unwrap().into_owned();
     ep.labels.slip = None;
     let device = vitac::models::burn::tensor::Device::flex();
     let preds = vitac::eval::predict_episode(dir.path(), &ep, &src.classes(), &device).unwrap();
-    assert_eq!(preds.len(), 8);
+    assert_eq!(preds.len(), 10);
     for p in &preds {
         let probs = &p.heads[0].probabilities;
         assert_eq!(p.heads[0].classes, vec!["no_slip", "slip"]);
