@@ -452,9 +452,9 @@ pub enum Sampling {
     /// Windows of `length_s` seconds ending at t = start + length_s,
     /// start + length_s + stride_s, ... up to the end of `within`; with
     /// `reach_back`, ending at t = start + stride_s, start + 2 stride_s, ...
-    /// instead (never before the recording's first second of `length_s`),
-    /// each reading the `length_s` before t even where that lies before
-    /// `within` starts.
+    /// instead (the first at or after t = length_s, so no window starts
+    /// before the recording), each reading the `length_s` before t even
+    /// where that lies before `within` starts.
     Windows {
         within: Window,
         length_s: f64,

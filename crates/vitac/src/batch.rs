@@ -540,37 +540,40 @@ impl FrameKey {
 
 /// Rows of the first stream's samples `idx`, each followed by the other
 /// streams' nearest samples: (channels, `[L, C]` values).
-/// [`series_rows`], with each row followed by its change since the sample
-/// before it when `change` (0 at the recording's first sample): `2C` a row.
-fn series_rows_changing(streams: &[&Stream], idx: &[usize], change: bool) -> (usize, Vec<f32>) {
-    let (c, rows) = series_rows(streams, idx);
-    if !change {
-        return (c, rows);
-    }
-    let before: Vec<usize> = idx.iter().map(|i| i.saturating_sub(1)).collect();
-    let (_, earlier) = series_rows(streams, &before);
-    let mut values = Vec::with_capacity(2 * rows.len());
-    for (row, prev) in rows.chunks(c.max(1)).zip(earlier.chunks(c.max(1))) {
-        values.extend_from_slice(row);
-        values.extend(row.iter().zip(prev).map(|(x, p)| x - p));
-    }
-    (2 * c, values)
+fn series_rows(streams: &[&Stream], idx: &[usize]) -> (usize, Vec<f32>) {
+    series_rows_changing(streams, idx, false)
 }
 
-fn series_rows(streams: &[&Stream], idx: &[usize]) -> (usize, Vec<f32>) {
+/// [`series_rows`], with each row's C values followed, when `change`, by
+/// their C changes: each stream's sample minus that stream's own sample
+/// before it (0 at its first), so a slower stream matched by nearest time
+/// is not differenced against itself. `2C` a row then.
+fn series_rows_changing(streams: &[&Stream], idx: &[usize], change: bool) -> (usize, Vec<f32>) {
     let c: usize = streams.iter().map(|s| s.sample_len()).sum();
-    let mut values = Vec::with_capacity(idx.len() * c);
+    let mut values = Vec::with_capacity(idx.len() * c * (1 + change as usize));
+    let mut changes = Vec::with_capacity(c);
     for &i in idx {
         let t = streams[0].t[i];
+        changes.clear();
         for (k, s) in streams.iter().enumerate() {
             let j = if k == 0 { Some(i) } else { s.nearest(t) };
-            match j.and_then(|j| s.sample(j)) {
-                Some(row) => values.extend_from_slice(row),
-                None => values.extend(std::iter::repeat_n(0.0, s.sample_len())),
+            match j.and_then(|j| s.sample(j).map(|row| (j, row))) {
+                Some((j, row)) => {
+                    values.extend_from_slice(row);
+                    if change {
+                        let prev = s.sample(j.saturating_sub(1)).unwrap_or(row);
+                        changes.extend(row.iter().zip(prev).map(|(x, p)| x - p));
+                    }
+                }
+                None => {
+                    values.extend(std::iter::repeat_n(0.0, s.sample_len()));
+                    changes.extend(std::iter::repeat_n(0.0, s.sample_len() * change as usize));
+                }
             }
         }
+        values.extend_from_slice(&changes);
     }
-    (c, values)
+    (c * (1 + change as usize), values)
 }
 
 /// One input of a batch: full shape with the batch first, values, and the

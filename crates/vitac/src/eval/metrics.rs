@@ -57,11 +57,16 @@ pub struct Ranking {
 }
 
 impl Ranking {
-    /// From labels (positive: 1) and scores; None without both classes.
+    /// From labels (positive: 1) and scores; None without both classes or
+    /// with a score that is not finite (a diverged model).
     pub fn of(labels: &[usize], scores: &[f64]) -> Option<Ranking> {
         let positives = labels.iter().filter(|&&y| y == 1).count();
         let negatives = labels.len() - positives;
-        if positives == 0 || negatives == 0 || labels.len() != scores.len() {
+        if positives == 0
+            || negatives == 0
+            || labels.len() != scores.len()
+            || scores.iter().any(|s| !s.is_finite())
+        {
             return None;
         }
         let mut order: Vec<usize> = (0..labels.len()).collect();
@@ -198,6 +203,7 @@ mod tests {
         let w = Ranking::of(&[1, 0, 1, 0], &[0.1, 0.7, 0.2, 0.9]).unwrap();
         assert_eq!(w.roc_auc, 0.0);
         assert!(Ranking::of(&[0, 0], &[0.1, 0.2]).is_none());
+        assert!(Ranking::of(&[1, 0], &[f64::NAN, 0.2]).is_none());
     }
 
     use super::*;

@@ -226,7 +226,11 @@ impl SamplePredictions {
                 classes: h.label.class_names(&source.classes()),
                 labels: hp.labels.clone(),
                 predicted: hp.predicted.clone(),
-                scores: hp.scores.clone(),
+                // A diverged model's NaN would not read back from JSON.
+                scores: match hp.scores.iter().all(|s| s.is_finite()) {
+                    true => hp.scores.clone(),
+                    false => vec![],
+                },
             })
             .collect();
         Ok(SamplePredictions {

@@ -81,9 +81,12 @@ impl RunDir {
         self.root.join(Self::confusion_name(head, heads))
     }
     /// Whether a run has finished an epoch here (a start that failed before
-    /// its first checkpoint left nothing to keep, and may start again).
+    /// its first checkpoint left nothing to keep, and may start again); a
+    /// crash inside a checkpoint's swap leaves only its previous copy, which
+    /// `checkpoint::load` falls back to.
     pub fn holds_run(&self) -> bool {
-        self.config().exists() && self.last().exists()
+        let previous = self.checkpoints().join(".old-last");
+        self.config().exists() && (self.last().exists() || previous.exists())
     }
     pub fn read_config(&self) -> Result<super::TrainConfig, TrainError> {
         read_json(&self.config())
