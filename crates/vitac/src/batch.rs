@@ -789,6 +789,23 @@ mod tests {
         assert_eq!(row(1), vec![0.0, 10.0, 20.0, 1.0, 11.0, 21.0]);
         // t = 1.7: samples with 0.025 + 0.05 i <= 1.7 end at i = 33.
         assert_eq!(row(17), vec![32.0, 42.0, 52.0, 33.0, 43.0, 53.0]);
+        // With changes, each stacked sample is followed by its change since
+        // the sample before it (0 for the recording's first).
+        let mut changing = task.clone();
+        if let InputKind::Stacked { change, .. } = &mut changing.inputs[1].kind {
+            *change = true;
+        }
+        let s = make_sample(&ep, &changing, span, &Normalisation::new(), None).unwrap();
+        let x = &s.inputs[1];
+        assert_eq!(x.shape, vec![20, 12]);
+        let row = |f: usize| x.values[f * 12..(f + 1) * 12].to_vec();
+        let (first, step) = ([0.0, 10.0, 20.0], [1.0, 1.0, 1.0]);
+        assert_eq!(row(0), [first, [0.0; 3], first, [0.0; 3]].concat());
+        assert_eq!(row(1), [first, [0.0; 3], [1.0, 11.0, 21.0], step].concat());
+        assert_eq!(
+            row(17),
+            [[32.0, 42.0, 52.0], step, [33.0, 43.0, 53.0], step].concat()
+        );
         // A stacked series must follow a clip of its own length.
         let mut bad = task.clone();
         if let InputKind::Stacked { length, .. } = &mut bad.inputs[1].kind {
