@@ -321,14 +321,32 @@ const RESERVED: [&str; 4] = ["data", "table.md", "table.csv", "table.png"];
 const ROW_STAMP: &str = "experiment-row.json";
 
 /// Whether a row's runs are all finished (its last seed has test
-/// predictions) with the flags, seeds and data of `stamp`.
-fn finished(dir: &Path, seed: u64, seeds: usize, stamp: &str) -> bool {
+/// predictions) as `stamp` says.
+fn finished(dir: &Path, seed: u64, seeds: usize, stamp: &serde_json::Value) -> bool {
     let last = match seeds {
         1 => dir.to_path_buf(),
         k => dir.join(format!("seed-{}", seed + k as u64 - 1)),
     };
-    RunDir::new(&last).test_predictions().exists()
-        && std::fs::read_to_string(dir.join(ROW_STAMP)).ok().as_deref() == Some(stamp)
+    RunDir::new(&last).test_predictions().exists() && stamped(dir, stamp)
+}
+
+/// Whether the row folder `dir` was begun as `stamp` says: the same flags,
+/// seeds and data, and the same model config those flags resolved to (a
+/// preset changed since makes the row start again). Stamps written before
+/// the model was recorded are taken on their flags.
+fn stamped(dir: &Path, stamp: &serde_json::Value) -> bool {
+    let Some(stored) = std::fs::read_to_string(dir.join(ROW_STAMP))
+        .ok()
+        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+    else {
+        return false;
+    };
+    ["flags", "seeds", "data"]
+        .iter()
+        .all(|k| stored.get(k) == stamp.get(k))
+        && stored
+            .get("model")
+            .is_none_or(|m| Some(m) == stamp.get("model"))
 }
 
 /// The `--seed` a row's flags give (0 when none).
@@ -344,10 +362,13 @@ fn base_seed(flags: &[String]) -> u64 {
 /// Runs `spec`: each unfinished row through `train_row(args, source)`,
 /// `args` being its `vitac train` flags with `--seeds` and `--out` (the
 /// binary parses them as `vitac train` does), then the comparison.
+/// `model_of(flags)` is the model config a row's flags resolve to (as
+/// JSON), which its stamp records.
 pub fn run(
     spec: &Spec,
     plan: &Plan,
     quiet: bool,
+    model_of: impl Fn(&[String]) -> Result<serde_json::Value, TrainError>,
     mut train_row: impl FnMut(&[String], &Source) -> Result<(), TrainError>,
 ) -> Result<Outcome, TrainError> {
     let seeds = plan.seeds.unwrap_or(spec.seeds).max(1);
@@ -363,7 +384,12 @@ pub fn run(
         let flags = spec.train_flags(row, plan.quick);
         // A row is kept only if trained as asked now: a quick run, other
         // seeds or other data do not count as finished.
-        let stamp = serde_json::json!({ "flags": flags, "seeds": seeds, "data": data }).to_string();
+        let stamp = serde_json::json!({
+            "flags": flags,
+            "seeds": seeds,
+            "data": data,
+            "model": model_of(&flags)?,
+        });
         let path = dir.join(ROW_STAMP);
         if finished(&dir, base_seed(&flags), seeds, &stamp) {
             skipped.push(row.name.clone());
@@ -375,14 +401,14 @@ pub fn run(
             // finished seeds are kept, an interrupted one resumes from its
             // last epoch (exactly: see `train`), the rest start. Anything
             // else in the folder was trained otherwise and starts again.
-            if std::fs::read_to_string(&path).ok().as_deref() == Some(stamp.as_str()) {
+            if stamped(&dir, &stamp) {
                 args.push("--resume".to_string());
             } else {
                 if dir.exists() {
                     std::fs::remove_dir_all(&dir).map_err(|e| TrainError::file(&dir, e))?;
                 }
                 std::fs::create_dir_all(&dir).map_err(|e| TrainError::file(&dir, e))?;
-                std::fs::write(&path, &stamp).map_err(|e| TrainError::file(&path, e))?;
+                std::fs::write(&path, stamp.to_string()).map_err(|e| TrainError::file(&path, e))?;
             }
             train_row(&args, &source)?;
             trained.push(row.name.clone());
@@ -592,6 +618,27 @@ fn chart(spec: &Spec, c: &Comparison) -> Result<Canvas, DrawError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A stamp matches on flags, seeds, data and the resolved model; an
+    /// older stamp without the model matches on the rest.
+    #[test]
+    fn a_row_stamp_matches_only_the_same_row_and_model() {
+        let dir = tempfile::tempdir().unwrap();
+        let stamp = |model: &str| serde_json::json!({ "flags": ["--epochs", "1"], "seeds": 2, "data": "d", "model": model });
+        assert!(!stamped(dir.path(), &stamp("a")), "no stamp yet");
+        std::fs::write(dir.path().join(ROW_STAMP), stamp("a").to_string()).unwrap();
+        assert!(stamped(dir.path(), &stamp("a")));
+        assert!(!stamped(dir.path(), &stamp("b")), "the preset changed");
+        let mut other_seeds = stamp("a");
+        other_seeds["seeds"] = 3.into();
+        assert!(!stamped(dir.path(), &other_seeds));
+        let old = r#"{"data":"d","flags":["--epochs","1"],"seeds":2}"#;
+        std::fs::write(dir.path().join(ROW_STAMP), old).unwrap();
+        assert!(
+            stamped(dir.path(), &stamp("b")),
+            "an old stamp is taken on its flags"
+        );
+    }
 
     #[test]
     fn every_shipped_spec_parses_and_names_a_row_as_reference() {

@@ -723,18 +723,28 @@ fn list_experiments() -> Result<()> {
 
 fn experiment(name: &str, plan: &vitac::experiment::Plan, quiet: bool) -> Result<()> {
     let spec = vitac::experiment::Spec::named(name)?;
-    let outcome = vitac::experiment::run(&spec, plan, quiet, |args, source| {
-        let to_err = |e: String| vitac::train::TrainError::Invalid(e);
-        let line = TrainLine::try_parse_from(
-            std::iter::once("train".to_string()).chain(args.iter().cloned()),
-        )
-        .map_err(|e| {
-            to_err(format!(
-                "experiment {}: a row's flags: {}",
-                spec.name,
-                e.to_string().trim()
-            ))
-        })?;
+    let to_err = |e: String| vitac::train::TrainError::Invalid(e);
+    let parse = |args: &[String]| {
+        TrainLine::try_parse_from(std::iter::once("train".to_string()).chain(args.iter().cloned()))
+            .map_err(|e| {
+                to_err(format!(
+                    "experiment {}: a row's flags: {}",
+                    spec.name,
+                    e.to_string().trim()
+                ))
+            })
+    };
+    let model_of = |flags: &[String]| {
+        // Only the model is read: the row's folder is not needed for it.
+        let with_out = [flags, &["--out".to_string(), ".".to_string()]].concat();
+        let cfg = parse(&with_out)?
+            .args
+            .config()
+            .map_err(|e| to_err(format!("{e:#}")))?;
+        serde_json::to_value(&cfg.model).map_err(|e| to_err(e.to_string()))
+    };
+    let outcome = vitac::experiment::run(&spec, plan, quiet, model_of, |args, source| {
+        let line = parse(args)?;
         if !quiet {
             eprintln!("experiment {}: vitac train {}", spec.name, args.join(" "));
         }
