@@ -37,8 +37,14 @@ static AUTODIFF: std::sync::Mutex<()> = std::sync::Mutex::new(());
 /// leaves from intermediate tensors (Grad-CAM) do not interleave their
 /// autodiff graphs.
 pub fn autodiff_exclusive<T>(f: impl FnOnce() -> T) -> T {
-    let _guard = AUTODIFF.lock().unwrap_or_else(|p| p.into_inner());
+    let _guard = autodiff_lock();
     f()
+}
+
+/// The lock of [`autodiff_exclusive`] (a test that panicked while holding
+/// it leaves nothing to protect).
+fn autodiff_lock() -> std::sync::MutexGuard<'static, ()> {
+    AUTODIFF.lock().unwrap_or_else(|p| p.into_inner())
 }
 
 /// Trains `model` for `steps` Adam steps at `lr` on `x` with `labels` for
@@ -54,7 +60,7 @@ pub fn fit_first_head<M>(
 where
     M: Network + Module,
 {
-    let _guard = AUTODIFF.lock().unwrap_or_else(|p| p.into_inner());
+    let _guard = autodiff_lock();
     let n = labels.len();
     let y = Tensor::<1, Int>::from_data(TensorData::new(labels.to_vec(), [n]), device);
     let ce = CrossEntropyLossConfig::new().init(device);

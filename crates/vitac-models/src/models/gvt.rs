@@ -101,8 +101,8 @@ pub struct GvtConfig {
     pub taxel_hidden: usize,
     /// Taxel vectors with each channel's change since the previous sample
     /// beside them (`InputKind::Series`'s `change`; early fusion's stacked
-    /// samples too). Not in the paper; on by default in `small`, since a
-    /// window's shear rate separates slip far better than its level.
+    /// samples too): slip shows in how fast shear changes. Not in the
+    /// paper; on in `small` (the README gives what it did there).
     #[serde(default)]
     pub taxel_change: bool,
     /// Conv1D output channels (visual, tactile): the widths of the two

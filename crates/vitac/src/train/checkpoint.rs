@@ -28,6 +28,12 @@ pub struct State {
     pub history: Vec<EpochRecord>,
 }
 
+/// The previous copy of checkpoint `name` under `dir`, kept while a save
+/// swaps the new one in (what [`load`] falls back to after a crash there).
+pub fn previous_copy(dir: &Path, name: &str) -> std::path::PathBuf {
+    dir.join(format!(".old-{name}"))
+}
+
 /// Saves checkpoint `name` (`last` or `best`) under `dir`.
 pub fn save(
     dir: &Path,
@@ -49,7 +55,7 @@ pub fn save(
         .map_err(|e| TrainError::file(&tmp.join("optim.bpk"), e))?;
     write_json(&tmp.join("state.json"), state)?;
     let target = dir.join(name);
-    let old = dir.join(format!(".old-{name}"));
+    let old = previous_copy(dir, name);
     let _ = std::fs::remove_dir_all(&old);
     if target.exists() {
         std::fs::rename(&target, &old).map_err(|e| TrainError::file(&target, e))?;
@@ -73,7 +79,7 @@ pub fn load(
             .file_name()
             .map(|n| n.to_string_lossy().into_owned())
             .unwrap_or_default();
-        let old = dir.with_file_name(format!(".old-{name}"));
+        let old = previous_copy(dir.parent().unwrap_or(Path::new("")), &name);
         if old.join("state.json").exists() {
             old
         } else {

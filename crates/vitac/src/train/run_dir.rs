@@ -85,7 +85,7 @@ impl RunDir {
     /// crash inside a checkpoint's swap leaves only its previous copy, which
     /// `checkpoint::load` falls back to.
     pub fn holds_run(&self) -> bool {
-        let previous = self.checkpoints().join(".old-last");
+        let previous = super::checkpoint::previous_copy(&self.checkpoints(), "last");
         self.config().exists() && (self.last().exists() || previous.exists())
     }
     pub fn read_config(&self) -> Result<super::TrainConfig, TrainError> {
