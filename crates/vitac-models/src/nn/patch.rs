@@ -100,10 +100,21 @@ impl PatchEmbed {
 
     /// x: `[B, T, 3, H, W]` in [0, 1] -> `[B, T, C, Gh, Gw]`.
     pub fn forward(&self, x: Tensor<5>) -> Tensor<5> {
+        let y = match &self.change_stem {
+            Some(_) => self.embed_pixels(x),
+            None => self.embed_rows(x),
+        };
+        y + self.pos_space.val() + self.pos_time.val()
+    }
+
+    /// The embeddings as written, before positions: each input prepared in
+    /// pixels (the frame scaled, its change, the magnitude), cut into patch
+    /// rows and embedded in one matmul. `[B, T, 3, H, W]` -> `[B, T, C, Gh, Gw]`.
+    fn embed_pixels(&self, x: Tensor<5>) -> Tensor<5> {
         let [b, t, c, h, w] = x.dims();
         // Centre and scale pixels to about unit variance (sensor frames sit near
         // mid-grey with small contrasts; unscaled, the embedding learns slowly).
-        let scaled = (x.clone() - 0.5).mul_scalar(4.0);
+        let scaled = (x.clone() - 0.5).mul_scalar(FRAME_SCALE);
         let mut inputs = vec![scaled.reshape([b * t, c, h, w])];
         let mut convs = vec![&self.proj];
         let mut stem_out = None;
@@ -140,9 +151,76 @@ impl PatchEmbed {
             y = y + s;
         }
         let [_, d, gh, gw] = y.dims();
-        y.reshape([b, t, d, gh, gw]) + self.pos_space.val() + self.pos_time.val()
+        y.reshape([b, t, d, gh, gw])
+    }
+
+    /// The same function as [`embed_pixels`](Self::embed_pixels) without a
+    /// stem, with the per-pixel preparation folded into the weights: the
+    /// clip is cut into patch rows `R` once, and since cutting commutes with
+    /// per-pixel affine maps,
+    /// `W_f rows(s (x - 1/2)) + W_d rows(g (x - x_0)) = (s W_f + g W_d) R - g W_d R_0 - (s/2) W_f 1`,
+    /// where `R_0` (the first frame's rows) is embedded once per clip, not
+    /// once per frame; the magnitude `|g (R - R_0)| = |g| |R - R_0|` is the
+    /// only per-pixel pass left. Two matmuls of the frame's width instead of
+    /// one of three times it, one patch cut instead of three, no stacking.
+    fn embed_rows(&self, x: Tensor<5>) -> Tensor<5> {
+        let [b, t, c, h, w] = x.dims();
+        let [out, _, kh, kw] = self.proj.weight.dims();
+        let (rows, [gh, gw]) = patch_rows(x.reshape([b * t, c, h, w]), kh, kw); // [B*T*G, K]
+        let (g, k) = (gh * gw, rows.dims()[1]);
+        let flat = |conv: &Conv2d| conv.weight.val().reshape([out, k]);
+        let frame = flat(&self.proj);
+        // s W_f x - (s/2) W_f 1 + the biases: a shift per output channel.
+        let mut shift = frame
+            .clone()
+            .sum_dim(1)
+            .reshape([out])
+            .mul_scalar(-0.5 * FRAME_SCALE);
+        let weight = frame.mul_scalar(FRAME_SCALE);
+        for conv in [
+            Some(&self.proj),
+            self.delta_proj.as_ref(),
+            self.delta_magnitude_proj.as_ref(),
+        ]
+        .into_iter()
+        .flatten()
+        {
+            if let Some(bias) = &conv.bias {
+                shift = shift + bias.val();
+            }
+        }
+        let Some(delta_proj) = &self.delta_proj else {
+            let y = rows.matmul(weight.transpose()) + shift.reshape([1, out]); // [B*T*G, C]
+            return y
+                .reshape([b * t, g, out])
+                .swap_dims(1, 2)
+                .reshape([b, t, out, gh, gw]);
+        };
+        let change = flat(delta_proj).mul_scalar(self.change_gain);
+        let per_clip = rows.clone().reshape([b, t, g, k]);
+        let first = per_clip.clone().narrow(1, 0, 1); // [B, 1, G, K]
+        let mut y = rows
+            .matmul((weight + change.clone()).transpose())
+            .reshape([b, t, g, out])
+            - first
+                .clone()
+                .reshape([b * g, k])
+                .matmul(change.transpose())
+                .reshape([b, 1, g, out]);
+        if let Some(magnitude_proj) = &self.delta_magnitude_proj {
+            let magnitude = flat(magnitude_proj).mul_scalar(self.change_gain.abs());
+            let moved = (per_clip - first).abs().reshape([b * t * g, k]);
+            y = y + moved.matmul(magnitude.transpose()).reshape([b, t, g, out]);
+        }
+        (y + shift.reshape([1, 1, 1, out]))
+            .swap_dims(2, 3)
+            .reshape([b, t, out, gh, gw])
     }
 }
+
+/// Frames enter the patch embedding as `FRAME_SCALE * (x - 1/2)`: about unit
+/// spread for pixels in [0, 1] near mid-grey.
+const FRAME_SCALE: f32 = 4.0;
 
 /// `x` `[N, C, H, W]` cut into non-overlapping `(kh, kw)` patches, one row
 /// each: `[N * Gh * Gw, C * kh * kw]`, rows in grid order (row-major), each
@@ -311,6 +389,73 @@ mod tests {
             last_off > 1e-2,
             "the changed frame left no trace: {last_off}"
         );
+    }
+}
+
+#[cfg(test)]
+mod fold_tests {
+    use super::*;
+    use burn::tensor::Distribution;
+
+    fn max_diff<const D: usize>(a: Tensor<D>, b: Tensor<D>) -> f32 {
+        (a - b).abs().max().into_scalar::<f32>()
+    }
+
+    /// The folded embedding computes the pixel path's function, with and
+    /// without the change and its magnitude, for a negative gain and for
+    /// frames whose size leaves pixels beyond the last patch; under autodiff
+    /// every weight's and bias's gradient is the pixel path's.
+    #[test]
+    fn folded_embedding_equals_the_pixel_path_in_value_and_gradient() {
+        let device = Device::flex();
+        device.seed(3);
+        let cases = [
+            None,
+            Some((false, 4.0)),
+            Some((true, 16.0)),
+            Some((true, -2.5)),
+        ];
+        for case in cases {
+            let change = case.map(|(magnitude, gain)| ChangeEmbedding {
+                magnitude,
+                gain,
+                stem: 0,
+            });
+            let embed = PatchEmbed::new(3, (11, 7), (4, 3), 6, change, &device);
+            let x = Tensor::<5>::random([2, 3, 3, 7, 11], Distribution::Uniform(0.0, 1.0), &device);
+            let diff = max_diff(embed.embed_rows(x.clone()), embed.embed_pixels(x));
+            assert!(diff < 1e-5, "{case:?}: {diff}");
+        }
+        let ad = device.autodiff();
+        let change = ChangeEmbedding {
+            magnitude: true,
+            gain: 16.0,
+            stem: 0,
+        };
+        let embed = PatchEmbed::new(3, (8, 6), (4, 3), 5, Some(change), &ad);
+        let x = Tensor::<5>::random([2, 3, 3, 6, 8], Distribution::Uniform(0.0, 1.0), &ad);
+        // A loss that weighs every output differently.
+        let probe = Tensor::<5>::random([2, 3, 5, 2, 2], Distribution::Normal(0.0, 1.0), &ad);
+        let grads = |y: Tensor<5>| (y * probe.clone()).sum().backward();
+        let (folded, pixels) = (
+            grads(embed.embed_rows(x.clone())),
+            grads(embed.embed_pixels(x)),
+        );
+        let convs = [
+            &embed.proj,
+            embed.delta_proj.as_ref().unwrap(),
+            embed.delta_magnitude_proj.as_ref().unwrap(),
+        ];
+        for conv in convs {
+            let w = &conv.weight;
+            let (a, b) = (w.grad(&folded).unwrap(), w.grad(&pixels).unwrap());
+            let scale = b.clone().abs().max().into_scalar::<f32>();
+            assert!(scale > 0.0);
+            assert!(max_diff(a, b) < 1e-4 * scale.max(1.0), "weight gradient");
+            let bias = conv.bias.as_ref().unwrap();
+            let (a, b) = (bias.grad(&folded).unwrap(), bias.grad(&pixels).unwrap());
+            assert!(max_diff(a, b) < 1e-4, "bias gradient");
+        }
     }
 }
 

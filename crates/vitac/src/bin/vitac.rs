@@ -192,6 +192,9 @@ enum Command {
         /// Inference runs at batch 1 (at least 50).
         #[arg(long, default_value_t = 60)]
         runs: usize,
+        /// Training steps at batch 8 (the median is reported).
+        #[arg(long, default_value_t = 10)]
+        train_steps: usize,
         #[arg(long, value_enum, default_value_t = DeviceName::Cpu)]
         device: DeviceName,
     },
@@ -548,8 +551,9 @@ fn run(cli: Cli) -> Result<()> {
             model,
             preset,
             runs,
+            train_steps,
             device,
-        } => bench(what, model, preset, runs, device)?,
+        } => bench(what, model, preset, runs, train_steps, device)?,
         Command::Compare {
             rows,
             reference,
@@ -768,6 +772,7 @@ fn bench(
     model: Option<String>,
     preset: Option<String>,
     runs: usize,
+    train_steps: usize,
     device: DeviceName,
 ) -> Result<()> {
     if let Some(BenchCommand::Simulate {
@@ -827,7 +832,7 @@ fn bench(
     let preset = default_preset(&model, preset)?;
     println!(
         "{}",
-        vitac::bench::bench_model(&model, &preset, runs, 5, &device)?
+        vitac::bench::bench_model(&model, &preset, runs, train_steps, &device)?
     );
     Ok(())
 }
