@@ -972,7 +972,7 @@ impl StrCmfNet {
         let features = Tensor::cat(vec![visual, force], 1);
         Outputs {
             logits: vec![self.head.forward(match &self.head_hidden {
-                Some(h) => burn::tensor::activation::gelu(h.forward(features)),
+                Some(h) => crate::nn::gelu::gelu(h.forward(features)),
                 None => features,
             })],
             aux_losses: vec![],

@@ -1,14 +1,13 @@
 //! The transformer feed-forward block.
 
 use burn::module::Module;
-use burn::nn::{Gelu, Linear, LinearConfig};
+use burn::nn::{Linear, LinearConfig};
 use burn::tensor::{Device, Tensor};
 
 #[derive(Module, Debug)]
 pub struct Mlp {
     pub fc1: Linear,
     pub fc2: Linear,
-    pub act: Gelu,
 }
 
 impl Mlp {
@@ -17,12 +16,11 @@ impl Mlp {
         Mlp {
             fc1: LinearConfig::new(dim, dim * ratio).init(device),
             fc2: LinearConfig::new(dim * ratio, dim).init(device),
-            act: Gelu::new(),
         }
     }
 
     /// x: `[..., dim]`.
     pub fn forward<const D: usize>(&self, x: Tensor<D>) -> Tensor<D> {
-        self.fc2.forward(self.act.forward(self.fc1.forward(x)))
+        self.fc2.forward(super::gelu::gelu(self.fc1.forward(x)))
     }
 }

@@ -3,6 +3,7 @@
 pub mod attention;
 pub mod cross_modal;
 pub mod frm;
+pub mod gelu;
 pub mod mlp;
 pub mod patch;
 pub mod resnet;

@@ -129,7 +129,7 @@ impl PatchEmbed {
                 .mul_scalar(self.change_gain)
                 .reshape([b * t, c, h, w]);
             if let Some(stem) = &self.change_stem {
-                use burn::tensor::activation::gelu;
+                use super::gelu::gelu;
                 let input = match &self.delta_magnitude_proj {
                     Some(_) => Tensor::cat(vec![delta.clone(), delta.clone().abs()], 1),
                     None => delta.clone(),
