@@ -42,13 +42,14 @@
 //!   zeroed before the Conv1D, masked as keys everywhere, and the "last" step
 //!   is each sample's last real one, so padding does not change the logits.
 
+use crate::nn::softmax::softmax;
 use burn::module::Module;
 use burn::nn::conv::{Conv1d, Conv1dConfig};
 use burn::nn::{
     Dropout, DropoutConfig, Initializer, LayerNorm, LayerNormConfig, Linear, LinearConfig,
     PaddingConfig1d,
 };
-use burn::tensor::activation::{relu, softmax};
+use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 use vitac_data::prep::Window;

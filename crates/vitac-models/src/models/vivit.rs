@@ -25,10 +25,10 @@
 //! frames (100 tokens a frame), D = 256, depth 8, 16 heads; `slip` the
 //! `small` width on GVT's D0 windows, cut into `slip_grid` patches.
 
+use crate::nn::softmax::softmax;
 use burn::module::{Module, Param};
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::{Initializer, LayerNorm, LayerNormConfig, Linear, LinearConfig};
-use burn::tensor::activation::softmax;
 use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 use vitac_data::task::TaskSpec;

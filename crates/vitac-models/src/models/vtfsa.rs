@@ -47,10 +47,11 @@
 //! [mean v; mean t], so `no-sa` computes exactly `direct`; and with gamma =
 //! 0, VTFSA equals `direct` at initialisation.
 
+use crate::nn::softmax::softmax;
 use burn::module::{Module, Param};
 use burn::nn::conv::{Conv1d, Conv1dConfig};
 use burn::nn::{Linear, LinearConfig, PaddingConfig1d};
-use burn::tensor::activation::{relu, softmax};
+use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 use vitac_data::prep::Window;

@@ -2,9 +2,9 @@
 //! self-attention and for cross-attention (queries from one sequence, keys
 //! and values from another), with optional padding and causal masks.
 
+use super::softmax::softmax;
 use burn::module::Module;
 use burn::nn::{Linear, LinearConfig};
-use burn::tensor::activation::softmax;
 use burn::tensor::{Device, Tensor};
 
 /// Attention output and the weights that produced it.

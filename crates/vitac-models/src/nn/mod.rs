@@ -8,4 +8,5 @@ pub mod mlp;
 pub mod patch;
 pub mod resnet;
 pub mod sequence;
+pub mod softmax;
 pub mod space_time;
