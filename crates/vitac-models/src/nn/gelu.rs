@@ -233,7 +233,8 @@ mod kernels {
         const LN2_HI: f32 = 0.693_145_75;
         const LN2_LO: f32 = 1.428_606_8e-6;
         let u = u.max(-87.0);
-        let k = (u * std::f32::consts::LOG2_E + ROUND) - ROUND;
+        let shifted = u * std::f32::consts::LOG2_E + ROUND;
+        let k = shifted - ROUND;
         let r = u - k * LN2_HI - k * LN2_LO;
         // e^r for |r| <= ln 2 / 2, Taylor to r^7 (remainder below 6e-9).
         let p = 1.0
@@ -242,7 +243,11 @@ mod kernels {
                     + r * (1.0 / 6.0
                         + r * (1.0 / 24.0
                             + r * (1.0 / 120.0 + r * (1.0 / 720.0 + r * (1.0 / 5040.0)))))));
-        f32::from_bits(((k as i32 + 127) << 23) as u32) * p
+        // 2^k from k's integer bits, which the rounding left in the low
+        // mantissa of `shifted`; wrapping integer ops (no float-to-int cast,
+        // no overflow check) keep the loop vectorisable.
+        let k_bits = shifted.to_bits().wrapping_sub(ROUND.to_bits());
+        f32::from_bits(k_bits.wrapping_add(127) << 23) * p
     }
 }
 
