@@ -5,10 +5,12 @@
 //! Burn 0.22 picks the backend at run time from a `Device`, so every model
 //! is written once; the default build has the pure-Rust `flex` CPU backend.
 
+pub(crate) mod cpu;
 pub mod device;
 pub mod io;
 pub mod models;
 pub mod nn;
+pub mod optim;
 pub mod zoo;
 
 pub use burn;

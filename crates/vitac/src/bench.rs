@@ -10,7 +10,7 @@ use vitac_data::rng::Rng;
 use vitac_data::task::{InputKind, TaskSpec};
 use vitac_models::burn::module::Module;
 use vitac_models::burn::nn::loss::CrossEntropyLossConfig;
-use vitac_models::burn::optim::{AdamWConfig, GradientsParams};
+use vitac_models::burn::optim::{GradientsParams, ModuleOptimizer};
 use vitac_models::burn::tensor::{Device, Distribution, Int, Tensor, TensorData};
 use vitac_models::io::{expected_shape, Dim};
 use vitac_models::{DataFacts, Inputs, ModelConfig};
@@ -201,7 +201,8 @@ fn bench_on_pool(
     let pct = |q: f64| t[((t.len() - 1) as f64 * q).round() as usize];
     let ad = device.clone().autodiff();
     let mut tm = init_model(&cfg, &ad, 0)?;
-    let mut optim = AdamWConfig::new().with_weight_decay(0.01).init();
+    // The engine's AdamW, as training uses it.
+    let mut optim = ModuleOptimizer::from(vitac_models::optim::FusedAdamW::new(0.01));
     let ce = CrossEntropyLossConfig::new().init(&ad);
     let batch = random_batch(&task, &facts, 8);
     let xb = to_inputs(&batch, &ad)?;

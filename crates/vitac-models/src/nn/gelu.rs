@@ -26,6 +26,8 @@ use burn::backend::{Autodiff, Flex};
 use burn::tensor::{DType, Tensor, TensorData};
 use rayon::prelude::*;
 
+use crate::cpu::dense;
+
 /// GELU of `x`, any shape.
 pub fn gelu<const D: usize>(x: Tensor<D>) -> Tensor<D> {
     if x.dtype() != DType::F32 {
@@ -69,7 +71,7 @@ fn gelu_tracked(x: FloatTensor<Autodiff<Flex>>) -> FloatTensor<Autodiff<Flex>> {
 }
 
 fn gelu_flex(x: &FlexTensor) -> FlexTensor {
-    let x = contiguous(x);
+    let x = dense(x);
     let src = x.storage::<f32>();
     let mut out = vec![0.0f32; src.len()];
     for_chunks(src, None, &mut out, kernels::gelu);
@@ -78,7 +80,7 @@ fn gelu_flex(x: &FlexTensor) -> FlexTensor {
 
 /// `grad * d gelu / dx` at `x`.
 fn gelu_grad_flex(x: &FlexTensor, grad: &FlexTensor) -> FlexTensor {
-    let (x, grad) = (contiguous(x), contiguous(grad));
+    let (x, grad) = (dense(x), dense(grad));
     let mut out = vec![0.0f32; x.storage::<f32>().len()];
     for_chunks(
         x.storage::<f32>(),
@@ -87,16 +89,6 @@ fn gelu_grad_flex(x: &FlexTensor, grad: &FlexTensor) -> FlexTensor {
         kernels::gelu_grad,
     );
     tensor_like(&x, out)
-}
-
-/// `x` laid out densely from offset 0 (a copy only where it is a view).
-fn contiguous(x: &FlexTensor) -> FlexTensor {
-    let n = x.layout().num_elements();
-    if x.is_contiguous() && x.layout().start_offset() == 0 && x.storage::<f32>().len() == n {
-        x.clone()
-    } else {
-        x.to_contiguous()
-    }
 }
 
 fn tensor_like(x: &FlexTensor, values: Vec<f32>) -> FlexTensor {

@@ -161,8 +161,12 @@ impl PatchEmbed {
     /// `W_f rows(s (x - 1/2)) + W_d rows(g (x - x_0)) = (s W_f + g W_d) R - g W_d R_0 - (s/2) W_f 1`,
     /// where `R_0` (the first frame's rows) is embedded once per clip, not
     /// once per frame; the magnitude `|g (R - R_0)| = |g| |R - R_0|` is the
-    /// only per-pixel pass left. Two matmuls of the frame's width instead of
-    /// one of three times it, one patch cut instead of three, no stacking.
+    /// only per-pixel pass left. Two matmuls of the frame's width (and one of
+    /// the first frames') instead of one of three times it, one patch cut
+    /// instead of three, no stacking. The frame and its first frame are
+    /// embedded apart and subtracted, so the change's rounding error scales
+    /// with the frames' size rather than the change's (about 1e-6 relative,
+    /// the order of the matmuls' own rounding).
     fn embed_rows(&self, x: Tensor<5>) -> Tensor<5> {
         let [b, t, c, h, w] = x.dims();
         let [out, _, kh, kw] = self.proj.weight.dims();

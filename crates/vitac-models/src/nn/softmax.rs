@@ -22,6 +22,8 @@ use burn::backend::{Autodiff, Flex};
 use burn::tensor::{DType, Tensor, TensorData};
 use rayon::prelude::*;
 
+use crate::cpu::dense;
+
 /// Softmax of `x` along `dim` (rows sum to 1).
 pub fn softmax<const D: usize>(x: Tensor<D>, dim: usize) -> Tensor<D> {
     if dim + 1 == D && x.dtype() == DType::F32 {
@@ -82,16 +84,6 @@ fn softmax_grad(output: &FlexTensor, grad: &FlexTensor) -> FlexTensor {
             }
         });
     FlexTensor::from_data(TensorData::new(out, shape))
-}
-
-/// `x` laid out densely from offset 0 (a copy only where it is a view).
-fn dense(x: &FlexTensor) -> FlexTensor {
-    let n = x.layout().num_elements();
-    if x.is_contiguous() && x.layout().start_offset() == 0 && x.storage::<f32>().len() == n {
-        x.clone()
-    } else {
-        x.to_contiguous()
-    }
 }
 
 #[cfg(test)]

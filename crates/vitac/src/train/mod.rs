@@ -36,7 +36,7 @@ use vitac_data::rng::{splitmix64, Rng};
 use vitac_data::task::TaskSpec;
 use vitac_models::burn::module::Module;
 use vitac_models::burn::nn::loss::CrossEntropyLossConfig;
-use vitac_models::burn::optim::{AdamWConfig, GradientsParams, ModuleOptimizer};
+use vitac_models::burn::optim::{GradientsParams, ModuleOptimizer};
 use vitac_models::burn::tensor::{Device, Int, Tensor, TensorData};
 use vitac_models::{Model, ModelConfig};
 
@@ -156,10 +156,15 @@ fn optimizer(cfg: &TrainConfig) -> ModuleOptimizer {
     use vitac_models::burn::optim::SgdConfig;
     let clip = cfg.grad_clip.map(GradientClippingConfig::Norm);
     match cfg.optimizer {
-        OptimizerKind::AdamW => AdamWConfig::new()
-            .with_weight_decay(cfg.weight_decay as f32)
-            .with_grad_clipping(clip)
-            .init(),
+        OptimizerKind::AdamW => {
+            let optim = ModuleOptimizer::from(vitac_models::optim::FusedAdamW::new(
+                cfg.weight_decay as f32,
+            ));
+            match clip {
+                Some(clip) => optim.with_grad_clipping(clip.init()),
+                None => optim,
+            }
+        }
         OptimizerKind::Sgd { momentum } => SgdConfig::new()
             .with_momentum(Some(MomentumConfig {
                 momentum,
