@@ -237,4 +237,53 @@ mod tests {
             .into_scalar::<f32>();
         assert!(bias_diff < 1e-6);
     }
+
+    /// A micro STR-CMFNet trained three steps from the same weights on the
+    /// same batch under both optimizers gives the same logits, to float
+    /// rounding: the fused pass changes how the update is computed, not
+    /// what a training run learns.
+    #[test]
+    fn a_model_trains_the_same_under_both() {
+        use crate::models::fit_test::{autodiff_exclusive, grasp_state_inputs};
+        use crate::models::str_cmfnet::StrCmfNetConfig;
+        use crate::zoo::Network;
+        use burn::nn::loss::CrossEntropyLossConfig;
+        use burn::tensor::Int;
+        autodiff_exclusive(|| {
+            let device = Device::flex().autodiff();
+            device.seed(5);
+            let config = StrCmfNetConfig {
+                dropout: 0.0,
+                ..StrCmfNetConfig::micro()
+            };
+            let model = config.init(&device);
+            let x = grasp_state_inputs(&config, 6, &device);
+            let y = Tensor::<1, Int>::from_data(
+                TensorData::new(vec![0i64, 1, 2, 0, 1, 2], [6]),
+                &device,
+            );
+            let ce = CrossEntropyLossConfig::new().init(&device);
+            let train = |mut optim: ModuleOptimizer| {
+                let mut m = model.clone();
+                for _ in 0..3 {
+                    let loss = ce.forward(m.forward(&x).logits[0].clone(), y.clone());
+                    let grads = GradientsParams::from_grads(loss.backward(), &m);
+                    m = optim.step(1e-3, m, grads);
+                }
+                values(m.forward(&x).logits[0].clone())
+            };
+            let ours = train(FusedAdamW::new(0.01).into());
+            let burns = train(AdamWConfig::new().with_weight_decay(0.01).init());
+            let start = values(model.forward(&x).logits[0].clone());
+            let moved = start
+                .iter()
+                .zip(&ours)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0f32, f32::max);
+            assert!(moved > 1e-3, "training did not move the logits ({moved})");
+            for (a, b) in ours.iter().zip(&burns) {
+                assert!((a - b).abs() < 1e-5 * (1.0 + b.abs()), "{a} vs {b}");
+            }
+        });
+    }
 }
