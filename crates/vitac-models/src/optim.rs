@@ -183,13 +183,10 @@ impl Step {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::models::fit_test::values;
     use burn::nn::{Linear, LinearConfig};
     use burn::optim::{GradientsParams, ModuleOptimizer};
     use burn::tensor::Distribution;
-
-    fn values<const D: usize>(x: Tensor<D>) -> Vec<f32> {
-        x.into_data().try_to_vec::<f32>().unwrap()
-    }
 
     /// Five steps of a layer big enough to run in parallel chunks, under
     /// Burn's AdamW and the fused one from the same start: the same

@@ -30,6 +30,11 @@ pub fn grasp_state_inputs(s: &StrCmfNetConfig, n: usize, device: &Device) -> Inp
         .with("force", Values::R2(force), None)
 }
 
+/// A tensor's values, in row-major order.
+pub fn values<const D: usize>(x: Tensor<D>) -> Vec<f32> {
+    x.into_data().try_to_vec::<f32>().unwrap()
+}
+
 static AUTODIFF: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
 /// Runs `f` while no other test of this crate that takes the lock runs its

@@ -246,11 +246,8 @@ mod kernels {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::models::fit_test::values;
     use burn::tensor::{Device, Distribution};
-
-    fn values<const D: usize>(x: Tensor<D>) -> Vec<f32> {
-        x.into_data().try_to_vec::<f32>().unwrap()
-    }
 
     /// Φ, φ and exp against f64 references over the range GELU meets, with
     /// the tails where Φ reaches 0 and 1.

@@ -89,11 +89,8 @@ fn softmax_grad(output: &FlexTensor, grad: &FlexTensor) -> FlexTensor {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::models::fit_test::values;
     use burn::tensor::{Device, Distribution};
-
-    fn values<const D: usize>(x: Tensor<D>) -> Vec<f32> {
-        x.into_data().try_to_vec::<f32>().unwrap()
-    }
 
     /// Under autodiff the op gives Burn's softmax and Burn's gradient, for
     /// rows long and short, on a transposed view, with padding-sized (-1e9)
