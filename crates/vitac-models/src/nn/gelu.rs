@@ -74,20 +74,18 @@ fn gelu_flex(x: &FlexTensor) -> FlexTensor {
     let x = dense(x);
     let src = x.storage::<f32>();
     let mut out = vec![0.0f32; src.len()];
-    for_chunks(src, None, &mut out, kernels::gelu);
+    for_chunks(&mut out, |span, out| kernels::gelu(&src[span], out));
     tensor_like(&x, out)
 }
 
 /// `grad * d gelu / dx` at `x`.
 fn gelu_grad_flex(x: &FlexTensor, grad: &FlexTensor) -> FlexTensor {
     let (x, grad) = (dense(x), dense(grad));
-    let mut out = vec![0.0f32; x.storage::<f32>().len()];
-    for_chunks(
-        x.storage::<f32>(),
-        Some(grad.storage::<f32>()),
-        &mut out,
-        kernels::gelu_grad,
-    );
+    let (xs, gs) = (x.storage::<f32>(), grad.storage::<f32>());
+    let mut out = vec![0.0f32; xs.len()];
+    for_chunks(&mut out, |span, out| {
+        kernels::gelu_grad(&xs[span.clone()], &gs[span], out)
+    });
     tensor_like(&x, out)
 }
 
@@ -98,21 +96,16 @@ fn tensor_like(x: &FlexTensor, values: Vec<f32>) -> FlexTensor {
 /// Elements a task: big enough that a thread's start-up is paid for.
 const CHUNK: usize = 1 << 14;
 
-/// Runs `kernel(x, grad, out)` over matching chunks, in parallel when there
-/// is more than one chunk.
-fn for_chunks(
-    x: &[f32],
-    grad: Option<&[f32]>,
-    out: &mut [f32],
-    kernel: fn(&[f32], Option<&[f32]>, &mut [f32]),
-) {
-    if x.len() <= CHUNK {
-        kernel(x, grad, out);
+/// Runs `kernel(span, out[span])` over chunks of `out`, in parallel when
+/// there is more than one chunk.
+fn for_chunks(out: &mut [f32], kernel: impl Fn(std::ops::Range<usize>, &mut [f32]) + Sync) {
+    if out.len() <= CHUNK {
+        let n = out.len();
+        kernel(0..n, out);
         return;
     }
     out.par_chunks_mut(CHUNK).enumerate().for_each(|(i, out)| {
-        let span = i * CHUNK..i * CHUNK + out.len();
-        kernel(&x[span.clone()], grad.map(|g| &g[span]), out);
+        kernel(i * CHUNK..i * CHUNK + out.len(), out);
     });
 }
 
@@ -120,7 +113,7 @@ fn for_chunks(
 /// chosen at run time.
 mod kernels {
     /// `out = gelu(x)`.
-    pub fn gelu(x: &[f32], _: Option<&[f32]>, out: &mut [f32]) {
+    pub fn gelu(x: &[f32], out: &mut [f32]) {
         #[cfg(target_arch = "x86_64")]
         {
             if std::arch::is_x86_feature_detected!("avx512f") {
@@ -138,8 +131,7 @@ mod kernels {
     }
 
     /// `out = grad * gelu'(x)`.
-    pub fn gelu_grad(x: &[f32], grad: Option<&[f32]>, out: &mut [f32]) {
-        let grad = grad.expect("the gradient kernel takes a gradient");
+    pub fn gelu_grad(x: &[f32], grad: &[f32], out: &mut [f32]) {
         #[cfg(target_arch = "x86_64")]
         {
             if std::arch::is_x86_feature_detected!("avx512f") {
