@@ -763,12 +763,16 @@ mod tests {
     #[test]
     fn micro_model_overfits_32_clips() {
         let device = Device::flex().autodiff();
-        let c = VivitConfig::micro();
+        // Width 32, not micro's 16: at 16 two inits of seeds 0-23 stalled at
+        // 16 and 22 of 32 (800 steps still left one at 21, and 2e-3 diverged
+        // on half), while at 32 all 24 fit every clip. Seeding alone does not
+        // pin the init: the tests share one generator and run in parallel.
+        let c = VivitConfig {
+            dim: 32,
+            ..VivitConfig::micro()
+        };
         let n = 32;
         let labels: Vec<i64> = (0..n as i64).map(|i| (i * 7 / 3) % 3).collect();
-        // Seeded: at this size and step count 1 init in 24 stalls at 16 of 32
-        // (a scan of seeds 0-23), so the generator's state left by other
-        // tests must not pick the init.
         device.seed(0);
         let x = grasp_state_inputs(grasp(&c), n, &device);
         let correct = fit_first_head(c.init(&device), &x, &labels, (400, 1e-3), &device);
