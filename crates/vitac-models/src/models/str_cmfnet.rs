@@ -186,6 +186,10 @@ pub struct StrCmfNetConfig {
     /// (a signed change cancels within a patch; its magnitude does not).
     #[serde(default)]
     pub delta_magnitude: bool,
+    /// With `delta_magnitude`, embed it saturated (`tanh`): a patch then
+    /// weighs how many of its pixels changed (see `ChangeEmbedding::saturate`).
+    #[serde(default)]
+    pub delta_saturate: bool,
     /// With `frame_delta`, the change's scale before embedding (4: the
     /// frames' own scale).
     #[serde(default = "frame_scale")]
@@ -294,6 +298,7 @@ impl StrCmfNetConfig {
             head_hidden: 0,
             frame_delta: false,
             delta_magnitude: false,
+            delta_saturate: false,
             delta_gain: frame_scale(),
             change_stem: 0,
             frm_gate_bias: None,
@@ -355,6 +360,7 @@ impl StrCmfNetConfig {
     pub fn change_embedding(&self) -> Option<ChangeEmbedding> {
         self.frame_delta.then_some(ChangeEmbedding {
             magnitude: self.delta_magnitude,
+            saturate: self.delta_saturate,
             gain: self.delta_gain,
             stem: self.change_stem,
         })

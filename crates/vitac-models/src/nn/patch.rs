@@ -11,6 +11,12 @@ use burn::tensor::{Device, Tensor};
 pub struct ChangeEmbedding {
     /// Also embed `|x_t - x_0|`.
     pub magnitude: bool,
+    /// With `magnitude`, embed it saturated, `tanh(|g (x_t - x_0)|)`: each
+    /// pixel then counts about 1 once it has changed by more than `1/g`, so
+    /// a patch's embedding weighs how many of its pixels changed (the
+    /// contact area GelSight processing gets by thresholding the difference
+    /// image) rather than by how much.
+    pub saturate: bool,
     /// Scale of the change before embedding (frames enter at 4 (x - 0.5),
     /// about unit spread; changes are a few grey levels, so a larger gain
     /// lets them start at a comparable size).
@@ -53,6 +59,9 @@ pub struct PatchEmbed {
     pub pos_time: Param<Tensor<5>>,
     #[module(skip)]
     pub change_gain: f32,
+    /// [`ChangeEmbedding::saturate`].
+    #[module(skip)]
+    pub saturate_magnitude: bool,
 }
 
 impl PatchEmbed {
@@ -95,6 +104,16 @@ impl PatchEmbed {
             pos_space: init([1, 1, dim, grid.1, grid.0]),
             pos_time: init([1, frames, dim, 1, 1]),
             change_gain: change.map_or(4.0, |c| c.gain),
+            saturate_magnitude: change.is_some_and(|c| c.saturate),
+        }
+    }
+
+    /// The embedded magnitude of a change already scaled by the gain:
+    /// `|delta|`, or `tanh |delta|` when saturated.
+    fn magnitude<const D: usize>(&self, delta: Tensor<D>) -> Tensor<D> {
+        match self.saturate_magnitude {
+            true => delta.abs().tanh(),
+            false => delta.abs(),
         }
     }
 
@@ -131,14 +150,14 @@ impl PatchEmbed {
             if let Some(stem) = &self.change_stem {
                 use super::gelu::gelu;
                 let input = match &self.delta_magnitude_proj {
-                    Some(_) => Tensor::cat(vec![delta.clone(), delta.clone().abs()], 1),
+                    Some(_) => Tensor::cat(vec![delta.clone(), self.magnitude(delta.clone())], 1),
                     None => delta.clone(),
                 };
                 let pixels = gelu(stem.out.forward(gelu(stem.hidden.forward(input))));
                 stem_out = Some(patch_linear(vec![pixels], &[&stem.proj]));
             }
             if let Some(magnitude_proj) = &self.delta_magnitude_proj {
-                inputs.push(delta.clone().abs());
+                inputs.push(self.magnitude(delta.clone()));
                 convs.push(magnitude_proj);
             }
             inputs.push(delta);
@@ -212,9 +231,15 @@ impl PatchEmbed {
                 .matmul(change.transpose())
                 .reshape([b, 1, g, out]);
         if let Some(magnitude_proj) = &self.delta_magnitude_proj {
-            let magnitude = flat(magnitude_proj).mul_scalar(self.change_gain.abs());
             let moved = (per_clip - first).abs().reshape([b * t * g, k]);
-            y = y + moved.matmul(magnitude.transpose()).reshape([b, t, g, out]);
+            let embedded = if self.saturate_magnitude {
+                let saturated = moved.mul_scalar(self.change_gain.abs()).tanh();
+                saturated.matmul(flat(magnitude_proj).transpose())
+            } else {
+                let magnitude = flat(magnitude_proj).mul_scalar(self.change_gain.abs());
+                moved.matmul(magnitude.transpose())
+            };
+            y = y + embedded.reshape([b, t, g, out]);
         }
         (y + shift.reshape([1, 1, 1, out]))
             .swap_dims(2, 3)
@@ -342,6 +367,7 @@ mod tests {
         let device = Device::flex();
         let change = ChangeEmbedding {
             magnitude: false,
+            saturate: false,
             gain: 4.0,
             stem: 0,
         };
@@ -361,6 +387,7 @@ mod tests {
             pos_space: with.pos_space.clone(),
             pos_time: with.pos_time.clone(),
             change_gain: 4.0,
+            saturate_magnitude: false,
         };
         let frame = Tensor::<5>::random([2, 1, 3, 6, 8], Distribution::Uniform(0.0, 1.0), &device);
         let still = frame.clone().repeat_dim(1, 3);
@@ -415,13 +442,16 @@ mod fold_tests {
         device.seed(3);
         let cases = [
             None,
-            Some((false, 4.0)),
-            Some((true, 16.0)),
-            Some((true, -2.5)),
+            Some((false, false, 4.0)),
+            Some((true, false, 16.0)),
+            Some((true, false, -2.5)),
+            Some((true, true, 16.0)),
+            Some((true, true, -2.5)),
         ];
         for case in cases {
-            let change = case.map(|(magnitude, gain)| ChangeEmbedding {
+            let change = case.map(|(magnitude, saturate, gain)| ChangeEmbedding {
                 magnitude,
+                saturate,
                 gain,
                 stem: 0,
             });
@@ -431,15 +461,22 @@ mod fold_tests {
             assert!(diff < 1e-5, "{case:?}: {diff}");
         }
         let ad = device.autodiff();
+        for saturate in [false, true] {
+            folded_gradients_equal_the_pixel_paths(saturate, &ad);
+        }
+    }
+
+    fn folded_gradients_equal_the_pixel_paths(saturate: bool, ad: &Device) {
         let change = ChangeEmbedding {
             magnitude: true,
+            saturate,
             gain: 16.0,
             stem: 0,
         };
-        let embed = PatchEmbed::new(3, (8, 6), (4, 3), 5, Some(change), &ad);
-        let x = Tensor::<5>::random([2, 3, 3, 6, 8], Distribution::Uniform(0.0, 1.0), &ad);
+        let embed = PatchEmbed::new(3, (8, 6), (4, 3), 5, Some(change), ad);
+        let x = Tensor::<5>::random([2, 3, 3, 6, 8], Distribution::Uniform(0.0, 1.0), ad);
         // A loss that weighs every output differently.
-        let probe = Tensor::<5>::random([2, 3, 5, 2, 2], Distribution::Normal(0.0, 1.0), &ad);
+        let probe = Tensor::<5>::random([2, 3, 5, 2, 2], Distribution::Normal(0.0, 1.0), ad);
         let grads = |y: Tensor<5>| (y * probe.clone()).sum().backward();
         let (folded, pixels) = (
             grads(embed.embed_rows(x.clone())),
@@ -455,11 +492,76 @@ mod fold_tests {
             let (a, b) = (w.grad(&folded).unwrap(), w.grad(&pixels).unwrap());
             let scale = b.clone().abs().max().into_scalar::<f32>();
             assert!(scale > 0.0);
-            assert!(max_diff(a, b) < 1e-4 * scale.max(1.0), "weight gradient");
+            assert!(
+                max_diff(a, b) < 1e-4 * scale.max(1.0),
+                "weight gradient ({saturate})"
+            );
             let bias = conv.bias.as_ref().unwrap();
             let (a, b) = (bias.grad(&folded).unwrap(), bias.grad(&pixels).unwrap());
-            assert!(max_diff(a, b) < 1e-4, "bias gradient");
+            assert!(max_diff(a, b) < 1e-4, "bias gradient ({saturate})");
         }
+    }
+
+    /// With only the magnitude's weights (all ones), a patch's output is
+    /// the sum over its pixels of `|g delta|`, or of `tanh |g delta|` when
+    /// saturated: 4 pixels changed by 0.25 and 2 by 0.5 give the same
+    /// linear sum (16 at g = 16), but the saturated one counts pixels:
+    /// 4 tanh 4 against 2 tanh 8.
+    #[test]
+    fn a_saturated_magnitude_counts_changed_pixels() {
+        let device = Device::flex();
+        let patch_output = |saturate: bool, pixels: usize, by: f32| {
+            let change = ChangeEmbedding {
+                magnitude: true,
+                saturate,
+                gain: 16.0,
+                stem: 0,
+            };
+            let mut embed = PatchEmbed::new(2, (4, 3), (4, 3), 1, Some(change), &device);
+            let zero = |c: &Conv2d| {
+                let mut c = c.clone();
+                c.weight = Param::from_tensor(c.weight.val().zeros_like());
+                c.bias = c.bias.map(|b| Param::from_tensor(b.val().zeros_like()));
+                c
+            };
+            embed.proj = zero(&embed.proj);
+            embed.delta_proj = embed.delta_proj.as_ref().map(zero);
+            let magnitude = zero(embed.delta_magnitude_proj.as_ref().unwrap());
+            embed.delta_magnitude_proj = Some(Conv2d {
+                weight: Param::from_tensor(magnitude.weight.val().ones_like()),
+                ..magnitude
+            });
+            // Two frames of 4 x 3 pixels (one patch), the second with
+            // `pixels` of its first channel raised by `by`.
+            let mut values = vec![0.5f32; 2 * 3 * 12];
+            for v in &mut values[36..36 + pixels] {
+                *v += by;
+            }
+            let x = Tensor::<5>::from_data(
+                burn::tensor::TensorData::new(values, [1, 2, 3, 3, 4]),
+                &device,
+            );
+            let y = crate::models::fit_test::values(embed.embed_rows(x.clone()));
+            let reference = crate::models::fit_test::values(embed.embed_pixels(x));
+            assert!((y[1] - reference[1]).abs() < 1e-5);
+            (y[0], y[1])
+        };
+        for saturate in [false, true] {
+            let (still, moved) = patch_output(saturate, 0, 0.0);
+            assert!(still.abs() < 1e-6 && moved.abs() < 1e-6);
+        }
+        let linear = (
+            patch_output(false, 4, 0.25).1,
+            patch_output(false, 2, 0.5).1,
+        );
+        assert!(
+            (linear.0 - 16.0).abs() < 1e-4 && (linear.1 - 16.0).abs() < 1e-4,
+            "{linear:?}"
+        );
+        let counted = (patch_output(true, 4, 0.25).1, patch_output(true, 2, 0.5).1);
+        let expected = (4.0 * 4f32.tanh(), 2.0 * 8f32.tanh());
+        assert!((counted.0 - expected.0).abs() < 1e-4, "{counted:?}");
+        assert!((counted.1 - expected.1).abs() < 1e-4, "{counted:?}");
     }
 }
 
@@ -479,6 +581,7 @@ mod stem_tests {
         device.seed(0);
         let change = ChangeEmbedding {
             magnitude: true,
+            saturate: false,
             gain: 4.0,
             stem: 4,
         };
@@ -543,6 +646,7 @@ mod matmul_tests {
         let device = Device::flex().autodiff();
         let change = ChangeEmbedding {
             magnitude: true,
+            saturate: false,
             gain: 4.0,
             stem: 0,
         };
