@@ -102,14 +102,14 @@ PAPER = dict(
     force_params=1,
     window="exploration",
     classes=3, dropout=0.1, head_hidden=0,
-    frame_delta=False, delta_magnitude=False, delta_gain=4.0, change_stem=0,
-    frm_gate_bias=None,
+    frame_delta=False, delta_magnitude=False, delta_saturate=False, delta_gain=4.0,
+    change_stem=0, frm_gate_bias=None,
     time_pooling="mean", pool_norm="token", head_stages=1,
 )
 # serde(default) of the fields that have one (a config JSON may lack them).
 SERDE_DEFAULTS = dict(
     window="exploration", head_hidden=0, frame_delta=False, delta_magnitude=False,
-    delta_gain=4.0, change_stem=0, frm_gate_bias=None, time_pooling="mean",
+    delta_saturate=False, delta_gain=4.0, change_stem=0, frm_gate_bias=None, time_pooling="mean",
     pool_norm="token", head_stages=4,
 )
 TUPLE_FIELDS = ("vision_size", "vision_patch", "tactile_size", "tactile_patch",
@@ -455,12 +455,12 @@ class ChangeStem(nn.Module):
 
 class PatchEmbed(nn.Module):
     """patch.rs PatchEmbed: frames (x - 0.5) * 4 embedded by `proj`; with a change
-    embedding also delta = (x - x_0) * gain by `delta_proj`, |delta| by
-    `delta_magnitude_proj` and the per-pixel stem's output; all one matmul of stacked
+    embedding also delta = (x - x_0) * gain by `delta_proj`, |delta| (tanh |delta| when
+    saturated) by `delta_magnitude_proj` and the per-pixel stem's output; all one matmul of stacked
     patch rows; + pos_space [1, 1, C, Gh, Gw] + pos_time [1, T, C, 1, 1], N(0, 0.02)."""
 
     def __init__(self, frames, size, patch, dim, change=None):
-        """change: None or dict(magnitude=bool, gain=float, stem=int)."""
+        """change: None or dict(magnitude=bool, gain=float, stem=int[, saturate=bool])."""
         super().__init__()
         g = (size[0] // patch[0], size[1] // patch[1])
         k = (patch[1], patch[0])
@@ -476,6 +476,10 @@ class PatchEmbed(nn.Module):
         self.pos_space = nn.Parameter(torch.randn(1, 1, dim, g[1], g[0]) * 0.02)
         self.pos_time = nn.Parameter(torch.randn(1, frames, dim, 1, 1) * 0.02)
         self.change_gain = change["gain"] if change is not None else 4.0
+        self.saturate = change is not None and change.get("saturate", False)
+
+    def magnitude(self, delta):  # patch.rs PatchEmbed::magnitude
+        return delta.abs().tanh() if self.saturate else delta.abs()
 
     def forward(self, x):  # [B, T, 3, H, W] in [0, 1] -> [B, T, C, Gh, Gw]
         b, t, c, h, w = x.shape
@@ -487,12 +491,12 @@ class PatchEmbed(nn.Module):
             delta = ((x - first) * self.change_gain).reshape(b * t, c, h, w)
             if self.change_stem is not None:
                 st = self.change_stem
-                inp = (torch.cat([delta, delta.abs()], 1)
+                inp = (torch.cat([delta, self.magnitude(delta)], 1)
                        if self.delta_magnitude_proj is not None else delta)
                 pixels = F.gelu(st.out(F.gelu(st.hidden(inp))))
                 stem_out = patch_linear([pixels], [st.proj])
             if self.delta_magnitude_proj is not None:
-                inputs.append(delta.abs())
+                inputs.append(self.magnitude(delta))
                 convs.append(self.delta_magnitude_proj)
             inputs.append(delta)
             convs.append(self.delta_proj)
@@ -700,7 +704,8 @@ class StrCmfNet(nn.Module):
             if c["pool_norm"] == "token" else [])
         self.pooled_norm = BurnBatchNorm(pooled) if c["pool_norm"] == "batch" else None
         change = (dict(magnitude=c["delta_magnitude"], gain=c["delta_gain"],
-                       stem=c["change_stem"]) if c["frame_delta"] else None)
+                       stem=c["change_stem"], saturate=c["delta_saturate"])
+                  if c["frame_delta"] else None)
         self.vision_embed = (PatchEmbed(c["frames"], c["vision_size"], c["vision_patch"],
                                         c["dims"][0], change) if has_vision(c) else None)
         self.tactile_embed = (PatchEmbed(c["frames"], c["tactile_size"], c["tactile_patch"],
