@@ -37,7 +37,49 @@ pub fn resize_rgb(src: &[u8], w: usize, h: usize, nw: usize, nh: usize) -> Vec<u
     }
     let wx = axis_weights(w, nw);
     let wy = axis_weights(h, nh);
-    // Horizontal pass into floats, then vertical.
+    // Horizontal pass into floats, then vertical; each output is summed over
+    // its taps in source order (the vertical pass a whole row at a time, so it
+    // vectorises; the sums are the same in every element).
+    let mut tmp = vec![0f32; h * nw * 3];
+    let mut row_f32 = vec![0f32; w * 3];
+    for (row, out) in src.chunks_exact(w * 3).zip(tmp.chunks_exact_mut(nw * 3)) {
+        for (f, &v) in row_f32.iter_mut().zip(row) {
+            *f = v as f32;
+        }
+        for ((first, ws), px) in wx.iter().zip(out.chunks_exact_mut(3)) {
+            let taps = &row_f32[first * 3..(first + ws.len()) * 3];
+            let mut acc = [0f32; 3];
+            for (wgt, tap) in ws.iter().zip(taps.chunks_exact(3)) {
+                acc[0] += wgt * tap[0];
+                acc[1] += wgt * tap[1];
+                acc[2] += wgt * tap[2];
+            }
+            px.copy_from_slice(&acc);
+        }
+    }
+    let mut out = vec![0u8; nh * nw * 3];
+    let mut acc = vec![0f32; nw * 3];
+    for ((first, ws), out_row) in wy.iter().zip(out.chunks_exact_mut(nw * 3)) {
+        acc.fill(0.0);
+        for (k, wgt) in ws.iter().enumerate() {
+            let tmp_row = &tmp[(first + k) * nw * 3..(first + k + 1) * nw * 3];
+            for (a, t) in acc.iter_mut().zip(tmp_row) {
+                *a += wgt * t;
+            }
+        }
+        for (o, a) in out_row.iter_mut().zip(&acc) {
+            *o = (a + 0.5).clamp(0.0, 255.0) as u8;
+        }
+    }
+    out
+}
+
+/// The first version of [`resize_rgb`], index by index: the reference its
+/// rewrite must equal byte for byte.
+#[cfg(test)]
+fn resize_rgb_indexed(src: &[u8], w: usize, h: usize, nw: usize, nh: usize) -> Vec<u8> {
+    let wx = axis_weights(w, nw);
+    let wy = axis_weights(h, nh);
     let mut tmp = vec![0f32; h * nw * 3];
     for y in 0..h {
         for (ox, (first, ws)) in wx.iter().enumerate() {
@@ -90,5 +132,25 @@ mod tests {
         assert!((mean(&src) - mean(&out)).abs() < 0.6);
         let same = resize_rgb(&src, w, h, w, h);
         assert_eq!(same, src);
+    }
+
+    #[test]
+    fn the_row_passes_equal_the_indexed_version_byte_for_byte() {
+        let (w, h) = (200, 150);
+        let src: Vec<u8> = (0..w * h * 3)
+            .map(|k| ((k * 37 + k / 7) % 256) as u8)
+            .collect();
+        for (nw, nh) in [
+            (100, 75),
+            (80, 60),
+            (64, 64),
+            (199, 149),
+            (320, 240),
+            (7, 3),
+        ] {
+            let fast = resize_rgb(&src, w, h, nw, nh);
+            assert_eq!(fast.len(), nw * nh * 3);
+            assert!(fast == resize_rgb_indexed(&src, w, h, nw, nh), "{nw}x{nh}");
+        }
     }
 }
