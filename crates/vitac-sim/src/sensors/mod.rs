@@ -59,6 +59,19 @@ impl NoiseCursor<'_> {
         self.pos = (self.pos + 1) & (NOISE_LEN - 1);
         self.values[self.pos]
     }
+
+    /// The next `out.len()` samples, as that many calls of
+    /// [`sample`](Self::sample) would give them.
+    pub fn fill(&mut self, out: &mut [f32]) {
+        let mut filled = 0;
+        while filled < out.len() {
+            let start = (self.pos + 1) & (NOISE_LEN - 1);
+            let run = (NOISE_LEN - start).min(out.len() - filled);
+            out[filled..filled + run].copy_from_slice(&self.values[start..start + run]);
+            filled += run;
+            self.pos = (start + run - 1) & (NOISE_LEN - 1);
+        }
+    }
 }
 
 /// Which samples of a sensor an episode records.
@@ -217,6 +230,28 @@ impl Tile {
 mod tests {
     use super::*;
     use vitac_data::PhaseMarker;
+
+    /// `fill` gives what as many `sample` calls give, across the table's
+    /// end, and leaves the cursor where they would.
+    #[test]
+    fn a_filled_run_equals_sequential_samples() {
+        let table = NoiseTable::new(&mut Rng::stream(3, &[]));
+        for key in [0u64, 7, 12345] {
+            let mut a = table.frame(key);
+            let mut b = table.frame(key);
+            // Start 10 samples before the table's end, then cross it.
+            let skip = (NOISE_LEN - 10 - a.pos) & (NOISE_LEN - 1);
+            for _ in 0..skip {
+                a.sample();
+                b.sample();
+            }
+            let mut run = vec![0f32; 25];
+            a.fill(&mut run);
+            let one_by_one: Vec<f32> = (0..25).map(|_| b.sample()).collect();
+            assert_eq!(run, one_by_one);
+            assert_eq!(a.sample(), b.sample());
+        }
+    }
 
     #[test]
     fn sample_times_follow_rate_stride_and_phases() {

@@ -301,28 +301,34 @@ impl TactileScene {
         let el = cfg.light_elevation;
         let (ce, se) = (el.cos(), el.sin());
         let inv2px = 1.0 / (2.0 * px as f32);
-        for j in 0..h {
-            for i in 0..w {
-                let k = (j + 1) * (w + 2) + (i + 1);
-                let (gx, gy) = if active {
-                    (
-                        (depth[k + 1] - depth[k - 1]) * inv2px,
-                        (depth[k + w + 2] - depth[k - w - 2]) * inv2px,
-                    )
-                } else {
-                    (0.0, 0.0)
-                };
-                // Gel height is minus the depth: normal ~ (dz/dx, dz/dy, 1) in image axes.
-                let inv_n = 1.0 / (1.0 + gx * gx + gy * gy).sqrt();
-                let o = (j * w + i) * 3;
-                for c in 0..3 {
-                    let (lx, ly) = cfg.light_dirs[c];
-                    let lambert = ((gx * lx + gy * ly) * ce + se) * inv_n / se;
-                    let v = self.background[o + c] * (1.0 + self.gain * (lambert - 1.0))
-                        + cfg.noise * noise.sample();
-                    out[o + c] = to_u8(v);
+        // Shading factors first, then one pass over the channels that
+        // vectorises; without contact the gel is flat and every factor is 1
+        // (exactly: the Lambert ratio is se / se).
+        let mut shade = vec![1f32; w * h * 3];
+        if active {
+            for (j, row) in shade.chunks_exact_mut(w * 3).enumerate() {
+                for (i, px_shade) in row.chunks_exact_mut(3).enumerate() {
+                    let k = (j + 1) * (w + 2) + (i + 1);
+                    let gx = (depth[k + 1] - depth[k - 1]) * inv2px;
+                    let gy = (depth[k + w + 2] - depth[k - w - 2]) * inv2px;
+                    // Gel height is minus the depth: normal ~ (dz/dx, dz/dy, 1) in image axes.
+                    let inv_n = 1.0 / (1.0 + gx * gx + gy * gy).sqrt();
+                    for (f, &(lx, ly)) in px_shade.iter_mut().zip(&cfg.light_dirs) {
+                        let lambert = ((gx * lx + gy * ly) * ce + se) * inv_n / se;
+                        *f = 1.0 + self.gain * (lambert - 1.0);
+                    }
                 }
             }
+        }
+        let mut sensor_noise = vec![0f32; w * h * 3];
+        noise.fill(&mut sensor_noise);
+        for (((o, &b), &f), &n) in out
+            .iter_mut()
+            .zip(&self.background)
+            .zip(&shade)
+            .zip(&sensor_noise)
+        {
+            *o = to_u8(b * f + cfg.noise * n);
         }
         self.draw_markers(s, out);
     }
