@@ -58,7 +58,8 @@ pub fn export_safetensors(
         .map_err(|e| TrainError::file(out, e))?;
     let parameters = model.num_params();
     if let Some(probe) = probe {
-        write_probe(&cfg.model, &model, probe, &device)?;
+        let facts = fitted_facts(run_dir, &cfg.model.task())?;
+        write_probe(&cfg.model, &model, &facts, probe, &device)?;
     }
     let count = SafetensorsStore::from_file(out)
         .get_all_tensors()
@@ -71,14 +72,29 @@ pub fn export_safetensors(
     })
 }
 
+/// The shapes the run's model was fitted to (`facts.json`); runs from before
+/// that file existed get the bench's synthetic shapes, which fit every model
+/// whose input widths the data does not decide.
+fn fitted_facts(
+    run_dir: &Path,
+    task: &vitac_data::task::TaskSpec,
+) -> Result<vitac_models::DataFacts, TrainError> {
+    let path = crate::train::RunDir::new(run_dir).facts();
+    match path.exists() {
+        true => crate::train::run_dir::read_json(&path),
+        false => Ok(synthetic_facts(task)),
+    }
+}
+
 fn write_probe(
     cfg: &vitac_models::ModelConfig,
     model: &vitac_models::Model,
+    facts: &vitac_models::DataFacts,
     path: &Path,
     device: &Device,
 ) -> Result<(), TrainError> {
     let task = cfg.task();
-    let batch = random_batch(&task, &synthetic_facts(&task), 2);
+    let batch = random_batch(&task, facts, 2);
     let x = to_inputs(&batch, device)?;
     model.check_inputs(&x)?;
     let outputs = model.forward(&x);

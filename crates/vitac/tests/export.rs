@@ -114,3 +114,38 @@ fn export_writes_pytorch_layouts_and_a_probe_the_model_reproduces() {
         assert!((a - b).abs() < 1e-5, "{a} vs {b}");
     }
 }
+
+/// A taxel run's probe carries the run's own taxel width (2 arrays of 4 x 4
+/// taxels, 3 axes each: 96 readings a step, and MulT `small` reads their
+/// changes beside them: 192), not the bench's synthetic 8, which the fitted
+/// model refuses.
+#[test]
+fn a_taxel_runs_probe_has_the_fitted_width() {
+    let p = Preset::by_name("slip-taxel").unwrap();
+    let src = Source::Memory {
+        name: "sim".into(),
+        classes: p.class_names(),
+        episodes: vitac::sim::simulate(&p, 10, 2, &|| {}),
+        redraw: None,
+    };
+    let mut cfg = TrainConfig::new(ModelConfig::preset("mult", "small").unwrap());
+    cfg.epochs = 1;
+    cfg.augment = None;
+    let dir = tempfile::tempdir().unwrap();
+    let opts = TrainOptions {
+        quiet: true,
+        ..Default::default()
+    };
+    train::train(&cfg, &src, dir.path(), &opts).unwrap();
+    let (weights, probe) = (
+        dir.path().join("w.safetensors"),
+        dir.path().join("p.safetensors"),
+    );
+    vitac::export::export_safetensors(dir.path(), &weights, Some(&probe)).unwrap();
+    let bytes = std::fs::read(&probe).unwrap();
+    let probe = SafeTensors::deserialize(&bytes).unwrap();
+    let tactile = probe.tensor("tactile").unwrap();
+    assert_eq!(tactile.shape()[0], 2);
+    assert_eq!(tactile.shape()[2], 2 * (2 * 16 * 3));
+    assert_eq!(probe.tensor("logits.slip").unwrap().shape(), &[2, 2]);
+}

@@ -269,6 +269,7 @@ fn open_session(
     }
     run_dir::write_json(&dir.config(), &cfg)?;
     run_dir::write_json(&dir.split(), &split)?;
+    run_dir::write_json(&dir.facts(), &facts)?;
     let _ = std::fs::remove_file(dir.metrics_log());
     let optim = optimizer(&cfg);
     Ok(Session {

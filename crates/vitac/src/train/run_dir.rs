@@ -28,6 +28,12 @@ impl RunDir {
     pub fn split(&self) -> PathBuf {
         self.root.join("split.json")
     }
+    /// `facts.json`: the [`DataFacts`](vitac_models::DataFacts) the model was
+    /// fitted to (input shapes, classes a head), so tools that feed the model
+    /// without its data (an export's probe) give it inputs of its own shapes.
+    pub fn facts(&self) -> PathBuf {
+        self.root.join("facts.json")
+    }
     /// `metrics.jsonl`: one epoch record a line.
     pub fn metrics_log(&self) -> PathBuf {
         self.root.join("metrics.jsonl")
