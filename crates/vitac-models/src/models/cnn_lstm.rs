@@ -181,21 +181,25 @@ impl ModelSpec for CnnLstmConfig {
     }
 
     fn flops(&self) -> f64 {
-        let ((w, h), frames) = match &self.samples {
-            SamplesOf::GraspState(c) => (c.vision_size, c.frames),
-            SamplesOf::Slip(c) => (c.vision_size, c.vision_frames),
+        let (vision, tactile, frames) = match &self.samples {
+            SamplesOf::GraspState(c) => (c.vision_size, c.tactile_size, c.frames),
+            SamplesOf::Slip(c) => (c.vision_size, c.tactile_size, c.vision_frames),
         };
         let c = self.cnn_channels as f64;
-        let px = (w * h) as f64;
-        let cnn =
-            2.0 * 9.0 * (px / 4.0 * 3.0 * c + px / 16.0 * 2.0 * c * c + px / 64.0 * 8.0 * c * c);
+        // Each stream's CNN at its own frame size (GelSight frames are larger).
+        let cnn = |(w, h): (usize, usize)| {
+            let px = (w * h) as f64;
+            2.0 * 9.0 * (px / 4.0 * 3.0 * c + px / 16.0 * 2.0 * c * c + px / 64.0 * 8.0 * c * c)
+        };
+        let m = self.modality();
+        let cnns = m.vision() as u8 as f64 * cnn(vision) + m.tactile() as u8 as f64 * cnn(tactile);
         let (hid, f) = (
             self.hidden as f64,
             (self.streams() * 4 * self.cnn_channels) as f64,
         );
         let lstm = 2.0 * 4.0 * hid * (f + hid)
             + (self.lstm_layers as f64 - 1.0) * 2.0 * 4.0 * hid * 2.0 * hid;
-        frames as f64 * (self.streams() as f64 * cnn + lstm)
+        frames as f64 * (cnns + lstm)
     }
 
     fn train_defaults(&self) -> TrainDefaults {
@@ -337,6 +341,41 @@ mod tests {
             unreachable!("grasp-state samples")
         };
         grasp_state_inputs(s, n, device)
+    }
+
+    /// Each stream's CNN is counted at its own frame size: the GelSight
+    /// frames (100 x 75) cost more than the camera's (80 x 60), by the pixel
+    /// ratio 7500 / 4800, the LSTM the same for either stream alone.
+    #[test]
+    fn flops_count_each_stream_at_its_frame_size() {
+        let with = |modality: Modality| {
+            let mut c = CnnLstmConfig::grasp_state();
+            if let SamplesOf::GraspState(g) = &mut c.samples {
+                g.modality = modality;
+            }
+            c.flops()
+        };
+        let (vision, tactile, both) = (
+            with(Modality::Vision),
+            with(Modality::Tactile),
+            with(Modality::Both),
+        );
+        // both = the two CNNs + an LSTM over twice the features; each alone
+        // = its CNN + the same one-stream LSTM, so the CNNs' difference is
+        // tactile - vision, and their ratio the pixel ratio.
+        let cnn_ratio = |lstm: f64| (tactile - lstm) / (vision - lstm);
+        assert!(tactile > vision, "{tactile} vs {vision}");
+        let c = CnnLstmConfig::grasp_state();
+        let (hid, f) = (c.hidden as f64, (4 * c.cnn_channels) as f64);
+        let SamplesOf::GraspState(g) = &c.samples else {
+            unreachable!("grasp-state samples")
+        };
+        let frames = g.frames as f64;
+        let lstm = frames
+            * (2.0 * 4.0 * hid * (f + hid)
+                + (c.lstm_layers as f64 - 1.0) * 2.0 * 4.0 * hid * 2.0 * hid);
+        assert!((cnn_ratio(lstm) - 7500.0 / 4800.0).abs() < 1e-9);
+        assert!(both > tactile);
     }
 
     #[test]

@@ -694,6 +694,27 @@ impl Network for Vtn {
         self.config.task()
     }
 
+    /// The force-sensor image has the rows and sensors the model was built
+    /// for (its LSTM or flattened branch is sized by them).
+    fn check(&self, x: &Inputs) -> Result<(), InputError> {
+        let c = &self.config;
+        if !c.modality.tactile() || c.tactile_source != TactileSource::ForceArray {
+            return Ok(());
+        }
+        let dims = x.image("tactile")?.dims();
+        if dims[2] != c.tactile_rows || dims[3] != c.sensors {
+            return Err(InputError::Shape {
+                input: "tactile".into(),
+                expected: format!(
+                    "{} samples of {} sensors (as in training)",
+                    c.tactile_rows, c.sensors
+                ),
+                found: format!("{dims:?}"),
+            });
+        }
+        Ok(())
+    }
+
     fn with_frozen(self, frozen: &[&str]) -> Self {
         let judgers = frozen.contains(&"judgers");
         let recognition = frozen.contains(&"recognition");
@@ -888,6 +909,30 @@ mod tests {
             assert_eq!(out.logits.len(), heads);
             assert_eq!(out.logits[0].dims(), [2, 5]);
             assert_eq!(out.logits[1].dims(), [2, 3]);
+        }
+    }
+
+    /// A force-sensor image of another width than the fitted one is refused
+    /// with the shapes named, for the CNN branch and the LSTM baseline alike
+    /// (it used to panic inside the LSTM's first matmul).
+    #[test]
+    fn a_tactile_image_of_another_width_is_refused() {
+        let device = Device::flex();
+        for lstm_hidden in [0, 6] {
+            let c = fitted(VtnConfig {
+                lstm_hidden,
+                adaptive_dropout: lstm_hidden == 0,
+                ..VtnConfig::micro()
+            });
+            let model = c.init(&device);
+            assert!(model.check(&inputs(&c, 2, &device)).is_ok());
+            let narrow = inputs(&c, 2, &device).with(
+                "tactile",
+                Values::R4(Tensor::zeros([2, 1, c.tactile_rows, 8], &device)),
+                None,
+            );
+            let err = model.check(&narrow).unwrap_err().to_string();
+            assert!(err.contains("10 sensors") && err.contains('8'), "{err}");
         }
     }
 
