@@ -308,6 +308,14 @@ impl ModelSpec for GvtConfig {
         if !self.modal_specific && !self.cross_modal {
             return Err("modal_specific and cross_modal cannot both be off".into());
         }
+        if !self.modal_specific && !(self.modality.vision() && self.modality.tactile()) {
+            // One modality has no cross-modal transformer: the specific
+            // layers are all there is, and would be kept silently.
+            return Err(
+                "modal_specific = false needs both modalities (one has no cross-modal transformer)"
+                    .into(),
+            );
+        }
         if self.conv_kernel == 0 || self.cnn_channels == 0 || self.fc_hidden == 0 {
             return Err("conv_kernel, cnn_channels and fc_hidden must be positive".into());
         }
@@ -1021,6 +1029,9 @@ mod tests {
         let small = fitted(GvtConfig::small(), 96);
         for modality in [Modality::Both, Modality::Vision, Modality::Tactile] {
             for (specific, cross) in [(true, true), (false, true), (true, false)] {
+                if !specific && modality != Modality::Both {
+                    continue; // refused: see an_ablation_without_its_part_is_refused
+                }
                 let c = GvtConfig {
                     modality,
                     modal_specific: specific,
@@ -1091,8 +1102,6 @@ mod tests {
         }
     }
 
-    /// Unequal lengths (5 frames against 11 taxel steps), padded in a batch:
-    /// the padded sample's logits equal its unpadded ones, and gradients flow.
     #[test]
     fn frozen_cnn_features_are_computed_once_and_change_nothing() {
         let device = Device::flex();
@@ -1151,6 +1160,31 @@ mod tests {
             distinct.0,
             "recomputed for new weights"
         );
+    }
+
+    /// Unequal lengths (5 frames against 11 taxel steps), padded in a batch:
+    /// the padded sample's logits equal its unpadded ones, and gradients flow.
+    /// Switches that would change nothing are refused, not ignored.
+    #[test]
+    fn an_ablation_without_its_part_is_refused() {
+        let tactile_only = GvtConfig {
+            modality: Modality::Tactile,
+            ..GvtConfig::small()
+        };
+        assert!(tactile_only.validate().is_ok());
+        let err = GvtConfig {
+            modal_specific: false,
+            ..tactile_only
+        }
+        .validate()
+        .unwrap_err();
+        assert!(err.contains("both modalities"), "{err}");
+        assert!(GvtConfig {
+            modal_specific: false,
+            ..GvtConfig::small()
+        }
+        .validate()
+        .is_ok());
     }
 
     #[test]
