@@ -102,20 +102,22 @@ def vitac_flops(c):
 
 
 def single_cls_block(block, cls, x):
-    """timesformer.rs single_cls_block: cls [B, d], patches [B, T, d, 1, n] -> the same."""
+    """timesformer.rs single_cls_block: cls [B, d], patches [B, T, d, 1, n] -> the same;
+    time attention over the patches first, then space with the CLS, then the MLP."""
     b, t, d, _, n = x.shape
-    frames = x.reshape(b * t, d, n).transpose(1, 2)  # [BT, n, d]
+    per_time = x.permute(0, 4, 1, 2, 3).reshape(b * n, t, d)  # [Bn, T, d]
+    normed = block.norm_time(per_time)
+    per_time = per_time + block.time.forward_context(normed, normed)
+    frames = per_time.reshape(b, n, t, d).transpose(1, 2).reshape(b * t, n, d)
     replicated = cls.reshape(b, 1, 1, d).expand(b, t, 1, d).reshape(b * t, 1, d)
     tokens = torch.cat([replicated, frames], 1)  # [BT, 1 + n, d]
     normed = block.norm_space(tokens)
     tokens = tokens + block.space.forward_context(normed, normed)
     cls = tokens.narrow(1, 0, 1).reshape(b, t, d).mean(1).reshape(b, d)
-    per_time = tokens.narrow(1, 1, n).reshape(b, t, n, d).transpose(1, 2).reshape(b * n, t, d)
-    normed = block.norm_time(per_time)
-    per_time = per_time + block.time.forward_context(normed, normed)
-    per_time = per_time + block.mlp(block.norm_mlp(per_time))
+    patches = tokens.narrow(1, 1, n)
+    patches = patches + block.mlp(block.norm_mlp(patches))
     cls = cls + block.mlp(block.norm_mlp(cls))
-    x = per_time.reshape(b, n, t, d).permute(0, 2, 3, 1).reshape(b, t, d, 1, n)
+    x = patches.reshape(b, t, n, d).transpose(2, 3).reshape(b, t, d, 1, n)
     return cls, x
 
 
@@ -324,23 +326,11 @@ def selftest():
     # Ragged patches (frames that do not split evenly: pixels beyond the last patch
     # dropped, as patch_rows does) and every summary in train mode with gradients.
     ragged = normalise(dict(mc, inputs=dict(mc["inputs"], vision_patch=(7, 7))))
-    # With the single CLS the last block's time attention (and its norm) never reach
-    # the logits: the CLS reads the patches in the space attention, which comes first,
-    # and leaves the blocks before the patches' time attention (single_cls_block).
+    # Every parameter reaches the logits with every summary (the single CLS too: its
+    # blocks run time attention before the space attention the CLS reads).
     for summary in SUMMARIES:
         for base in (ragged, vis):
-            c = dict(base, summary=summary)
-            last = c["depth"] - 1
-
-            def dead(k, on=summary == "single-cls", last=last):
-                return on and any(f"blocks.{last}.{p}." in k for p in ("time", "norm_time"))
-
-            vm.train_step_check(Spec, c, dead)
-    c = normalise(dict(mc, summary="single-cls", depth=2))
-    m = Timesformer(c).train()
-    torch.nn.functional.cross_entropy(m(random_inputs(c, 2)), torch.tensor([0, 1])).backward()
-    unused = {k for k, p in m.named_parameters() if p.grad is None}
-    assert unused and all(".blocks.1.time." in k or ".blocks.1.norm_time." in k for k in unused)
+            vm.train_step_check(Spec, dict(base, summary=summary))
     # The fused path at inference equals the explicit path in training mode's graph.
     c = dict(mc, summary="single-cls")
     m = Timesformer(c).eval()

@@ -282,18 +282,26 @@ impl Stream {
 }
 
 /// One divided space-time block with TimeSformer's single CLS token: cls
-/// `[B, d]`, patches `[B, T, d, 1, n]` -> the same. The CLS joins every
-/// frame's space attention and its T outputs are averaged; time attention
-/// runs over the patches alone; the MLP takes both.
+/// `[B, d]`, patches `[B, T, d, 1, n]` -> the same. As Bertasius et al.'s
+/// divided attention orders it: time attention over the patches alone
+/// first, then every frame's space attention with the CLS joined (its T
+/// outputs averaged), then the MLP on both. Time first is what lets the
+/// last block's time attention reach the CLS; after the space attention it
+/// would only move patches the CLS no longer reads.
 fn single_cls_block(
     block: &SpaceTimeBlock,
     cls: Tensor<2>,
     x: Tensor<5>,
 ) -> (Tensor<2>, Tensor<5>) {
     let [b, t, d, _, n] = x.dims();
-    let frames = x.reshape([b * t, d, n]).swap_dims(1, 2); // [BT, n, d]
+    let per_time = x.permute([0, 4, 1, 2, 3]).reshape([b * n, t, d]); // [Bn, T, d]
+    let normed = block.norm_time.forward(per_time.clone());
+    let per_time = per_time + block.time.forward_context(normed.clone(), normed);
+    let frames = per_time
+        .reshape([b, n, t, d])
+        .swap_dims(1, 2)
+        .reshape([b * t, n, d]); // [BT, n, d]
     let replicated = cls
-        .clone()
         .reshape([b, 1, 1, d])
         .expand([b, t, 1, d])
         .reshape([b * t, 1, d]);
@@ -306,18 +314,12 @@ fn single_cls_block(
         .reshape([b, t, d])
         .mean_dim(1)
         .reshape([b, d]);
-    let per_time = tokens
-        .narrow(1, 1, n)
-        .reshape([b, t, n, d])
-        .swap_dims(1, 2)
-        .reshape([b * n, t, d]);
-    let normed = block.norm_time.forward(per_time.clone());
-    let per_time = per_time + block.time.forward_context(normed.clone(), normed);
-    let per_time = per_time.clone() + block.mlp.forward(block.norm_mlp.forward(per_time));
+    let patches = tokens.narrow(1, 1, n); // [BT, n, d]
+    let patches = patches.clone() + block.mlp.forward(block.norm_mlp.forward(patches));
     let cls = cls.clone() + block.mlp.forward(block.norm_mlp.forward(cls));
-    let x = per_time
-        .reshape([b, n, t, d])
-        .permute([0, 2, 3, 1])
+    let x = patches
+        .reshape([b, t, n, d])
+        .swap_dims(2, 3)
         .reshape([b, t, d, 1, n]);
     (cls, x)
 }
@@ -450,6 +452,33 @@ mod tests {
             assert_eq!(lead, (summary == Summary::FrameCls) as usize);
             assert_eq!(explained.attention[0].weights.dims()[2], lead + rows * cols);
         }
+    }
+
+    /// With a single CLS the last block's time attention reaches the
+    /// logits: its blocks run time attention before the space attention
+    /// the CLS reads (Bertasius et al.'s order); the other way round, the
+    /// last time attention moved only patches no one read again.
+    #[test]
+    fn every_blocks_time_attention_reaches_the_single_cls() {
+        crate::models::fit_test::autodiff_exclusive(|| {
+            let device = Device::flex().autodiff();
+            let c = TimesformerConfig {
+                summary: Summary::SingleCls,
+                depth: 2,
+                ..TimesformerConfig::micro()
+            };
+            let m = c.init(&device);
+            let loss = m.forward(&inputs(&c, 2, &device)).logits[0].clone().sum();
+            let grads = loss.backward();
+            for stream in [&m.vision, &m.tactile].into_iter().flatten() {
+                for block in &stream.blocks {
+                    let g = block.norm_time.gamma.grad(&grads).expect("a gradient");
+                    assert!(g.abs().sum().into_scalar::<f32>() > 0.0);
+                    let g = block.time.query.weight.grad(&grads).expect("a gradient");
+                    assert!(g.abs().sum().into_scalar::<f32>() > 0.0);
+                }
+            }
+        });
     }
 
     /// With no time positions, the single CLS token's summary ignores the
