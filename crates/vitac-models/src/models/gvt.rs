@@ -308,7 +308,8 @@ impl ModelSpec for GvtConfig {
         if !self.modal_specific && !self.cross_modal {
             return Err("modal_specific and cross_modal cannot both be off".into());
         }
-        if !self.modal_specific && !(self.modality.vision() && self.modality.tactile()) {
+        let both = self.modality.vision() && self.modality.tactile();
+        if !self.modal_specific && !both {
             // One modality has no cross-modal transformer: the specific
             // layers are all there is, and would be kept silently.
             return Err(
