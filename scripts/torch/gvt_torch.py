@@ -84,18 +84,20 @@ import argparse
 import json
 import math
 import os
-import statistics
 import sys
-import time
 
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from mirror_harness import count_flops as harness_count_flops  # noqa: E402
+from mirror_harness import (  # noqa: E402,F401
+    add_args, bench_protocol, check_busy, check_weights_args, _close, finish, load_export,
+    log_bench, log_params, probe_line, quiet_log, report_flops, set_fields,
+    set_threads)
 from strcmfnet_torch import (  # noqa: E402
-    Mlp, MultiHeadAttention, cpu_name, machine_busy, pct, read_safetensors,
-    write_safetensors)
+    Mlp, MultiHeadAttention, read_safetensors, write_safetensors)
 
 # ----------------------------------------------------------------------------
 # Configuration: GvtConfig, its serde names and defaults. Sizes are (w, h).
@@ -166,19 +168,7 @@ def normalise_config(c, field=None):
 
 def apply_sets(c, sets):
     """`--set key=value` (value JSON, else a string), applied in order."""
-    c = dict(c)
-    for s in sets:
-        if "=" not in s:
-            raise ValueError(f"--set {s!r}: expected KEY=VALUE")
-        k, v = s.split("=", 1)
-        try:
-            v = json.loads(v)
-        except json.JSONDecodeError:
-            pass
-        if k not in D1:
-            raise ValueError(f"--set {k}: not a GvtConfig field")
-        c[k] = v
-    return normalise_config(c)
+    return normalise_config(set_fields(c, sets, D1, "GvtConfig"))
 
 
 def fit_bench(c):
@@ -602,14 +592,7 @@ class Gvt(nn.Module):
 # ----------------------------------------------------------------------------
 def model_from_export(path):
     """A `vitac export` file -> (config, model with its weights, strict load)."""
-    tensors, meta = read_safetensors(path)
-    if meta.get("vitac.model") != "gvt":
-        raise ValueError(f"{path}: model {meta.get('vitac.model')!r}, not gvt")
-    if "vitac.config" not in meta:
-        raise ValueError(f"{path}: no vitac.config metadata (not a `vitac export` file?)")
-    c = normalise_config(json.loads(meta["vitac.config"]))
-    model = Gvt(c)
-    model.load_state_dict(tensors, strict=True)
+    c, model, _ = load_export(path, "gvt", normalise_config, Gvt)
     return c, model
 
 
@@ -687,12 +670,7 @@ def params_by_part(m):
 
 
 def count_flops(model, x):
-    from torch.utils.flop_counter import FlopCounterMode
-    model.eval()
-    fc = FlopCounterMode(display=False)
-    with torch.no_grad(), fc:
-        model(**x)
-    return fc.get_total_flops()
+    return harness_count_flops(model, x, lambda m, x: m(**x))
 
 
 def describe(c, model):
@@ -726,81 +704,17 @@ def describe(c, model):
 
 
 def bench(c, args):
-    # Inference at batch 1: eval (dropout off), no autograd.
-    torch.manual_seed(0)
-    model = Gvt(c).eval()
-    x1 = random_inputs(c, 1)
-    fwd, compile_info = model, None
-    if args.compile:
-        t0 = time.perf_counter()
-        try:
-            fwd = torch.compile(model, mode=args.compile_mode)
-            with torch.inference_mode():
-                fwd(**x1)
-            compile_info = {"ok": True, "compile_s": round(time.perf_counter() - t0, 1)}
-        except Exception as e:  # report, fall back to eager
-            compile_info = {"ok": False, "error": f"{type(e).__name__}: {str(e)[:300]}"}
-            print(f"torch.compile failed, timing eager instead: {compile_info['error']}",
-                  file=sys.stderr)
-            fwd = model
-    variants = [fwd, model] if fwd is not model else [model]
-    times = [[] for _ in variants]
-    with torch.inference_mode():
-        for _ in range(args.warmup):
-            for f in variants:
-                f(**x1).numpy()
-        for _ in range(max(args.runs, 1)):
-            for f, ts in zip(variants, times):
-                s = time.perf_counter()
-                f(**x1).numpy()  # host read, as bench.rs's host_logits
-                ts.append(time.perf_counter() - s)
-    for ts in times:
-        ts.sort()
-    ts = times[0]
-    eager = {}
-    if len(times) > 1:
-        eager = {"b1_eager_p50_ms": round(1e3 * pct(times[1], 0.5), 3),
-                 "b1_eager_p99_ms": round(1e3 * pct(times[1], 0.99), 3)}
-
-    # Training step at batch 8: fresh model, dropout active, CE + backward + AdamW.
-    torch.manual_seed(0)
-    tm = Gvt(c).train()
-    opt = torch.optim.AdamW(tm.parameters(), lr=1e-4, betas=(0.9, 0.999), eps=1e-5,
-                            weight_decay=0.01)
-    xb = random_inputs(c, 8)
+    # Inference at batch 1 and a training step at batch 8 (mirror_harness.bench_protocol).
     y = torch.tensor([i % 2 for i in range(8)])
-    steps = []
-    for i in range(max(args.train_steps, 1) + 1):
-        s = time.perf_counter()
-        opt.zero_grad(set_to_none=True)
-        loss = F.cross_entropy(tm(**xb), y)
-        loss.backward()
-        opt.step()
-        loss.item()
-        if i > 0:  # the first step is discarded, as in bench.rs
-            steps.append(time.perf_counter() - s)
-    steps.sort()
-    return {
-        "b1_p50_ms": round(1e3 * pct(ts, 0.5), 3),
-        "b1_p99_ms": round(1e3 * pct(ts, 0.99), 3),
-        "b1_mean_ms": round(1e3 * statistics.fmean(ts), 3),
-        "runs": len(ts),
-        "train_b8_ms": round(1e3 * steps[len(steps) // 2], 2),
-        "train_steps": len(steps),
-        "train_samples_per_s": round(8.0 / steps[len(steps) // 2], 2),
-        "compile": compile_info,
-        **eager,
-    }
+    return bench_protocol(args, lambda: Gvt(c), lambda b: random_inputs(c, b),
+                          lambda f, x: f(**x).numpy(),  # host read, as bench.rs's host_logits
+                          lambda m, x: F.cross_entropy(m(**x), y))
 
 
 # ----------------------------------------------------------------------------
 # Self-test: ports of the Rust unit tests of gvt.rs (and the parts of attention.rs
 # and sequence.rs GVT relies on), and checks of the mirror's own parts.
 # ----------------------------------------------------------------------------
-def _close(a, b):
-    return (a - b).abs().max().item()
-
-
 def fitted(c, width):
     """gvt.rs tests' `fitted`: fit_to_data with a tactile shape [steps, width]."""
     c = normalise_config(c)
@@ -1000,41 +914,19 @@ def selftest():
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--preset", choices=sorted(PRESETS), default="small")
-    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                    help="a config field (value JSON or a string), as `vitac train --set`")
-    ap.add_argument("--weights", help="a `vitac export --safetensors` file: build the model "
-                    "from its vitac.config and load its weights (strict)")
-    ap.add_argument("--probe", help="a `vitac export --probe` file: compare logits")
-    ap.add_argument("--tol", type=float, default=1e-4,
-                    help="largest |logit difference| --probe accepts (exit status 1 above)")
-    ap.add_argument("--threads", type=int, default=None,
-                    help="torch intra-op threads (vitac bench: rayon threads = cores)")
-    ap.add_argument("--bench", action="store_true", help="time inference and training")
-    ap.add_argument("--runs", type=int, default=100)
-    ap.add_argument("--warmup", type=int, default=10)
-    ap.add_argument("--train-steps", type=int, default=20)
-    ap.add_argument("--compile", action="store_true", help="torch.compile the inference model")
-    ap.add_argument("--compile-mode", default=None,
-                    help="torch.compile mode (default / reduce-overhead / max-autotune)")
-    ap.add_argument("--no-flops", action="store_true")
-    ap.add_argument("--json-only", action="store_true")
-    ap.add_argument("--selftest", action="store_true",
-                    help="run ports of the Rust unit tests and exit")
+    add_args(ap, sorted(PRESETS), "small",
+             threads_help="torch intra-op threads (vitac bench: rayon threads = cores)",
+             compile_mode_help="torch.compile mode (default / reduce-overhead / "
+             "max-autotune)")
     args = ap.parse_args()
-    if args.threads:
-        torch.set_num_threads(args.threads)
-        torch.set_num_interop_threads(1)
+    set_threads(args)
     if args.selftest:
         selftest()
         return
-    if args.probe and not args.weights:
-        ap.error("--probe needs --weights (the export the probe was written with)")
+    check_weights_args(ap, args)
 
     torch.manual_seed(0)
     if args.weights:
-        if args.set:
-            ap.error("--set does not apply to --weights (the file holds the config)")
         c, model = model_from_export(args.weights)
         label = os.path.basename(args.weights)
         file_values = sum(t.numel() for t in read_safetensors(args.weights)[0].values())
@@ -1050,28 +942,19 @@ def main():
         file_values = None
     params = count_params(model)
     out = {"preset": label, "params": params}
-    rc = 0
-    log = (lambda *a, **k: None) if args.json_only else print
+    log = quiet_log(args)
 
     if not args.json_only:
         describe(c, model)
     pp = params_by_part(model)
     log("parameters by part: " + ", ".join(f"{k} {v:,}" for k, v in pp.items()))
     proj = (PROJECT_PARAMS.get(label) if not args.set and not args.weights else None)
-    log(f"parameters {params:,}" + (f" (vitac: {proj:,}; difference {params - proj:+,})"
-                                    if proj else "")
-        + (f" (values in {label}: {file_values:,}; difference {params - file_values:+,})"
-           if file_values is not None else ""))
-    if file_values is not None and file_values != params:
-        rc = 1
+    rc = log_params(log, params, proj, label, file_values)
 
     if args.probe:
         res = run_probe(model, args.probe)
         for head, (diff, mag, shape) in res.items():
-            log(f"probe {os.path.basename(args.probe)}: logits.{head} {shape}, max |logit "
-                f"difference| {diff:.3e}, largest |logit| {mag:.4f} (relative "
-                f"{diff / max(mag, 1e-30):.2e})" + ("" if diff <= args.tol else
-                                                    f"  ABOVE --tol {args.tol:g}"))
+            log(probe_line(args.probe, head, diff, mag, shape, args.tol))
             out["probe_max_abs_diff"] = diff
             out["probe_max_abs_logit"] = mag
             if diff > args.tol:
@@ -1088,39 +971,15 @@ def main():
         f"{len(att)} cross-attention maps"
         + (" " + ", ".join(f"{n} {tuple(w.shape)}" for n, w in att) if att else ""))
 
-    formula = vitac_flops(c)
-    out["gflops_vitac_formula"] = round(formula / 1e9, 4)
-    if not args.no_flops:
-        total = count_flops(model, random_inputs(c, 1))
-        out["gflops"] = round(total / 1e9, 4)
-        log(f"GFLOPs / forward, batch 1: counted {total / 1e9:.4f}, vitac formula "
-            f"{formula / 1e9:.4f}")
-    else:
-        out["gflops"] = None
+    report_flops(args, log, out, vitac_flops(c),
+                 lambda: count_flops(model, random_inputs(c, 1)))
 
     if args.bench:
-        busy = machine_busy()
-        out["busy_before"] = busy
-        if busy is not None and busy > 0.15:
-            print(f"warning: the CPUs were {100 * busy:.0f}% busy before timing (other load); "
-                  "timings are disturbed", file=sys.stderr)
+        check_busy(out)
         r = bench(c, args)
         out.update(r)
-        log(f"latency batch 1   p50 {r['b1_p50_ms']:.2f} ms, p99 {r['b1_p99_ms']:.2f} ms "
-            f"({r['runs']} runs)"
-            f"{' [compiled]' if r['compile'] and r['compile'].get('ok') else ''}")
-        if "b1_eager_p50_ms" in r:
-            log(f"  eager, interleaved: p50 {r['b1_eager_p50_ms']:.2f} ms, "
-                f"p99 {r['b1_eager_p99_ms']:.2f} ms")
-        log(f"train step b=8    {r['train_b8_ms']:.1f} ms ({r['train_samples_per_s']:.1f} "
-            f"samples/s, median of {r['train_steps']})")
-    out.update({"threads": torch.get_num_threads(), "attention": "explicit",
-                "torch": torch.__version__, "cpu": cpu_name(),
-                "loadavg_1m": round(os.getloadavg()[0], 2)})
-    first = ["preset", "params", "gflops", "b1_p50_ms", "b1_p99_ms", "train_b8_ms"]
-    print(json.dumps({**{k: out.get(k) for k in first},
-                      **{k: v for k, v in out.items() if k not in first}}))
-    sys.exit(rc)
+        log_bench(log, r)
+    finish(out, rc, "explicit")
 
 
 if __name__ == "__main__":

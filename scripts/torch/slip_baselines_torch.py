@@ -101,17 +101,17 @@ import copy
 import json
 import math
 import os
-import statistics
 import sys
-import time
 
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from strcmfnet_torch import (cpu_name, machine_busy, pct, read_safetensors,  # noqa: E402
-                             write_safetensors)
+from mirror_harness import (  # noqa: E402
+    FIRST, add_args, bench_protocol, check_busy, count_flops, finish, log_bench, log_params,
+    parse_set, quiet_log, report_flops, set_threads)
+from strcmfnet_torch import read_safetensors, write_safetensors  # noqa: E402
 import gvt_torch as gvt  # noqa: E402
 from gvt_torch import (FrameCnn, MaskedAttention, SelfBlock, _close,  # noqa: E402
                        count_params, extracted, last_step, positions)
@@ -179,13 +179,7 @@ def apply_sets(model, c, sets):
     """`--set key=value` (value JSON, else a string; `inputs.x` reaches GvtConfig)."""
     c = copy.deepcopy(c)
     for s in sets:
-        if "=" not in s:
-            raise ValueError(f"--set {s!r}: expected KEY=VALUE")
-        k, v = s.split("=", 1)
-        try:
-            v = json.loads(v)
-        except json.JSONDecodeError:
-            pass
+        k, v = parse_set(s)
         path = k.split(".")
         node, fields = c, FIELDS[model]
         for p in path[:-1]:
@@ -549,15 +543,6 @@ def params_by_part(m):
     return parts
 
 
-def count_flops(model, x):
-    from torch.utils.flop_counter import FlopCounterMode
-    model.eval()
-    fc = FlopCounterMode(display=False)
-    with torch.no_grad(), fc:
-        model(x)
-    return fc.get_total_flops()
-
-
 def describe(name, c, model):
     g = c["inputs"]
     tact = (f"taxels, {g['tactile_width']} channels a step"
@@ -582,46 +567,11 @@ def describe(name, c, model):
 
 
 def bench(name, c, args):
-    torch.manual_seed(0)
-    model = MODELS[name](c).eval()
-    x1 = random_inputs(name, c, 1)
-    ts = []
-    with torch.inference_mode():
-        for _ in range(args.warmup):
-            model(x1).numpy()
-        for _ in range(max(args.runs, 1)):
-            s = time.perf_counter()
-            model(x1).numpy()  # host read, as bench.rs's host_logits
-            ts.append(time.perf_counter() - s)
-    ts.sort()
-    torch.manual_seed(0)
-    tm = MODELS[name](c).train()
-    # burn AdamW with weight decay 0.01 (bench.rs FusedAdamW::new(0.01)): betas
-    # (0.9, 0.999), eps 1e-5; lr 1e-4.
-    opt = torch.optim.AdamW(tm.parameters(), lr=1e-4, betas=(0.9, 0.999), eps=1e-5,
-                            weight_decay=0.01)
-    xb = random_inputs(name, c, 8)
+    # bench.rs's protocol (mirror_harness.bench_protocol), eager only.
     y = torch.tensor([i % 2 for i in range(8)])
-    steps = []
-    for i in range(max(args.train_steps, 1) + 1):
-        s = time.perf_counter()
-        opt.zero_grad(set_to_none=True)
-        loss = F.cross_entropy(tm(xb), y)
-        loss.backward()
-        opt.step()
-        loss.item()
-        if i > 0:  # the first step is discarded, as in bench.rs
-            steps.append(time.perf_counter() - s)
-    steps.sort()
-    return {
-        "b1_p50_ms": round(1e3 * pct(ts, 0.5), 3),
-        "b1_p99_ms": round(1e3 * pct(ts, 0.99), 3),
-        "b1_mean_ms": round(1e3 * statistics.fmean(ts), 3),
-        "runs": len(ts),
-        "train_b8_ms": round(1e3 * steps[len(steps) // 2], 2),
-        "train_steps": len(steps),
-        "train_samples_per_s": round(8.0 / steps[len(steps) // 2], 2),
-    }
+    return bench_protocol(args, lambda: MODELS[name](c), lambda b: random_inputs(name, c, b),
+                          lambda f, x: f(x).numpy(),  # host read, as bench.rs's host_logits
+                          lambda m, x: F.cross_entropy(m(x), y), compile=False)
 
 
 # ----------------------------------------------------------------------------
@@ -808,31 +758,17 @@ def selftest():
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--model", choices=sorted(MODELS), default=None)
-    ap.add_argument("--preset", choices=["d1", "d0", "small"], default="d1")
-    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                    help="a config field (value JSON or a string; inputs.x reaches the "
-                    "GvtConfig fields), as `vitac train --set`")
-    ap.add_argument("--taxel-channels", type=int, default=8,
-                    help="taxel channels a preset is fitted to (vitac bench: 8)")
-    ap.add_argument("--weights", help="a `vitac export --safetensors` file: build the model "
-                    "from its vitac.config and load its weights (strict)")
-    ap.add_argument("--probe", help="a `vitac export --probe` file: compare logits")
-    ap.add_argument("--short-probe", help="a probe of the same weights with shorter windows: "
-                    "mixed, padded and masked, against both probes' logits")
-    ap.add_argument("--tol", type=float, default=1e-4)
-    ap.add_argument("--threads", type=int, default=None)
-    ap.add_argument("--bench", action="store_true", help="time inference and training")
-    ap.add_argument("--runs", type=int, default=100)
-    ap.add_argument("--warmup", type=int, default=10)
-    ap.add_argument("--train-steps", type=int, default=20)
-    ap.add_argument("--no-flops", action="store_true")
-    ap.add_argument("--json-only", action="store_true")
-    ap.add_argument("--selftest", action="store_true",
-                    help="run ports of the Rust unit tests and exit")
+    add_args(ap, ["d1", "d0", "small"], "d1",
+             set_help="a config field (value JSON or a string; inputs.x reaches the "
+             "GvtConfig fields), as `vitac train --set`", tol_help=None, compile=False,
+             after={"--set": lambda ap: ap.add_argument(
+                        "--taxel-channels", type=int, default=8,
+                        help="taxel channels a preset is fitted to (vitac bench: 8)"),
+                    "--probe": lambda ap: ap.add_argument(
+                        "--short-probe", help="a probe of the same weights with shorter "
+                        "windows: mixed, padded and masked, against both probes' logits")})
     args = ap.parse_args()
-    if args.threads:
-        torch.set_num_threads(args.threads)
-        torch.set_num_interop_threads(1)
+    set_threads(args)
     if args.selftest:
         selftest()
         return
@@ -859,19 +795,13 @@ def main():
         file_values = None
     params = count_params(model)
     out = {"model": name, "preset": label, "params": params}
-    rc = 0
-    log = (lambda *a, **k: None) if args.json_only else print
+    log = quiet_log(args)
     if not args.json_only:
         describe(name, c, model)
     log("parameters by part: " + ", ".join(f"{k} {v:,}" for k, v in params_by_part(model).items()))
     proj = (PROJECT_PARAMS.get((name, args.preset, args.taxel_channels))
             if not args.set and not args.weights else None)
-    log(f"parameters {params:,}" + (f" (vitac: {proj:,}; difference {params - proj:+,})"
-                                    if proj else "")
-        + (f" (values in {label}: {file_values:,}; difference {params - file_values:+,})"
-           if file_values is not None else ""))
-    if file_values is not None and file_values != params:
-        rc = 1
+    rc = log_params(log, params, proj, label, file_values)
 
     if args.probe:
         diff, mag, shape, pdiff = run_probe(model, args.probe, gen)
@@ -896,32 +826,14 @@ def main():
         logits = model.eval()(random_inputs(name, c, 2))
     assert tuple(logits.shape) == (2, 2), logits.shape
     log(f"forward ok: logits {tuple(logits.shape)}")
-    out["gflops_vitac_formula"] = round(vitac_flops(name, c) / 1e9, 5)
-    if not args.no_flops:
-        total = count_flops(model, random_inputs(name, c, 1))
-        out["gflops"] = round(total / 1e9, 5)
-        log(f"GFLOPs / forward, batch 1: counted {total / 1e9:.5f}, vitac formula "
-            f"{out['gflops_vitac_formula']:.5f}")
-    else:
-        out["gflops"] = None
+    report_flops(args, log, out, vitac_flops(name, c),
+                 lambda: count_flops(model, random_inputs(name, c, 1)), digits=5)
     if args.bench:
-        busy = machine_busy()
-        out["busy_before"] = busy
-        if busy is not None and busy > 0.15:
-            print(f"warning: the CPUs were {100 * busy:.0f}% busy before timing (other load); "
-                  "timings are disturbed", file=sys.stderr)
+        check_busy(out)
         r = bench(name, c, args)
         out.update(r)
-        log(f"latency batch 1   p50 {r['b1_p50_ms']:.2f} ms, p99 {r['b1_p99_ms']:.2f} ms "
-            f"({r['runs']} runs)")
-        log(f"train step b=8    {r['train_b8_ms']:.1f} ms ({r['train_samples_per_s']:.1f} "
-            f"samples/s, median of {r['train_steps']})")
-    out.update({"threads": torch.get_num_threads(), "torch": torch.__version__,
-                "cpu": cpu_name(), "loadavg_1m": round(os.getloadavg()[0], 2)})
-    first = ["model", "preset", "params", "gflops", "b1_p50_ms", "b1_p99_ms", "train_b8_ms"]
-    print(json.dumps({**{k: out.get(k) for k in first},
-                      **{k: v for k, v in out.items() if k not in first}}))
-    sys.exit(rc)
+        log_bench(log, r, compiled=False, eager=False)
+    finish(out, rc, first=["model"] + FIRST)
 
 
 if __name__ == "__main__":

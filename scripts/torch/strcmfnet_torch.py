@@ -76,15 +76,15 @@ import argparse
 import json
 import math
 import os
-import platform
-import statistics
-import struct
-import sys
-import time
 
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
+
+from mirror_harness import (  # noqa: F401
+    add_args, bench_protocol, check_busy, check_weights_args, _close, cpu_name, finish,
+    load_export, log_bench, log_params, machine_busy, pct, probe_line, quiet_log,
+    read_safetensors, set_fields, set_threads, write_safetensors)
 
 # ----------------------------------------------------------------------------
 # Configuration: StrCmfNetConfig, its serde names and defaults. Sizes are (w, h).
@@ -164,19 +164,7 @@ def normalise_config(c):
 
 def apply_sets(c, sets):
     """`--set key=value` (value JSON, else a string), applied in order."""
-    c = dict(c)
-    for s in sets:
-        if "=" not in s:
-            raise ValueError(f"--set {s!r}: expected KEY=VALUE")
-        k, v = s.split("=", 1)
-        try:
-            v = json.loads(v)
-        except json.JSONDecodeError:
-            pass
-        if k not in PAPER:
-            raise ValueError(f"--set {k}: not a StrCmfNetConfig field")
-        c[k] = v
-    return normalise_config(c)
+    return normalise_config(set_fields(c, sets, PAPER, "StrCmfNetConfig"))
 
 
 def merged(n):  # patch.rs: ceil(n / 2)
@@ -768,62 +756,10 @@ class StrCmfNet(nn.Module):
         return (logits, attention) if keep_attention else logits
 
 
-# ----------------------------------------------------------------------------
-# safetensors (the format is a little-endian u64 header size, a JSON header,
-# raw data; read and written here so that torch is the only dependency)
-# ----------------------------------------------------------------------------
-ST_DTYPES = {"F32": torch.float32, "F64": torch.float64, "F16": torch.float16,
-             "BF16": torch.bfloat16, "I64": torch.int64, "I32": torch.int32,
-             "I16": torch.int16, "I8": torch.int8, "U8": torch.uint8, "BOOL": torch.bool}
-
-
-def read_safetensors(path):
-    """-> ({name: tensor}, metadata dict)."""
-    with open(path, "rb") as f:
-        data = f.read()
-    (n,) = struct.unpack("<Q", data[:8])
-    header = json.loads(data[8:8 + n])
-    meta = header.pop("__metadata__", {}) or {}
-    base = 8 + n
-    out = {}
-    for name, info in header.items():
-        start, end = info["data_offsets"]
-        dt = ST_DTYPES[info["dtype"]]
-        buf = bytearray(data[base + start:base + end])
-        t = torch.frombuffer(buf, dtype=dt) if buf else torch.empty(0, dtype=dt)
-        out[name] = t.reshape(info["shape"]).clone()
-    return out, meta
-
-
-def write_safetensors(path, tensors, metadata=None):
-    """{name: float32 tensor} -> a safetensors file (for the self-test round trip)."""
-    header, blobs, off = {}, [], 0
-    for name in sorted(tensors):
-        b = tensors[name].detach().to(torch.float32).contiguous().numpy().tobytes()
-        header[name] = {"dtype": "F32", "shape": list(tensors[name].shape),
-                        "data_offsets": [off, off + len(b)]}
-        blobs.append(b)
-        off += len(b)
-    if metadata:
-        header["__metadata__"] = metadata
-    h = json.dumps(header).encode()
-    h += b" " * ((8 - len(h) % 8) % 8)
-    with open(path, "wb") as f:
-        f.write(struct.pack("<Q", len(h)) + h + b"".join(blobs))
-
-
 def model_from_export(path):
     """A `vitac export` file -> (config, model with its weights, strict load)."""
-    tensors, meta = read_safetensors(path)
-    if meta.get("vitac.model", "str-cmfnet") != "str-cmfnet":
-        raise ValueError(f"{path}: model {meta.get('vitac.model')!r}, not str-cmfnet")
-    if "vitac.config" not in meta:
-        raise ValueError(f"{path}: no vitac.config metadata (not a `vitac export` file?)")
-    c = normalise_config(json.loads(meta["vitac.config"]))
-    model = StrCmfNet(c)
-    # The export's names are the torch module paths (see module attributes above);
-    # strict: every tensor of the file and every parameter / buffer of the model.
-    model.load_state_dict(tensors, strict=True)
+    c, model, _ = load_export(path, "str-cmfnet", normalise_config, StrCmfNet,
+                              default="str-cmfnet")
     return c, model
 
 
@@ -937,117 +873,19 @@ def describe(c, model):
         block += c["blocks"][s]
 
 
-def cpu_name():
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
-
-
-def machine_busy(seconds=1.0):
-    """Fraction of all CPUs busy (user+nice+system+irq+softirq+steal) over `seconds`,
-    while this script sleeps: other load that would disturb the timings."""
-    def read():
-        with open("/proc/stat") as f:
-            v = [int(x) for x in f.readline().split()[1:9]]
-        return sum(v), v[3] + v[4]  # total, idle + iowait
-    try:
-        t0, i0 = read()
-        time.sleep(seconds)
-        t1, i1 = read()
-        return round(1.0 - (i1 - i0) / max(t1 - t0, 1), 3)
-    except (OSError, ValueError):
-        return None
-
-
-def pct(sorted_t, q):  # bench.rs: t[round((n - 1) q)]
-    return sorted_t[int(math.floor((len(sorted_t) - 1) * q + 0.5))]
-
-
 def bench(c, args):
-    # Inference at batch 1: eval (dropout off), no autograd.
-    torch.manual_seed(0)
-    model = StrCmfNet(c).eval()
-    x1 = random_inputs(c, 1)
-    fwd = model
-    compile_info = None
-    if args.compile:
-        t0 = time.perf_counter()
-        try:
-            fwd = torch.compile(model, mode=args.compile_mode)
-            with torch.inference_mode():
-                fwd(*x1)
-            compile_info = {"ok": True, "compile_s": round(time.perf_counter() - t0, 1)}
-        except Exception as e:  # report, fall back to eager
-            compile_info = {"ok": False, "error": f"{type(e).__name__}: {str(e)[:300]}"}
-            print(f"torch.compile failed, timing eager instead: {compile_info['error']}",
-                  file=sys.stderr)
-            fwd = model
-    # With a compiled model, eager runs alternate with the compiled ones, so both
-    # see the same machine (a concurrent build, say).
-    variants = [fwd, model] if fwd is not model else [model]
-    times = [[] for _ in variants]
-    with torch.inference_mode():
-        for _ in range(args.warmup):
-            for f in variants:
-                f(*x1).numpy()
-        for _ in range(max(args.runs, 1)):
-            for f, ts in zip(variants, times):
-                s = time.perf_counter()
-                f(*x1).numpy()  # host read, as bench.rs's host_logits
-                ts.append(time.perf_counter() - s)
-    for ts in times:
-        ts.sort()
-    ts = times[0]
-    eager = {}
-    if len(times) > 1:
-        eager = {"b1_eager_p50_ms": round(1e3 * pct(times[1], 0.5), 3),
-                 "b1_eager_p99_ms": round(1e3 * pct(times[1], 0.99), 3)}
-
-    # Training step at batch 8: fresh model, dropout active, CE + backward + AdamW.
-    torch.manual_seed(0)
-    tm = StrCmfNet(c).train()
-    # burn AdamWConfig::new().with_weight_decay(0.01): betas (0.9, 0.999), eps 1e-5; lr 1e-4.
-    opt = torch.optim.AdamW(tm.parameters(), lr=1e-4, betas=(0.9, 0.999), eps=1e-5,
-                            weight_decay=0.01)
-    xb = random_inputs(c, 8)
+    # Inference at batch 1: eval (dropout off), no autograd; training step at batch 8:
+    # fresh model, dropout active, CE + backward + AdamW (mirror_harness.bench_protocol).
     y = torch.tensor([0, 1, 2, 0, 1, 2, 0, 1])
-    steps = []
-    for i in range(max(args.train_steps, 1) + 1):
-        s = time.perf_counter()
-        opt.zero_grad(set_to_none=True)
-        loss = F.cross_entropy(tm(*xb), y)
-        loss.backward()
-        opt.step()
-        loss.item()
-        if i > 0:  # the first step is discarded, as in bench.rs
-            steps.append(time.perf_counter() - s)
-    steps.sort()
-    return {
-        "b1_p50_ms": round(1e3 * pct(ts, 0.5), 3),
-        "b1_p99_ms": round(1e3 * pct(ts, 0.99), 3),
-        "b1_mean_ms": round(1e3 * statistics.fmean(ts), 3),
-        "runs": len(ts),
-        "train_b8_ms": round(1e3 * steps[len(steps) // 2], 2),  # bench.rs: steps[len / 2]
-        "train_steps": len(steps),
-        "train_samples_per_s": round(8.0 / steps[len(steps) // 2], 2),
-        "compile": compile_info,
-        **eager,
-    }
+    return bench_protocol(args, lambda: StrCmfNet(c), lambda b: random_inputs(c, b),
+                          lambda f, x: f(*x).numpy(),  # host read, as bench.rs's host_logits
+                          lambda m, x: F.cross_entropy(m(*x), y))
 
 
 # ----------------------------------------------------------------------------
 # Self-test: ports of the Rust unit tests (patch.rs, frm.rs, cross_modal.rs,
 # attention.rs, str_cmfnet.rs) and checks of the mirror's own parts.
 # ----------------------------------------------------------------------------
-def _close(a, b):
-    return (a - b).abs().max().item()
-
-
 def selftest():
     global ATTENTION
     torch.manual_seed(0)
@@ -1307,48 +1145,29 @@ def selftest():
           "tests, parameter counts of small and paper, every switch, safetensors round trip")
 
 
-def main():
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--preset", choices=sorted(PRESETS), default="small")
-    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                    help="a config field (value JSON or a string), as `vitac train --set`")
-    ap.add_argument("--weights", help="a `vitac export --safetensors` file: build the model "
-                    "from its vitac.config and load its weights (strict)")
-    ap.add_argument("--probe", help="a `vitac export --probe` file: compare logits")
-    ap.add_argument("--tol", type=float, default=1e-4,
-                    help="largest |logit difference| --probe accepts (exit status 1 above)")
-    ap.add_argument("--threads", type=int, default=None,
-                    help="torch intra-op threads (vitac bench: rayon threads = cores)")
-    ap.add_argument("--bench", action="store_true", help="time inference and training")
-    ap.add_argument("--runs", type=int, default=100)
-    ap.add_argument("--warmup", type=int, default=10)
-    ap.add_argument("--train-steps", type=int, default=20)
-    ap.add_argument("--compile", action="store_true", help="torch.compile the inference model")
-    ap.add_argument("--compile-mode", default=None,
-                    help="torch.compile mode (default / reduce-overhead / max-autotune)")
+def _attention_args(ap):
     ap.add_argument("--attention", choices=["mirror", "explicit", "sdpa"], default="mirror",
                     help="mirror: fused in the space-time blocks at inference, as vitac")
     ap.add_argument("--sdpa", action="store_true", help="= --attention sdpa (not the mirror)")
-    ap.add_argument("--no-flops", action="store_true")
-    ap.add_argument("--json-only", action="store_true")
-    ap.add_argument("--selftest", action="store_true",
-                    help="run ports of the Rust unit tests and exit")
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    add_args(ap, sorted(PRESETS), "small",
+             threads_help="torch intra-op threads (vitac bench: rayon threads = cores)",
+             compile_mode_help="torch.compile mode (default / reduce-overhead / "
+             "max-autotune)", after={"--compile-mode": _attention_args})
     args = ap.parse_args()
-    if args.threads:
-        torch.set_num_threads(args.threads)
-        torch.set_num_interop_threads(1)
+    set_threads(args)
     if args.selftest:
         selftest()
         return
-    if args.probe and not args.weights:
-        ap.error("--probe needs --weights (the export the probe was written with)")
+    check_weights_args(ap, args)
 
     global ATTENTION
     ATTENTION = "sdpa" if args.sdpa else args.attention
     torch.manual_seed(0)
     if args.weights:
-        if args.set:
-            ap.error("--set does not apply to --weights (the file holds the config)")
         c, model = model_from_export(args.weights)
         label = os.path.basename(args.weights)
         file_values = sum(t.numel() for t in read_safetensors(args.weights)[0].values())
@@ -1359,8 +1178,7 @@ def main():
         file_values = None
     params = count_params(model)
     out = {"preset": label, "params": params}
-    rc = 0
-    log = (lambda *a, **k: None) if args.json_only else print
+    log = quiet_log(args)
 
     if not args.json_only:
         describe(c, model)
@@ -1368,21 +1186,12 @@ def main():
     log("parameters by part: " + ", ".join(f"{k} {v:,}" for k, v in pp.items()))
     proj = PROJECT_PARAMS.get(label) if not args.set else None
     trainable = sum(p.numel() for p in model.parameters())
-    log(f"parameters {params:,}" + (f" (vitac: {proj:,}; difference {params - proj:+,})"
-                                    if proj else "")
-        + (f" (values in {label}: {file_values:,}; difference {params - file_values:+,})"
-           if file_values is not None else "")
-        + (f"; of them trainable {trainable:,}" if trainable != params else ""))
-    if file_values is not None and file_values != params:
-        rc = 1
+    rc = log_params(log, params, proj, label, file_values, trainable)
 
     if args.probe:
         res = run_probe(model, args.probe)
         for head, (diff, mag, shape) in res.items():
-            log(f"probe {os.path.basename(args.probe)}: logits.{head} {shape}, max |logit "
-                f"difference| {diff:.3e}, largest |logit| {mag:.4f} (relative "
-                f"{diff / max(mag, 1e-30):.2e})" + ("" if diff <= args.tol else
-                                                    f"  ABOVE --tol {args.tol:g}"))
+            log(probe_line(args.probe, head, diff, mag, shape, args.tol))
             out["probe_max_abs_diff"] = diff
             out["probe_max_abs_logit"] = mag
             if diff > args.tol:
@@ -1411,28 +1220,11 @@ def main():
         out["gflops"] = None
 
     if args.bench:
-        busy = machine_busy()
-        out["busy_before"] = busy
-        if busy is not None and busy > 0.15:
-            print(f"warning: the CPUs were {100 * busy:.0f}% busy before timing (other load); "
-                  "timings are disturbed", file=sys.stderr)
+        check_busy(out)
         r = bench(c, args)
         out.update(r)
-        log(f"latency batch 1   p50 {r['b1_p50_ms']:.2f} ms, p99 {r['b1_p99_ms']:.2f} ms "
-            f"({r['runs']} runs) [attention {ATTENTION}]"
-            f"{' [compiled]' if r['compile'] and r['compile'].get('ok') else ''}")
-        if "b1_eager_p50_ms" in r:
-            log(f"  eager, interleaved: p50 {r['b1_eager_p50_ms']:.2f} ms, "
-                f"p99 {r['b1_eager_p99_ms']:.2f} ms")
-        log(f"train step b=8    {r['train_b8_ms']:.1f} ms ({r['train_samples_per_s']:.1f} "
-            f"samples/s, median of {r['train_steps']})")
-    out.update({"threads": torch.get_num_threads(), "attention": ATTENTION,
-                "torch": torch.__version__, "cpu": cpu_name(),
-                "loadavg_1m": round(os.getloadavg()[0], 2)})
-    first = ["preset", "params", "gflops", "b1_p50_ms", "b1_p99_ms", "train_b8_ms"]
-    print(json.dumps({**{k: out.get(k) for k in first},
-                      **{k: v for k, v in out.items() if k not in first}}))
-    sys.exit(rc)
+        log_bench(log, r, f" [attention {ATTENTION}]")
+    finish(out, rc, ATTENTION)
 
 
 if __name__ == "__main__":

@@ -12,7 +12,6 @@ import copy
 import json
 import math
 import os
-import statistics
 import sys
 import time
 
@@ -20,10 +19,14 @@ import torch
 import torch.nn.functional as F
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from mirror_harness import (  # noqa: E402
+    SET_HELP_DOTTED, add_args, bench_protocol, check_busy, check_weights_args, finish,
+    load_export, log_bench, log_params, parse_set, probe_line, quiet_log, report_flops,
+    set_threads)
 import strcmfnet_torch as sc  # noqa: E402
 from strcmfnet_torch import (  # noqa: E402,F401
     MultiHeadAttention, Mlp, SpaceTimeBlock, patch_linear, explicit_attention,
-    read_safetensors, write_safetensors, pct, machine_busy, cpu_name, _close,
+    read_safetensors, write_safetensors, _close,
 )
 
 # ----------------------------------------------------------------------------
@@ -106,13 +109,7 @@ def apply_sets(c, sets, normalise):
     `vitac train --set`), applied in order; a key the config lacks is an error."""
     c = copy.deepcopy(c)
     for s in sets:
-        if "=" not in s:
-            raise ValueError(f"--set {s!r}: expected KEY=VALUE")
-        k, v = s.split("=", 1)
-        try:
-            v = json.loads(v)
-        except json.JSONDecodeError:
-            pass
+        k, v = parse_set(s)
         path = k.split(".")
         node = c
         for p in path[:-1]:
@@ -166,14 +163,7 @@ def count_params(m):
 
 
 def model_from_export(spec, path):
-    tensors, meta = read_safetensors(path)
-    if meta.get("vitac.model") != spec.name:
-        raise ValueError(f"{path}: model {meta.get('vitac.model')!r}, not {spec.name}")
-    if "vitac.config" not in meta:
-        raise ValueError(f"{path}: no vitac.config metadata (not a `vitac export` file?)")
-    c = spec.normalise(json.loads(meta["vitac.config"]))
-    model = spec.build(c)
-    model.load_state_dict(tensors, strict=True)
+    c, model, tensors = load_export(path, spec.name, spec.normalise, spec.build)
     return c, model, sum(t.numel() for t in tensors.values())
 
 
@@ -226,69 +216,11 @@ def bench(spec, c, args):
     fresh model's training step at batch 8 (labels i % classes, cross-entropy, AdamW
     lr 1e-4, betas (0.9, 0.999), eps 1e-5, weight decay 0.01), first step discarded,
     median = sorted[n / 2]. Inputs U(0, 1), masks all real (bench.rs random_batch)."""
-    torch.manual_seed(0)
-    model = spec.build(c).eval()
-    x1 = spec.random_inputs(c, 1)
-    fwd, compile_info = model, None
-    if args.compile:
-        t0 = time.perf_counter()
-        try:
-            fwd = torch.compile(model, mode=args.compile_mode)
-            with torch.inference_mode():
-                fwd(x1)
-            compile_info = {"ok": True, "compile_s": round(time.perf_counter() - t0, 1)}
-        except Exception as e:  # report, fall back to eager
-            compile_info = {"ok": False, "error": f"{type(e).__name__}: {str(e)[:300]}"}
-            print(f"torch.compile failed, timing eager instead: {compile_info['error']}",
-                  file=sys.stderr)
-            fwd = model
-    variants = [fwd, model] if fwd is not model else [model]
-    times = [[] for _ in variants]
-    with torch.inference_mode():
-        for _ in range(args.warmup):
-            for f in variants:
-                f(x1).numpy()
-        for _ in range(max(args.runs, 1)):
-            for f, ts in zip(variants, times):
-                s = time.perf_counter()
-                f(x1).numpy()  # host read, as bench.rs's host_logits
-                ts.append(time.perf_counter() - s)
-    for ts in times:
-        ts.sort()
-    ts = times[0]
-    eager = {}
-    if len(times) > 1:
-        eager = {"b1_eager_p50_ms": round(1e3 * pct(times[1], 0.5), 3),
-                 "b1_eager_p99_ms": round(1e3 * pct(times[1], 0.99), 3)}
-    torch.manual_seed(0)
-    tm = spec.build(c).train()
-    opt = torch.optim.AdamW(tm.parameters(), lr=1e-4, betas=(0.9, 0.999), eps=1e-5,
-                            weight_decay=0.01)
-    xb = spec.random_inputs(c, 8)
     classes = spec.head(c)[1]
     y = torch.tensor([i % classes for i in range(8)])
-    steps = []
-    for i in range(max(args.train_steps, 1) + 1):
-        s = time.perf_counter()
-        opt.zero_grad(set_to_none=True)
-        loss = F.cross_entropy(tm(xb), y)
-        loss.backward()
-        opt.step()
-        loss.item()
-        if i > 0:  # the first step is discarded, as in bench.rs
-            steps.append(time.perf_counter() - s)
-    steps.sort()
-    return {
-        "b1_p50_ms": round(1e3 * pct(ts, 0.5), 3),
-        "b1_p99_ms": round(1e3 * pct(ts, 0.99), 3),
-        "b1_mean_ms": round(1e3 * statistics.fmean(ts), 3),
-        "runs": len(ts),
-        "train_b8_ms": round(1e3 * steps[len(steps) // 2], 2),
-        "train_steps": len(steps),
-        "train_samples_per_s": round(8.0 / steps[len(steps) // 2], 2),
-        "compile": compile_info,
-        **eager,
-    }
+    return bench_protocol(args, lambda: spec.build(c), lambda b: spec.random_inputs(c, b),
+                          lambda f, x: f(x).numpy(),  # host read, as bench.rs's host_logits
+                          lambda m, x: F.cross_entropy(m(x), y))
 
 
 def roundtrip_check(spec, c):
@@ -324,44 +256,22 @@ def train_step_check(spec, c, unused_ok=lambda name: False):
 # ----------------------------------------------------------------------------
 def main(spec, doc):
     ap = argparse.ArgumentParser(description=doc.split("\n")[0])
-    ap.add_argument("--preset", choices=list(spec.presets), default=list(spec.presets)[0])
-    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                    help="a config field (value JSON or a string; dotted keys reach "
-                    "nested fields), as `vitac train --set`")
-    ap.add_argument("--weights", help="a `vitac export --safetensors` file: build the model "
-                    "from its vitac.config and load its weights (strict)")
-    ap.add_argument("--probe", help="a `vitac export --probe` file: compare logits")
-    ap.add_argument("--tol", type=float, default=1e-4,
-                    help="largest |logit difference| --probe accepts (exit status 1 above)")
-    ap.add_argument("--threads", type=int, default=None, help="torch intra-op threads")
-    ap.add_argument("--bench", action="store_true", help="time inference and training")
-    ap.add_argument("--runs", type=int, default=100)
-    ap.add_argument("--warmup", type=int, default=10)
-    ap.add_argument("--train-steps", type=int, default=20)
-    ap.add_argument("--compile", action="store_true", help="torch.compile the inference model")
-    ap.add_argument("--compile-mode", default=None)
-    ap.add_argument("--attention", choices=["mirror", "explicit", "sdpa"], default="mirror",
-                    help=spec.attention_help)
-    ap.add_argument("--no-flops", action="store_true")
-    ap.add_argument("--json-only", action="store_true")
-    ap.add_argument("--selftest", action="store_true",
-                    help="run ports of the Rust unit tests and exit")
+    add_args(ap, list(spec.presets), list(spec.presets)[0], set_help=SET_HELP_DOTTED,
+             threads_help="torch intra-op threads",
+             after={"--compile-mode": lambda ap: ap.add_argument(
+                 "--attention", choices=["mirror", "explicit", "sdpa"], default="mirror",
+                 help=spec.attention_help)})
     args = ap.parse_args()
-    if args.threads:
-        torch.set_num_threads(args.threads)
-        torch.set_num_interop_threads(1)
+    set_threads(args)
     if args.selftest:
         t0 = time.perf_counter()
         spec.selftest()
         print(f"({time.perf_counter() - t0:.1f} s)")
         return
-    if args.probe and not args.weights:
-        ap.error("--probe needs --weights (the export the probe was written with)")
+    check_weights_args(ap, args)
     sc.ATTENTION = args.attention
     torch.manual_seed(0)
     if args.weights:
-        if args.set:
-            ap.error("--set does not apply to --weights (the file holds the config)")
         c, model, file_values = model_from_export(spec, args.weights)
         label = os.path.basename(args.weights)
     else:
@@ -371,27 +281,18 @@ def main(spec, doc):
         file_values = None
     params = count_params(model)
     out = {"preset": label, "params": params}
-    rc = 0
-    log = (lambda *a, **k: None) if args.json_only else print
+    log = quiet_log(args)
     if not args.json_only:
         spec.describe(c, model)
     proj = spec.rust_params.get(label) if not args.set else None
-    log(f"parameters {params:,}"
-        + (f" (vitac: {proj:,}; difference {params - proj:+,})" if proj else "")
-        + (f" (values in {label}: {file_values:,}; difference {params - file_values:+,})"
-           if file_values is not None else ""))
-    if file_values is not None and file_values != params:
-        rc = 1
+    rc = log_params(log, params, proj, label, file_values)
     if args.probe:
         res = run_probe(spec, c, model, args.probe)
         pm = masks_of(read_safetensors(args.probe)[0])
         for head, (diff, mag, shape) in res.items():
-            log(f"probe {os.path.basename(args.probe)}: logits.{head} {shape}, max |logit "
-                f"difference| {diff:.3e}, largest |logit| {mag:.4f} (relative "
-                f"{diff / max(mag, 1e-30):.2e})"
-                + (f"; masks {', '.join(f'{k} {m.sum().item():.0f}/{m.numel()} real' for k, m in pm.items())}"
-                   if pm else "")
-                + ("" if diff <= args.tol else f"  ABOVE --tol {args.tol:g}"))
+            masks = ", ".join(f"{k} {m.sum().item():.0f}/{m.numel()} real" for k, m in pm.items())
+            log(probe_line(args.probe, head, diff, mag, shape, args.tol,
+                           f"; masks {masks}" if pm else ""))
             out["probe_max_abs_diff"] = diff
             out["probe_max_abs_logit"] = mag
             if diff > args.tol:
@@ -401,30 +302,11 @@ def main(spec, doc):
     classes = spec.head(c)[1]
     assert tuple(logits.shape) == (2, classes), logits.shape
     log(f"forward ok: logits {tuple(logits.shape)}")
-    out["gflops_vitac_formula"] = round(spec.flops(c) / 1e9, 4)
-    if not args.no_flops:
-        total = count_flops(model, spec.random_inputs(c, 1))
-        out["gflops"] = round(total / 1e9, 4)
-        log(f"GFLOPs / forward, batch 1: counted {total / 1e9:.4f}, vitac formula "
-            f"{out['gflops_vitac_formula']:.4f}")
-    else:
-        out["gflops"] = None
+    report_flops(args, log, out, spec.flops(c),
+                 lambda: count_flops(model, spec.random_inputs(c, 1)))
     if args.bench:
-        busy = machine_busy()
-        out["busy_before"] = busy
-        if busy is not None and busy > 0.15:
-            print(f"warning: the CPUs were {100 * busy:.0f}% busy before timing (other load); "
-                  "timings are disturbed", file=sys.stderr)
+        check_busy(out)
         r = bench(spec, c, args)
         out.update(r)
-        log(f"latency batch 1   p50 {r['b1_p50_ms']:.2f} ms, p99 {r['b1_p99_ms']:.2f} ms "
-            f"({r['runs']} runs) [attention {sc.ATTENTION}]")
-        log(f"train step b=8    {r['train_b8_ms']:.1f} ms ({r['train_samples_per_s']:.1f} "
-            f"samples/s, median of {r['train_steps']})")
-    out.update({"threads": torch.get_num_threads(), "attention": sc.ATTENTION,
-                "torch": torch.__version__, "cpu": cpu_name(),
-                "loadavg_1m": round(os.getloadavg()[0], 2)})
-    first = ["preset", "params", "gflops", "b1_p50_ms", "b1_p99_ms", "train_b8_ms"]
-    print(json.dumps({**{k: out.get(k) for k in first},
-                      **{k: v for k, v in out.items() if k not in first}}))
-    sys.exit(rc)
+        log_bench(log, r, f" [attention {sc.ATTENTION}]", compiled=False, eager=False)
+    finish(out, rc, sc.ATTENTION)

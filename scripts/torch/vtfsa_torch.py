@@ -62,9 +62,7 @@ import argparse
 import copy
 import json
 import os
-import statistics
 import sys
-import time
 from collections import OrderedDict
 
 import torch
@@ -72,9 +70,12 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from mirror_harness import (  # noqa: E402,F401
+    SET_HELP_DOTTED, add_args, bench_protocol, check_busy, check_weights_args, _close,
+    count_flops, finish, load_export, log_bench, log_params, parse_set, probe_line, quiet_log,
+    report_flops, set_threads)
 from strcmfnet_torch import (  # noqa: E402
-    BurnBatchNorm, count_params, cpu_name, machine_busy, pct, read_safetensors,
-    write_safetensors)
+    BurnBatchNorm, count_params, read_safetensors, write_safetensors)
 
 
 # ----------------------------------------------------------------------------
@@ -130,13 +131,7 @@ def set_path(c, key, value):
 def parse_sets(c, sets):
     c = copy.deepcopy(c)
     for s in sets:
-        if "=" not in s:
-            raise ValueError(f"--set {s!r}: expected KEY=VALUE")
-        k, v = s.split("=", 1)
-        try:
-            v = json.loads(v)
-        except json.JSONDecodeError:
-            pass
+        k, v = parse_set(s)
         set_path(c, k, v)
     return c
 
@@ -153,10 +148,6 @@ def check_enum(c, k, allowed):
         raise ValueError(f"config: {k} = {c[k]!r}, expected one of {allowed}")
 
 
-def _close(a, b):
-    return (a - b).abs().max().item()
-
-
 class Spec:
     """What the harness needs of a mirror: name (vitac.model), presets, normalise(c),
     validate(c) -> None or message, fit(c) (fit_to_data on bench.rs's synthetic facts,
@@ -171,15 +162,7 @@ class Spec:
 
 def model_from_export(spec, path):
     """A `vitac export` file -> (config, model with its weights, strict load)."""
-    tensors, meta = read_safetensors(path)
-    if meta.get("vitac.model") != spec.name:
-        raise ValueError(f"{path}: model {meta.get('vitac.model')!r}, not {spec.name}")
-    if "vitac.config" not in meta:
-        raise ValueError(f"{path}: no vitac.config metadata (not a `vitac export` file?)")
-    c = spec.normalise(json.loads(meta["vitac.config"]))
-    model = spec.build(c)
-    model.load_state_dict(tensors, strict=True)
-    return c, model, tensors
+    return load_export(path, spec.name, spec.normalise, spec.build)
 
 
 def run_probe(spec, model, path):
@@ -202,128 +185,41 @@ def run_probe(spec, model, path):
     return res
 
 
-def count_flops(model, x):
-    from torch.utils.flop_counter import FlopCounterMode
-    model.eval()
-    fc = FlopCounterMode(display=False)
-    with torch.no_grad(), fc:
-        model(x)
-    return fc.get_total_flops()
-
-
 def bench_labels(spec, c, b):
     """bench.rs: labels i % classes, per head."""
     return {h: torch.tensor([i % max(k, 1) for i in range(b)]) for h, k in spec.heads(c)}
 
 
 def bench(spec, c, args):
-    torch.manual_seed(0)
-    model = spec.build(c).eval()
-    x1 = spec.inputs(c, 1)
-    fwd = model
-    compile_info = None
-    if args.compile:
-        t0 = time.perf_counter()
-        try:
-            fwd = torch.compile(model)
-            with torch.inference_mode():
-                fwd(x1)
-            compile_info = {"ok": True, "compile_s": round(time.perf_counter() - t0, 1)}
-        except Exception as e:  # report, fall back to eager
-            compile_info = {"ok": False, "error": f"{type(e).__name__}: {str(e)[:300]}"}
-            print(f"torch.compile failed, timing eager instead: {compile_info['error']}",
-                  file=sys.stderr)
-            fwd = model
-    variants = [fwd, model] if fwd is not model else [model]
-    times = [[] for _ in variants]
+    # Training step: CE summed over heads, AdamW on the trainable parameters.
+    ys = bench_labels(spec, c, 8)
 
-    def run(f):
-        for v in f(x1).values():  # host read of every head, as bench.rs's host_logits
+    def run(f, x):
+        for v in f(x).values():  # host read of every head, as bench.rs's host_logits
             v.numpy()
 
-    with torch.inference_mode():
-        for _ in range(args.warmup):
-            for f in variants:
-                run(f)
-        for _ in range(max(args.runs, 1)):
-            for f, ts in zip(variants, times):
-                s = time.perf_counter()
-                run(f)
-                ts.append(time.perf_counter() - s)
-    for ts in times:
-        ts.sort()
-    ts = times[0]
-    eager = {}
-    if len(times) > 1:
-        eager = {"b1_eager_p50_ms": round(1e3 * pct(times[1], 0.5), 3),
-                 "b1_eager_p99_ms": round(1e3 * pct(times[1], 0.99), 3)}
-    # Training step at batch 8: fresh model, train mode, CE summed over heads, AdamW.
-    torch.manual_seed(0)
-    tm = spec.build(c).train()
-    opt = torch.optim.AdamW([p for p in tm.parameters() if p.requires_grad], lr=1e-4,
-                            betas=(0.9, 0.999), eps=1e-5, weight_decay=0.01)
-    xb = spec.inputs(c, 8)
-    ys = bench_labels(spec, c, 8)
-    steps = []
-    for i in range(max(args.train_steps, 1) + 1):
-        s = time.perf_counter()
-        opt.zero_grad(set_to_none=True)
-        out = tm(xb)
-        loss = sum(F.cross_entropy(out[h], ys[h]) for h in out)
-        loss.backward()
-        opt.step()
-        loss.item()
-        if i > 0:
-            steps.append(time.perf_counter() - s)
-    steps.sort()
-    return {
-        "b1_p50_ms": round(1e3 * pct(ts, 0.5), 3),
-        "b1_p99_ms": round(1e3 * pct(ts, 0.99), 3),
-        "b1_mean_ms": round(1e3 * statistics.fmean(ts), 3),
-        "runs": len(ts),
-        "train_b8_ms": round(1e3 * steps[len(steps) // 2], 2),
-        "train_steps": len(steps),
-        "train_samples_per_s": round(8.0 / steps[len(steps) // 2], 2),
-        "compile": compile_info,
-        **eager,
-    }
+    def loss_of(m, x):
+        out = m(x)
+        return sum(F.cross_entropy(out[h], ys[h]) for h in out)
+
+    return bench_protocol(args, lambda: spec.build(c), lambda b: spec.inputs(c, b), run,
+                          loss_of, params=lambda m: [p for p in m.parameters()
+                                                     if p.requires_grad])
 
 
 def main_for(spec, doc):
     ap = argparse.ArgumentParser(description=doc.split("\n")[0])
-    ap.add_argument("--preset", choices=sorted(spec.presets), default=spec.default_preset)
-    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                    help="a config field (value JSON or a string; dotted keys reach nested "
-                         "fields), as `vitac train --set`")
-    ap.add_argument("--weights", help="a `vitac export --safetensors` file: build the model "
-                    "from its vitac.config and load its weights (strict)")
-    ap.add_argument("--probe", help="a `vitac export --probe` file: compare logits")
-    ap.add_argument("--tol", type=float, default=1e-4,
-                    help="largest |logit difference| --probe accepts (exit status 1 above)")
-    ap.add_argument("--threads", type=int, default=None)
-    ap.add_argument("--bench", action="store_true", help="time inference and training")
-    ap.add_argument("--runs", type=int, default=100)
-    ap.add_argument("--warmup", type=int, default=10)
-    ap.add_argument("--train-steps", type=int, default=20)
-    ap.add_argument("--compile", action="store_true", help="torch.compile the inference model")
-    ap.add_argument("--no-flops", action="store_true")
-    ap.add_argument("--json-only", action="store_true")
-    ap.add_argument("--selftest", action="store_true",
-                    help="run ports of the Rust unit tests and exit")
+    add_args(ap, sorted(spec.presets), spec.default_preset, set_help=SET_HELP_DOTTED,
+             compile_mode=False)
     args = ap.parse_args()
-    if args.threads:
-        torch.set_num_threads(args.threads)
-        torch.set_num_interop_threads(1)
+    set_threads(args)
     if args.selftest:
         spec.selftest()
         return
-    if args.probe and not args.weights:
-        ap.error("--probe needs --weights (the export the probe was written with)")
+    check_weights_args(ap, args)
     torch.manual_seed(0)
-    log = (lambda *a, **k: None) if args.json_only else print
+    log = quiet_log(args)
     if args.weights:
-        if args.set:
-            ap.error("--set does not apply to --weights (the file holds the config)")
         c, model, tensors = model_from_export(spec, args.weights)
         label = os.path.basename(args.weights)
         file_values = sum(t.numel() for t in tensors.values())
@@ -335,25 +231,15 @@ def main_for(spec, doc):
         file_values = None
     params = count_params(model)
     out = {"preset": label, "params": params}
-    rc = 0
     if not args.json_only:
         spec.describe(c, model)
     proj = spec.project_params.get(label) if not args.set else None
     trainable = sum(p.numel() for p in model.parameters())
-    log(f"parameters {params:,}" + (f" (vitac: {proj:,}; difference {params - proj:+,})"
-                                    if proj else "")
-        + (f" (values in {label}: {file_values:,}; difference {params - file_values:+,})"
-           if file_values is not None else "")
-        + (f"; of them trainable {trainable:,}" if trainable != params else ""))
-    if file_values is not None and file_values != params:
-        rc = 1
+    rc = log_params(log, params, proj, label, file_values, trainable)
     if args.probe:
         worst, mag_all = 0.0, 0.0
         for head, (diff, mag, shape) in run_probe(spec, model, args.probe).items():
-            log(f"probe {os.path.basename(args.probe)}: logits.{head} {shape}, max |logit "
-                f"difference| {diff:.3e}, largest |logit| {mag:.4f} (relative "
-                f"{diff / max(mag, 1e-30):.2e})"
-                + ("" if diff <= args.tol else f"  ABOVE --tol {args.tol:g}"))
+            log(probe_line(args.probe, head, diff, mag, shape, args.tol))
             worst, mag_all = max(worst, diff), max(mag_all, mag)
             out[f"probe_max_abs_diff.{head}"] = diff
             if diff > args.tol:
@@ -366,33 +252,13 @@ def main_for(spec, doc):
     want = {h: (2, k) for h, k in spec.heads(c)}
     assert shapes == want, (shapes, want)
     log("forward ok: " + ", ".join(f"logits.{h} {s}" for h, s in shapes.items()))
-    out["gflops_vitac_formula"] = round(spec.flops(c) / 1e9, 4)
-    if not args.no_flops:
-        total = count_flops(model, spec.inputs(c, 1))
-        out["gflops"] = round(total / 1e9, 4)
-        log(f"GFLOPs / forward, batch 1: counted {total / 1e9:.4f}, vitac formula "
-            f"{spec.flops(c) / 1e9:.4f}")
-    else:
-        out["gflops"] = None
+    report_flops(args, log, out, spec.flops(c), lambda: count_flops(model, spec.inputs(c, 1)))
     if args.bench:
-        busy = machine_busy()
-        out["busy_before"] = busy
-        if busy is not None and busy > 0.15:
-            print(f"warning: the CPUs were {100 * busy:.0f}% busy before timing (other load); "
-                  "timings are disturbed", file=sys.stderr)
+        check_busy(out)
         r = bench(spec, c, args)
         out.update(r)
-        log(f"latency batch 1   p50 {r['b1_p50_ms']:.2f} ms, p99 {r['b1_p99_ms']:.2f} ms "
-            f"({r['runs']} runs)"
-            f"{' [compiled]' if r['compile'] and r['compile'].get('ok') else ''}")
-        log(f"train step b=8    {r['train_b8_ms']:.1f} ms ({r['train_samples_per_s']:.1f} "
-            f"samples/s, median of {r['train_steps']})")
-    out.update({"threads": torch.get_num_threads(), "torch": torch.__version__,
-                "cpu": cpu_name(), "loadavg_1m": round(os.getloadavg()[0], 2)})
-    first = ["preset", "params", "gflops", "b1_p50_ms", "b1_p99_ms", "train_b8_ms"]
-    print(json.dumps({**{k: out.get(k) for k in first},
-                      **{k: v for k, v in out.items() if k not in first}}))
-    sys.exit(rc)
+        log_bench(log, r, eager=False)
+    finish(out, rc)
 
 
 # ----------------------------------------------------------------------------
