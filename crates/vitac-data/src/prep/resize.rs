@@ -32,8 +32,12 @@ fn axis_weights(src: usize, dst: usize) -> Vec<(usize, Vec<f32>)> {
 
 /// Resizes `[h, w, 3]` u8 to `[nh, nw, 3]` u8.
 pub fn resize_rgb(src: &[u8], w: usize, h: usize, nw: usize, nh: usize) -> Vec<u8> {
+    assert_eq!(src.len(), w * h * 3, "a {w}x{h} RGB frame");
     if (w, h) == (nw, nh) {
         return src.to_vec();
+    }
+    if nw == 0 || nh == 0 {
+        return Vec::new();
     }
     let wx = axis_weights(w, nw);
     let wy = axis_weights(h, nh);

@@ -1163,9 +1163,8 @@ mod tests {
         );
     }
 
-    /// Unequal lengths (5 frames against 11 taxel steps), padded in a batch:
-    /// the padded sample's logits equal its unpadded ones, and gradients flow.
-    /// Switches that would change nothing are refused, not ignored.
+    /// `modal_specific = false` with one modality would change nothing (there
+    /// is no cross-modal transformer to keep): refused, not ignored.
     #[test]
     fn an_ablation_without_its_part_is_refused() {
         let tactile_only = GvtConfig {
@@ -1188,6 +1187,8 @@ mod tests {
         .is_ok());
     }
 
+    /// Unequal lengths (5 frames against 11 taxel steps), padded in a batch:
+    /// the padded sample's logits equal its unpadded ones, and gradients flow.
     #[test]
     fn padding_does_not_change_the_logits() {
         let device = Device::flex();

@@ -419,6 +419,9 @@ impl StrCmfNetConfig {
                 ));
             }
         }
+        if self.delta_saturate && !(self.frame_delta && self.delta_magnitude) {
+            return Err("delta_saturate needs frame_delta and delta_magnitude (it saturates the change's magnitude)".into());
+        }
         if self.modality == Modality::Both {
             let gv = (
                 self.vision_size.0 / self.vision_patch.0,

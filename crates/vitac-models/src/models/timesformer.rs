@@ -10,7 +10,9 @@
 //!
 //! The summary (`summary`): TimeSformer's single CLS token, replicated into
 //! every frame's space attention, averaged back over the frames, kept out of
-//! the time attention and through the MLP with the patches; a CLS token per
+//! the time attention and through the MLP with the patches (its blocks run
+//! time attention first, as the paper's divided attention does, so every
+//! block's time attention reaches the CLS); a CLS token per
 //! frame, which takes part in its frame's space attention and, as one more
 //! token position, in the time attention, averaged over frames; or the mean
 //! of all tokens. Runs on STR-CMFNet's samples (`inputs`) so the comparison

@@ -706,7 +706,7 @@ impl Network for Vtn {
             return Err(InputError::Shape {
                 input: "tactile".into(),
                 expected: format!(
-                    "{} samples of {} sensors (as in training)",
+                    "{} samples of {} sensors (as the model was built for)",
                     c.tactile_rows, c.sensors
                 ),
                 found: format!("{dims:?}"),
@@ -932,7 +932,7 @@ mod tests {
                 None,
             );
             let err = model.check(&narrow).unwrap_err().to_string();
-            assert!(err.contains("10 sensors") && err.contains('8'), "{err}");
+            assert!(err.contains("10 sensors") && err.contains(", 8]"), "{err}");
         }
     }
 

@@ -240,7 +240,7 @@ mod tests {
             let mut a = table.frame(key);
             let mut b = table.frame(key);
             // Start 10 samples before the table's end, then cross it.
-            let skip = (NOISE_LEN - 10 - a.pos) & (NOISE_LEN - 1);
+            let skip = NOISE_LEN.wrapping_sub(10 + a.pos) & (NOISE_LEN - 1);
             for _ in 0..skip {
                 a.sample();
                 b.sample();

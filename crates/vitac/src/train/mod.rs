@@ -222,7 +222,16 @@ fn open_session(
         let cfg = dir.read_config()?;
         let split = dir.read_split()?;
         let (model, optim, state) = checkpoint::load(&dir.last(), &cfg, ad)?;
-        let head_classes = predict::head_classes(&cfg.model.task(), &source.classes());
+        let task = cfg.model.task();
+        if !dir.facts().exists() {
+            // A run from before facts.json: its data gives them again.
+            let train = samples(source, &task, &split.train)?;
+            if let Some(first) = train.first() {
+                let facts = norm::data_facts(source, &task, first, &cfg.norm)?;
+                run_dir::write_json(&dir.facts(), &facts)?;
+            }
+        }
+        let head_classes = predict::head_classes(&task, &source.classes());
         return Ok(Session {
             cfg,
             split,
