@@ -17,16 +17,17 @@ fn floats(t: &safetensors::tensor::TensorView<'_>) -> Vec<f32> {
         .collect()
 }
 
-#[test]
-fn export_writes_pytorch_layouts_and_a_probe_the_model_reproduces() {
-    let p = Preset::by_name("fruit-grasp").unwrap();
+/// A 1-epoch run of `model` on `episodes` simulated episodes of `sim`, in a
+/// temporary folder.
+fn trained_run(sim: &str, episodes: usize, seed: u64, model: ModelConfig) -> tempfile::TempDir {
+    let p = Preset::by_name(sim).unwrap();
     let src = Source::Memory {
         name: "sim".into(),
         classes: p.class_names(),
-        episodes: vitac::sim::simulate(&p, 16, 5, &|| {}),
+        episodes: vitac::sim::simulate(&p, episodes, seed, &|| {}),
         redraw: None,
     };
-    let mut cfg = TrainConfig::new(ModelConfig::StrCmfnet(StrCmfNetConfig::micro()));
+    let mut cfg = TrainConfig::new(model);
     cfg.epochs = 1;
     cfg.augment = None;
     let dir = tempfile::tempdir().unwrap();
@@ -35,6 +36,17 @@ fn export_writes_pytorch_layouts_and_a_probe_the_model_reproduces() {
         ..Default::default()
     };
     train::train(&cfg, &src, dir.path(), &opts).unwrap();
+    dir
+}
+
+#[test]
+fn export_writes_pytorch_layouts_and_a_probe_the_model_reproduces() {
+    let dir = trained_run(
+        "fruit-grasp",
+        16,
+        5,
+        ModelConfig::StrCmfnet(StrCmfNetConfig::micro()),
+    );
     let (weights, probe) = (
         dir.path().join("w.safetensors"),
         dir.path().join("p.safetensors"),
@@ -121,22 +133,12 @@ fn export_writes_pytorch_layouts_and_a_probe_the_model_reproduces() {
 /// model refuses.
 #[test]
 fn a_taxel_runs_probe_has_the_fitted_width() {
-    let p = Preset::by_name("slip-taxel").unwrap();
-    let src = Source::Memory {
-        name: "sim".into(),
-        classes: p.class_names(),
-        episodes: vitac::sim::simulate(&p, 10, 2, &|| {}),
-        redraw: None,
-    };
-    let mut cfg = TrainConfig::new(ModelConfig::preset("mult", "small").unwrap());
-    cfg.epochs = 1;
-    cfg.augment = None;
-    let dir = tempfile::tempdir().unwrap();
-    let opts = TrainOptions {
-        quiet: true,
-        ..Default::default()
-    };
-    train::train(&cfg, &src, dir.path(), &opts).unwrap();
+    let dir = trained_run(
+        "slip-taxel",
+        10,
+        2,
+        ModelConfig::preset("mult", "small").unwrap(),
+    );
     let (weights, probe) = (
         dir.path().join("w.safetensors"),
         dir.path().join("p.safetensors"),
