@@ -555,6 +555,21 @@ pub struct TaskSpec {
 }
 
 impl TaskSpec {
+    /// The phase window outside which this task reads no image frame beyond
+    /// [`reachable_range`](crate::prep::reachable_range), where there is one:
+    /// one sample per episode over a phase window, every image input a clip
+    /// (clips read inside the sample's span; moments may lie anywhere). A
+    /// simulator need render only those frames for it.
+    pub fn image_frames_within(&self) -> Option<Window> {
+        let Sampling::PerEpisode { window } = self.sampling else {
+            return None;
+        };
+        let moments = self
+            .inputs
+            .iter()
+            .any(|i| matches!(i.kind, InputKind::Moments { .. }));
+        (window != Window::All && !moments).then_some(window)
+    }
     pub fn input(&self, name: &str) -> Option<&InputSpec> {
         self.inputs.iter().find(|i| i.name == name)
     }

@@ -47,8 +47,43 @@ struct Specimen<'a> {
     look: Look,
 }
 
+/// Which frames of its image streams an episode is rendered with.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Frames {
+    /// Every frame the sensors record.
+    #[default]
+    All,
+    /// Only the frames a clip inside this phase window can reach
+    /// ([`reachable_range`](vitac_data::prep::reachable_range)): the
+    /// recording as a camera started just before the window and stopped just
+    /// after it would give it. Every frame kept, and every other stream and
+    /// draw of the episode, is byte-identical to [`Frames::All`]'s; the
+    /// frames left out are those the GelSight and camera renders would spend
+    /// most of an online epoch's simulation on.
+    Within(vitac_data::prep::Window),
+}
+
+impl Frames {
+    /// The indices of `times` (one image stream's) to render.
+    fn kept(self, times: &[f64], phases: &[PhaseMarker]) -> std::ops::Range<usize> {
+        let span = match self {
+            Frames::All => None,
+            Frames::Within(w) => vitac_data::prep::phase_window(phases, w),
+        };
+        match span {
+            Some(span) => vitac_data::prep::reachable_range(times, span),
+            None => 0..times.len(),
+        }
+    }
+}
+
 /// Simulates episode `index` of `preset` with `seed`.
 pub fn episode(preset: &Preset, seed: u64, index: usize) -> Episode {
+    episode_with(preset, seed, index, Frames::All)
+}
+
+/// [`episode`], its image streams rendered over `frames` only.
+pub fn episode_with(preset: &Preset, seed: u64, index: usize, frames: Frames) -> Episode {
     let mut rng = Rng::stream(seed, &[index as u64]);
     let class_id = index % preset.objects.len();
     let spec = &preset.objects[class_id];
@@ -108,6 +143,7 @@ pub fn episode(preset: &Preset, seed: u64, index: usize) -> Episode {
             &mut rng,
             index,
             hidden_map,
+            frames,
         ),
         Hand::ParallelJaw => {
             let force = match preset.force {
@@ -135,8 +171,18 @@ pub fn episode(preset: &Preset, seed: u64, index: usize) -> Episode {
             hidden_map.insert("max_slide_m".into(), traj.max_drop);
             hidden_map.insert("max_rotation_rad".into(), traj.max_rotation);
             hidden_map.insert("grasp_load_n".into(), traj.grasp_load);
-            let streams =
-                render_parallel_jaw(preset, &specimen, &body, &traj, &plan, occlusion, &mut rng);
+            let streams = render_parallel_jaw(
+                preset,
+                &specimen,
+                &Take {
+                    body: &body,
+                    traj: &traj,
+                    plan: &plan,
+                    occlusion,
+                    frames,
+                },
+                &mut rng,
+            );
             let tasks = &preset.tasks;
             let slip = preset.slip_rate.map(|rate| {
                 let end = plan.duration();
@@ -166,15 +212,29 @@ pub fn episode(preset: &Preset, seed: u64, index: usize) -> Episode {
     }
 }
 
+/// One take of a parallel-jaw grasp: what happened, and which frames of it
+/// the image sensors render.
+struct Take<'a> {
+    body: &'a Body,
+    traj: &'a grasp::Trajectory,
+    plan: &'a GraspPlan,
+    occlusion: Occlusion,
+    frames: Frames,
+}
+
 fn render_parallel_jaw(
     preset: &Preset,
     specimen: &Specimen,
-    body: &Body,
-    traj: &grasp::Trajectory,
-    plan: &GraspPlan,
-    occlusion: Occlusion,
+    take: &Take,
     rng: &mut Rng,
 ) -> Vec<Stream> {
+    let Take {
+        body,
+        traj,
+        plan,
+        occlusion,
+        frames,
+    } = *take;
     let end = plan.duration();
     let mut streams = Vec::new();
     let tactile_clock = preset
@@ -205,7 +265,7 @@ fn render_parallel_jaw(
             "rgb-camera",
             rate,
             (cfg.width, cfg.height),
-            times,
+            Kept::new(times, frames, &traj.phases),
             |k, t, out| scene.render(traj.at(t), &mut noise.frame(k as u64), out),
         ));
     }
@@ -220,7 +280,7 @@ fn render_parallel_jaw(
             cfg.sensor,
             cfg.rate_hz,
             (cfg.width, cfg.height),
-            times,
+            Kept::new(times, frames, &traj.phases),
             |k, t, out| scene.render(traj.at(t), &mut noise.frame(k as u64), out),
         ));
     }
@@ -289,19 +349,35 @@ fn render_parallel_jaw(
     streams
 }
 
-/// An image stream with one frame rendered per time by `render(index, time, frame)`.
+/// A stream's sample times and the range of them that is rendered.
+struct Kept {
+    times: Vec<f64>,
+    range: std::ops::Range<usize>,
+}
+
+impl Kept {
+    fn new(times: Vec<f64>, frames: Frames, phases: &[PhaseMarker]) -> Self {
+        let range = frames.kept(&times, phases);
+        Kept { times, range }
+    }
+}
+
+/// An image stream with one frame rendered per kept time by
+/// `render(index, time, frame)`; the index is the frame's among all the
+/// stream's times, so a frame's noise does not depend on which are kept.
 fn image_stream(
     name: &str,
     kind: StreamKind,
     sensor: &str,
     rate_hz: f64,
     (w, h): (usize, usize),
-    times: Vec<f64>,
+    kept: Kept,
     mut render: impl FnMut(usize, f64, &mut [u8]),
 ) -> Stream {
     let n = w * h * 3;
+    let times = kept.times[kept.range.clone()].to_vec();
     let mut px = vec![0u8; n * times.len()];
-    for (k, (&t, out)) in times.iter().zip(px.chunks_exact_mut(n)).enumerate() {
+    for ((k, &t), out) in kept.range.zip(&times).zip(px.chunks_exact_mut(n)) {
         render(k, t, out);
     }
     Stream {
@@ -338,6 +414,7 @@ fn three_finger_episode(
     rng: &mut Rng,
     index: usize,
     hidden_map: BTreeMap<String, f64>,
+    frames: Frames,
 ) -> Episode {
     let spec = specimen.spec;
     let shape = spec.shape.scaled(hidden.size_scale);
@@ -408,7 +485,7 @@ fn three_finger_episode(
             "rgb-camera",
             cfg.rate_hz,
             (cfg.width, cfg.height),
-            times,
+            Kept::new(times, frames, &phases),
             |k, _, out| scene.render(&held, &mut noise.frame(k as u64), out),
         );
         streams.insert(0, camera);

@@ -21,7 +21,7 @@ use vitac_data::{
     DataError, Dataset, DatasetInfo, DatasetWriter, Episode, Provenance, FORMAT_VERSION,
 };
 
-pub use generate::episode;
+pub use generate::{episode, episode_with, Frames};
 pub use presets::{Preset, UnknownPreset};
 
 #[derive(Debug, thiserror::Error)]

@@ -88,3 +88,56 @@ fn online_episodes_keep_the_object_and_never_repeat() {
     assert_eq!(fixed.object.name, fresh.object.name);
     assert_ne!(fixed.hidden, fresh.hidden);
 }
+
+/// An episode rendered within a phase window is the whole episode cut to the
+/// frames reachable from the window: the same times and bytes for each frame
+/// kept, every other stream, label and hidden value untouched.
+#[test]
+fn frames_within_a_window_are_the_whole_episodes_frames() {
+    use vitac_data::prep::{phase_window, reachable_range, Window};
+    for name in ["fruit-grasp", "grasp-outcome", "material"] {
+        let preset = Preset::by_name(name).unwrap();
+        for index in [0, 7] {
+            let whole = vitac_sim::episode(&preset, 9, index);
+            let cut = vitac_sim::episode_with(
+                &preset,
+                9,
+                index,
+                vitac_sim::Frames::Within(Window::Exploration),
+            );
+            assert_eq!(
+                (&whole.labels, &whole.hidden, &whole.phases, &whole.force),
+                (&cut.labels, &cut.hidden, &cut.phases, &cut.force),
+                "{name}"
+            );
+            assert_eq!(whole.streams.len(), cut.streams.len());
+            let span = phase_window(&whole.phases, Window::Exploration);
+            for (w, c) in whole.streams.iter().zip(&cut.streams) {
+                let n = w.sample_len();
+                let range = match (span, w.frame(0).is_some()) {
+                    (Some(span), true) => reachable_range(&w.t, span),
+                    _ => 0..w.len(),
+                };
+                assert!(!range.is_empty(), "{name} {}: nothing kept", w.info.name);
+                if span.is_some() && w.frame(0).is_some() {
+                    assert!(range.len() < w.len(), "{name} {}: all kept", w.info.name);
+                }
+                assert_eq!(c.info, w.info);
+                assert_eq!(c.t, w.t[range.clone()].to_vec(), "{name} {}", w.info.name);
+                for (k, i) in range.enumerate() {
+                    match (w.frame(i), c.frame(k)) {
+                        (Some(a), Some(b)) => assert!(a == b, "{name} {} frame {i}", w.info.name),
+                        _ => assert_eq!(c.data, w.data, "{name} {}", w.info.name),
+                    }
+                }
+                assert_eq!(
+                    c.len() * n,
+                    match &c.data {
+                        vitac_data::StreamData::Frames(px) => px.len(),
+                        vitac_data::StreamData::Array(v) => v.len(),
+                    }
+                );
+            }
+        }
+    }
+}

@@ -101,9 +101,15 @@ struct SimRedraw {
 }
 
 impl crate::train::data::Redraw for SimRedraw {
-    fn redraw(&self, epoch: u64, index: usize) -> vitac_data::Episode {
+    fn redraw(
+        &self,
+        epoch: u64,
+        index: usize,
+        within: Option<vitac_data::prep::Window>,
+    ) -> vitac_data::Episode {
         let i = vitac_sim::online_index(&self.preset, self.count, epoch, index);
-        vitac_sim::generate::episode(&self.preset, self.seed, i)
+        let frames = within.map_or(vitac_sim::Frames::All, vitac_sim::Frames::Within);
+        vitac_sim::episode_with(&self.preset, self.seed, i, frames)
     }
 }
 

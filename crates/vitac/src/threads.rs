@@ -32,3 +32,15 @@ pub fn on_pool<R: Send>(f: impl FnOnce() -> R + Send) -> R {
         Err(_) => f(),
     }
 }
+
+/// Lowers the calling thread to the lowest CPU priority (nice 19), so it
+/// runs only on cycles no other thread of the machine wants. Linux sets
+/// priority per thread; elsewhere this does nothing.
+pub fn lowest_priority() {
+    #[cfg(target_os = "linux")]
+    // SAFETY: setpriority with `who = 0` changes only the calling thread's
+    // nice value; it reads and writes no memory of ours.
+    unsafe {
+        libc::setpriority(libc::PRIO_PROCESS, 0, 19);
+    }
+}

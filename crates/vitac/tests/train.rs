@@ -27,10 +27,16 @@ struct CountingRedraw {
 }
 
 impl train::data::Redraw for CountingRedraw {
-    fn redraw(&self, epoch: u64, index: usize) -> vitac::data::Episode {
+    fn redraw(
+        &self,
+        epoch: u64,
+        index: usize,
+        within: Option<vitac::data::prep::Window>,
+    ) -> vitac::data::Episode {
         self.calls.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
         let i = vitac::sim::online_index(&self.preset, self.count, epoch, index);
-        vitac::sim::generate::episode(&self.preset, 3, i)
+        let frames = within.map_or(vitac::sim::Frames::All, vitac::sim::Frames::Within);
+        vitac::sim::episode_with(&self.preset, 3, i, frames)
     }
 }
 
@@ -202,10 +208,25 @@ fn online_mode_draws_fresh_training_episodes_each_epoch() {
     assert_eq!(a.history[0].train_loss, fixed.history[0].train_loss);
     assert_ne!(a.history[2].train_loss, fixed.history[2].train_loss);
     let again_dir = tempfile::tempdir().unwrap();
-    let again = train::train(&cfg, &online(redraw), again_dir.path(), &quiet).unwrap();
+    let again = train::train(&cfg, &online(redraw.clone()), again_dir.path(), &quiet).unwrap();
     let losses =
         |o: &train::TrainOutcome| o.history.iter().map(|r| r.train_loss).collect::<Vec<_>>();
     assert_eq!(losses(&a), losses(&again));
+    // The runs above draw epochs 2 and 3 while the epoch before trains; one
+    // resumed an epoch at a time draws each when it starts: the same run.
+    let stepped_dir = tempfile::tempdir().unwrap();
+    let mut stepped = None;
+    for k in 0..3 {
+        let one_epoch = TrainOptions {
+            quiet: true,
+            stop_after: Some(1),
+            resume: k > 0,
+            ..Default::default()
+        };
+        let source = online(redraw.clone());
+        stepped = Some(train::train(&cfg, &source, stepped_dir.path(), &one_epoch).unwrap());
+    }
+    assert_eq!(losses(&a), losses(&stepped.unwrap()));
 }
 
 /// Runs of two seeds on one split (`split_seed`) pair sample by sample in

@@ -1,6 +1,6 @@
 //! Putting unaligned streams on one time grid.
 
-use crate::episode::{Episode, Phase, Stream};
+use crate::episode::{Episode, Phase, PhaseMarker, Stream};
 
 /// Which part of an episode a task reads.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -29,12 +29,18 @@ impl Window {
 
 /// Time span `[start, end)` of `window` in `ep`, or None if its phases are absent.
 pub fn window_of(ep: &Episode, window: Window) -> Option<(f64, f64)> {
+    match window {
+        Window::All => Some((0.0, ep.duration() + 1e-9)),
+        _ => phase_window(&ep.phases, window),
+    }
+}
+
+/// [`window_of`] from the phase markers alone; None for [`Window::All`]
+/// (its end is the recording's, which the phases do not hold) and where the
+/// window's phases are absent.
+pub fn phase_window(phases: &[PhaseMarker], window: Window) -> Option<(f64, f64)> {
     let span = |from: &[Phase]| {
-        let ms: Vec<_> = ep
-            .phases
-            .iter()
-            .filter(|p| from.contains(&p.phase))
-            .collect();
+        let ms: Vec<_> = phases.iter().filter(|p| from.contains(&p.phase)).collect();
         if ms.is_empty() {
             None
         } else {
@@ -55,8 +61,19 @@ pub fn window_of(ep: &Episode, window: Window) -> Option<(f64, f64)> {
             Phase::Shake,
         ]),
         Window::Lift => span(&[Phase::Lift, Phase::Hold, Phase::Shake]),
-        Window::All => Some((0.0, ep.duration() + 1e-9)),
+        Window::All => None,
     }
+}
+
+/// The samples of a stream with sorted times `t` that a clip read inside
+/// `[start, end)` can reach: every sample inside, and the nearest one on
+/// either side (a clip's other streams take the sample nearest each of its
+/// times, which may lie just outside the span). A recording cut to this
+/// range gives every clip of the span the same samples as the whole one.
+pub fn reachable_range(t: &[f64], (start, end): (f64, f64)) -> std::ops::Range<usize> {
+    let first = t.partition_point(|&x| x < start).saturating_sub(1);
+    let past = (t.partition_point(|&x| x < end) + 1).min(t.len());
+    first..past.max(first)
 }
 
 /// `n` sample indices of `stream` inside `[start, end)`, spread evenly over
@@ -114,5 +131,21 @@ mod tests {
         let cam = stream(vec![0.02, 0.51, 0.93, 1.24]);
         let times: Vec<f64> = idx.iter().map(|&i| s.t[i]).collect();
         assert_eq!(nearest_indices(&cam, &times).unwrap(), vec![1, 2, 3]);
+    }
+
+    #[test]
+    fn reachable_range_keeps_the_span_and_one_sample_either_side() {
+        let t: Vec<f64> = (0..10).map(|i| i as f64).collect();
+        // Inside [2.5, 6.0): 3, 4, 5; then 2 before and 6 at the end.
+        assert_eq!(reachable_range(&t, (2.5, 6.0)), 2..7);
+        assert_eq!(reachable_range(&t, (-1.0, 0.5)), 0..2);
+        assert_eq!(reachable_range(&t, (8.5, 20.0)), 8..10);
+        assert_eq!(reachable_range(&[], (0.0, 1.0)), 0..0);
+        // Every nearest sample of a time inside the span lies in the range.
+        for k in 0..=35 {
+            let time = 2.5 + 0.1 * k as f64;
+            let i = stream(t.clone()).nearest(time).unwrap();
+            assert!((2..7).contains(&i), "t = {time}: nearest {i}");
+        }
     }
 }

@@ -8,7 +8,7 @@ pub mod augment;
 pub mod entropy;
 pub mod resize;
 
-pub use align::{clip_indices, nearest_indices, window_of, Window};
+pub use align::{clip_indices, nearest_indices, phase_window, reachable_range, window_of, Window};
 pub use augment::{Augment, ClipAugment, SeriesAugment};
 pub use entropy::{AdaptiveMedian, EntropyGrade, SampleEntropy};
 pub use resize::resize_rgb;

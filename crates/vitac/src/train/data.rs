@@ -2,10 +2,11 @@
 //! prepares batches on other threads while the model trains.
 
 use std::borrow::Cow;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{mpsc, Arc};
 
 use rayon::prelude::*;
-use vitac_data::prep::{Augment, ClipAugment, SeriesAugment};
+use vitac_data::prep::{Augment, ClipAugment, SeriesAugment, Window};
 use vitac_data::rng::Rng;
 use vitac_data::task::TaskSpec;
 use vitac_data::{Dataset, Episode};
@@ -22,8 +23,11 @@ use crate::train::TrainError;
 pub trait Redraw: Send + Sync {
     /// The episode standing in for training episode `index` in `epoch`
     /// (>= 1): the same object (so object-based splits hold), a new draw of
-    /// everything else, determined by (epoch, index) alone.
-    fn redraw(&self, epoch: u64, index: usize) -> Episode;
+    /// everything else, determined by (epoch, index) alone. With `within`,
+    /// its image streams need hold only the frames a clip inside that phase
+    /// window reaches ([`TaskSpec::image_frames_within`]): the task reads no
+    /// other, so they need not be made.
+    fn redraw(&self, epoch: u64, index: usize, within: Option<Window>) -> Episode;
 }
 
 /// Episodes for training and evaluation.
@@ -75,26 +79,45 @@ impl Source {
     }
 
     /// The training episodes of `epoch` in place of `train` (indices into
-    /// this source), where the source draws fresh ones; None where it keeps
-    /// its episodes (every folder, and the first epoch).
-    pub fn redrawn(&self, epoch: u64, train: &[usize]) -> Option<Source> {
-        let Source::Memory {
-            name,
-            classes,
-            redraw: Some(redraw),
-            ..
-        } = self
-        else {
-            return None;
-        };
-        if epoch == 0 {
-            return None;
-        }
-        Some(Source::Memory {
-            name: format!("{name}, epoch {epoch}"),
-            classes: classes.clone(),
-            episodes: train.par_iter().map(|&i| redraw.redraw(epoch, i)).collect(),
-            redraw: None,
+    /// this source), where the source draws fresh ones, with what `task`
+    /// reads of them; None where it keeps its episodes (every folder, and
+    /// the first epoch).
+    pub fn redrawn(&self, epoch: u64, train: &[usize], task: &TaskSpec) -> Option<Source> {
+        let plan = RedrawPlan::of(self, epoch, train, task)?;
+        Some(plan.draw(&AtomicBool::new(false)))
+    }
+
+    /// [`redrawn`](Self::redrawn), drawn on threads of its own at the
+    /// lowest CPU priority while the caller goes on (training the epoch
+    /// before): they take only the cycles training leaves idle (the quick
+    /// start's training keeps about 1.6 of 2 cores busy; README), and the
+    /// epoch waits only for what is left. The episodes are those of
+    /// `redrawn`, whatever the timing.
+    pub fn redraw_ahead(&self, epoch: u64, train: &[usize], task: &TaskSpec) -> Option<DrawAhead> {
+        let plan = RedrawPlan::of(self, epoch, train, task)?;
+        let threads = rayon::current_num_threads();
+        let cancel = Arc::new(AtomicBool::new(false));
+        let stop = cancel.clone();
+        let handle = std::thread::Builder::new()
+            .name(format!("vitac-draw-epoch-{epoch}"))
+            .spawn(move || {
+                crate::threads::lowest_priority();
+                let pool = rayon::ThreadPoolBuilder::new()
+                    .num_threads(threads)
+                    .thread_name(|i| format!("vitac-draw-{i}"))
+                    .start_handler(|_| crate::threads::lowest_priority())
+                    .build();
+                let source = match pool {
+                    Ok(pool) => pool.install(|| plan.draw(&stop)),
+                    Err(_) => plan.draw(&stop),
+                };
+                (!stop.load(Ordering::Relaxed)).then_some(source)
+            })
+            .ok()?;
+        Some(DrawAhead {
+            epoch,
+            cancel,
+            handle: Some(handle),
         })
     }
 
@@ -105,6 +128,79 @@ impl Source {
                 .map(Cow::Borrowed)
                 .ok_or(TrainError::Index(i)),
             Source::Disk(d) => Ok(Cow::Owned(d.load_index(i)?)),
+        }
+    }
+}
+
+/// What a redrawn epoch is made of.
+struct RedrawPlan {
+    name: String,
+    classes: Vec<String>,
+    redraw: Arc<dyn Redraw>,
+    epoch: u64,
+    train: Vec<usize>,
+    within: Option<Window>,
+}
+
+impl RedrawPlan {
+    fn of(source: &Source, epoch: u64, train: &[usize], task: &TaskSpec) -> Option<Self> {
+        let Source::Memory {
+            name,
+            classes,
+            redraw: Some(redraw),
+            ..
+        } = source
+        else {
+            return None;
+        };
+        (epoch > 0).then(|| RedrawPlan {
+            name: format!("{name}, epoch {epoch}"),
+            classes: classes.clone(),
+            redraw: redraw.clone(),
+            epoch,
+            train: train.to_vec(),
+            within: task.image_frames_within(),
+        })
+    }
+
+    /// The epoch's episodes (on the current rayon pool); once `stop` is set,
+    /// the rest are left out (the result is then thrown away).
+    fn draw(&self, stop: &AtomicBool) -> Source {
+        let episodes = self
+            .train
+            .par_iter()
+            .filter(|_| !stop.load(Ordering::Relaxed))
+            .map(|&i| self.redraw.redraw(self.epoch, i, self.within))
+            .collect();
+        Source::Memory {
+            name: self.name.clone(),
+            classes: self.classes.clone(),
+            episodes,
+            redraw: None,
+        }
+    }
+}
+
+/// A redrawn epoch being drawn in the background ([`Source::redraw_ahead`]).
+/// Dropped unfinished (training stopped early), it stops drawing and joins.
+pub struct DrawAhead {
+    pub epoch: u64,
+    cancel: Arc<AtomicBool>,
+    handle: Option<std::thread::JoinHandle<Option<Source>>>,
+}
+
+impl DrawAhead {
+    /// The epoch's episodes; None if the drawing thread failed.
+    pub fn wait(mut self) -> Option<Source> {
+        self.handle.take().and_then(|h| h.join().ok()).flatten()
+    }
+}
+
+impl Drop for DrawAhead {
+    fn drop(&mut self) {
+        self.cancel.store(true, Ordering::Relaxed);
+        if let Some(h) = self.handle.take() {
+            let _ = h.join();
         }
     }
 }
@@ -241,4 +337,99 @@ where
         }
         result
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::runs::{load_source, DataSpec};
+
+    /// The batches a clip task's loader makes from episodes rendered only
+    /// within its window, augmented and not, are those of the whole episodes.
+    #[test]
+    fn frames_within_the_window_make_the_same_batches() {
+        let source = load_source(
+            &DataSpec::Sim {
+                preset: "fruit-grasp".into(),
+                episodes: 6,
+                seed: 2,
+                online: true,
+            },
+            true,
+        )
+        .unwrap();
+        let Source::Memory {
+            redraw: Some(redraw),
+            classes,
+            ..
+        } = &source
+        else {
+            panic!("the online simulator redraws")
+        };
+        let task = vitac_models::ModelConfig::preset("str-cmfnet", "small")
+            .unwrap()
+            .task();
+        let within = task.image_frames_within();
+        assert_eq!(within, Some(Window::Exploration));
+        let memory = |within: Option<Window>| Source::Memory {
+            name: "redrawn".into(),
+            classes: classes.clone(),
+            episodes: (0..6).map(|i| redraw.redraw(1, i, within)).collect(),
+            redraw: None,
+        };
+        let (full, cut) = (memory(None), memory(within));
+        let frames = |s: &Source| -> usize {
+            (0..6)
+                .map(|i| {
+                    let ep = s.get(i).unwrap();
+                    let images = ep.streams.iter().filter(|st| st.frame(0).is_some());
+                    images.map(|st| st.len()).sum::<usize>()
+                })
+                .sum()
+        };
+        let (full_frames, cut_frames) = (frames(&full), frames(&cut));
+        // The preset records the lift sparsely (README): 9 of 11 frames kept.
+        assert!(
+            cut_frames < full_frames,
+            "{cut_frames} frames kept of {full_frames}"
+        );
+        let order = crate::train::samples(&full, &task, &(0..6).collect::<Vec<_>>()).unwrap();
+        assert_eq!(
+            order,
+            crate::train::samples(&cut, &task, &(0..6).collect::<Vec<_>>()).unwrap()
+        );
+        let augment = Augment::default();
+        for augment in [None, Some(&augment)] {
+            let norm = Normalisation::default();
+            let how = Loading {
+                task: &task,
+                norm: &norm,
+                augment,
+                seed: 5,
+                epoch: 1,
+                batch: 4,
+            };
+            let batches = |s: &Source| {
+                let mut out = Vec::new();
+                for_each_batch(s, &how, &order, |b| {
+                    out.push(b);
+                    Ok(())
+                })
+                .unwrap();
+                out
+            };
+            let (a, b) = (batches(&full), batches(&cut));
+            assert_eq!(a.len(), b.len());
+            for (x, y) in a.iter().zip(&b) {
+                assert_eq!(x.labels, y.labels);
+                for (xi, yi) in x.inputs.iter().zip(&y.inputs) {
+                    assert_eq!(
+                        (&xi.name, &xi.shape, &xi.mask),
+                        (&yi.name, &yi.shape, &yi.mask)
+                    );
+                    assert!(xi.values == yi.values, "input {} differs", xi.name);
+                }
+            }
+        }
+    }
 }

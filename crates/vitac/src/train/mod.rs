@@ -369,11 +369,13 @@ fn step(
     })
 }
 
-/// The training pass of one epoch.
+/// The training pass of one epoch, on `fresh` episodes where the source
+/// redraws them (online mode) or on `train` of `source`.
 fn train_epoch(
     s: &mut Session,
     source: &Source,
     train: &[SampleRef],
+    fresh: Option<Source>,
     ad: &Device,
     pb: &indicatif::ProgressBar,
 ) -> Result<TrainTally, TrainError> {
@@ -406,7 +408,6 @@ fn train_epoch(
     // with another number of windows do not move it.
     let steps_per_epoch = train.len().div_ceil(s.cfg.batch_size.max(1));
     // Online mode: this epoch's own episodes, with their own samples.
-    let fresh = source.redrawn(epoch as u64, &s.split.train);
     let (source, train) = match &fresh {
         Some(f) => (f, samples(f, &task, &(0..f.len()).collect::<Vec<_>>())?),
         None => (source, train.to_vec()),
@@ -554,6 +555,8 @@ fn train_on_pool(
     let parameters = s.model.num_params();
     let eval_batch = s.cfg.batch_size.max(8);
     let mut calls_epochs = 0;
+    // The next online epoch's episodes, drawn while this one trains.
+    let mut ahead: Option<data::DrawAhead> = None;
     let pb = progress::bar((s.cfg.epochs * steps_per_epoch) as u64, "train", opts.quiet);
     pb.set_position((s.state.epochs_done * steps_per_epoch) as u64);
     while s.state.epochs_done < s.cfg.epochs {
@@ -561,7 +564,18 @@ fn train_on_pool(
             break;
         }
         let t0 = Instant::now();
-        let tally = train_epoch(&mut s, source, &parts.train, &ad, &pb)?;
+        let epoch = s.state.epochs_done as u64;
+        let fresh = match ahead.take() {
+            Some(a) if a.epoch == epoch => a.wait(),
+            _ => None,
+        }
+        .or_else(|| source.redrawn(epoch, &s.split.train, &task));
+        let more = s.state.epochs_done + 1 < s.cfg.epochs
+            && opts.stop_after.is_none_or(|n| calls_epochs + 1 < n);
+        if more {
+            ahead = source.redraw_ahead(epoch + 1, &s.split.train, &task);
+        }
+        let tally = train_epoch(&mut s, source, &parts.train, fresh, &ad, &pb)?;
         let val = predict(
             &s.model,
             source,
@@ -600,6 +614,8 @@ fn train_on_pool(
         }
         calls_epochs += 1;
     }
+    // Stopped early: no use for the next epoch's episodes.
+    drop(ahead);
     pb.finish_and_clear();
     let finished = s.state.epochs_done >= s.cfg.epochs || s.state.stopped_early;
     let test = if finished {
