@@ -482,7 +482,7 @@ impl Reader<'_> {
             let mut key = FrameKey::new(&self.ep.id, &self.input.name, (w, h));
             for s in streams {
                 let i = s.nearest(t);
-                key.add(&s.info.name, i.unwrap_or(usize::MAX));
+                key.add(&s.info.name, i.map_or(u64::MAX, |i| s.t[i].to_bits()));
                 let frame =
                     i.and_then(|i| s.frame(i))
                         .ok_or_else(|| BatchError::MissingStream {
@@ -513,7 +513,7 @@ impl Reader<'_> {
 }
 
 /// The identity of one step of an image input: episode, input, each
-/// stream's sample index and the size read at (FNV-1a, 64 bits).
+/// stream's sample time and the size read at (FNV-1a, 64 bits).
 struct FrameKey(u64);
 
 impl FrameKey {
@@ -525,9 +525,11 @@ impl FrameKey {
         k.bytes(&(h as u64).to_le_bytes());
         k
     }
-    fn add(&mut self, stream: &str, index: usize) {
+    /// A frame by its time (the bits of its f64), not its index: a
+    /// recording cut to a time span keeps the keys of its frames.
+    fn add(&mut self, stream: &str, time_bits: u64) {
         self.bytes(stream.as_bytes());
-        self.bytes(&(index as u64).to_le_bytes());
+        self.bytes(&time_bits.to_le_bytes());
     }
     /// Each field ends with 0xff, a byte no UTF-8 text holds, so fields
     /// cannot run into each other.

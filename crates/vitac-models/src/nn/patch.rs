@@ -153,7 +153,8 @@ impl PatchEmbed {
                     Some(_) => Tensor::cat(vec![delta.clone(), self.magnitude(delta.clone())], 1),
                     None => delta.clone(),
                 };
-                let pixels = gelu(stem.out.forward(gelu(stem.hidden.forward(input))));
+                use super::conv::conv2d;
+                let pixels = gelu(conv2d(&stem.out, gelu(conv2d(&stem.hidden, input))));
                 stem_out = Some(patch_linear(vec![pixels], &[&stem.proj]));
             }
             if let Some(magnitude_proj) = &self.delta_magnitude_proj {

@@ -54,7 +54,7 @@ impl FrameCnn {
             .add_scalar(1e-3);
         let mut x = (centred / std).reshape([b * l, ch, h, w]);
         for conv in &self.convs {
-            x = gelu(conv.forward(x));
+            x = gelu(super::conv::conv2d(conv, x));
         }
         x
     }

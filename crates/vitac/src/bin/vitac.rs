@@ -34,7 +34,7 @@ enum Command {
         #[arg(long, default_value_t = 0)]
         seed: u64,
         /// Training epochs of the small STR-CMFNet, on fresh episodes each (0: baselines only).
-        #[arg(long, default_value_t = 28)]
+        #[arg(long, default_value_t = 24)]
         epochs: usize,
     },
     /// Simulate a preset into a dataset folder.

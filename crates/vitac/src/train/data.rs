@@ -2,8 +2,8 @@
 //! prepares batches on other threads while the model trains.
 
 use std::borrow::Cow;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{mpsc, Arc};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::{mpsc, Arc, OnceLock};
 
 use rayon::prelude::*;
 use vitac_data::prep::{Augment, ClipAugment, SeriesAugment, Window};
@@ -84,40 +84,44 @@ impl Source {
     /// the first epoch).
     pub fn redrawn(&self, epoch: u64, train: &[usize], task: &TaskSpec) -> Option<Source> {
         let plan = RedrawPlan::of(self, epoch, train, task)?;
-        Some(plan.draw(&AtomicBool::new(false)))
+        let episodes = plan
+            .train
+            .par_iter()
+            .map(|&i| plan.redraw.redraw(epoch, i, plan.within))
+            .collect();
+        Some(plan.source(episodes))
     }
 
-    /// [`redrawn`](Self::redrawn), drawn on threads of its own at the
+    /// [`redrawn`](Self::redrawn), begun on threads of its own at the
     /// lowest CPU priority while the caller goes on (training the epoch
     /// before): they take only the cycles training leaves idle (the quick
-    /// start's training keeps about 1.6 of 2 cores busy; README), and the
-    /// epoch waits only for what is left. The episodes are those of
-    /// `redrawn`, whatever the timing.
+    /// start's training keeps about 1.6 of 2 cores busy; README), and
+    /// [`DrawAhead::finish`] draws what is left at the caller's priority.
+    /// The episodes are those of `redrawn`, whatever the timing.
     pub fn redraw_ahead(&self, epoch: u64, train: &[usize], task: &TaskSpec) -> Option<DrawAhead> {
-        let plan = RedrawPlan::of(self, epoch, train, task)?;
-        let threads = rayon::current_num_threads();
-        let cancel = Arc::new(AtomicBool::new(false));
-        let stop = cancel.clone();
-        let handle = std::thread::Builder::new()
-            .name(format!("vitac-draw-epoch-{epoch}"))
-            .spawn(move || {
-                crate::threads::lowest_priority();
-                let pool = rayon::ThreadPoolBuilder::new()
-                    .num_threads(threads)
-                    .thread_name(|i| format!("vitac-draw-{i}"))
-                    .start_handler(|_| crate::threads::lowest_priority())
-                    .build();
-                let source = match pool {
-                    Ok(pool) => pool.install(|| plan.draw(&stop)),
-                    Err(_) => plan.draw(&stop),
-                };
-                (!stop.load(Ordering::Relaxed)).then_some(source)
+        let plan = Arc::new(RedrawPlan::of(self, epoch, train, task)?);
+        let shared = Arc::new(Shared::new(plan.train.len()));
+        let workers = (0..rayon::current_num_threads().max(1))
+            .filter_map(|k| {
+                let (plan, shared) = (plan.clone(), shared.clone());
+                std::thread::Builder::new()
+                    .name(format!("vitac-draw-{k}"))
+                    .spawn(move || {
+                        crate::threads::lowest_priority();
+                        while !shared.stop.load(Ordering::Relaxed) {
+                            let k = shared.next.fetch_add(1, Ordering::Relaxed);
+                            let Some(&i) = plan.train.get(k) else { break };
+                            let _ = shared.slots[k].set(plan.redraw.redraw(epoch, i, plan.within));
+                        }
+                    })
+                    .ok()
             })
-            .ok()?;
+            .collect();
         Some(DrawAhead {
             epoch,
-            cancel,
-            handle: Some(handle),
+            plan,
+            shared,
+            workers,
         })
     }
 
@@ -137,7 +141,6 @@ struct RedrawPlan {
     name: String,
     classes: Vec<String>,
     redraw: Arc<dyn Redraw>,
-    epoch: u64,
     train: Vec<usize>,
     within: Option<Window>,
 }
@@ -157,21 +160,12 @@ impl RedrawPlan {
             name: format!("{name}, epoch {epoch}"),
             classes: classes.clone(),
             redraw: redraw.clone(),
-            epoch,
             train: train.to_vec(),
             within: task.image_frames_within(),
         })
     }
 
-    /// The epoch's episodes (on the current rayon pool); once `stop` is set,
-    /// the rest are left out (the result is then thrown away).
-    fn draw(&self, stop: &AtomicBool) -> Source {
-        let episodes = self
-            .train
-            .par_iter()
-            .filter(|_| !stop.load(Ordering::Relaxed))
-            .map(|&i| self.redraw.redraw(self.epoch, i, self.within))
-            .collect();
+    fn source(&self, episodes: Vec<Episode>) -> Source {
         Source::Memory {
             name: self.name.clone(),
             classes: self.classes.clone(),
@@ -181,26 +175,80 @@ impl RedrawPlan {
     }
 }
 
+/// What the drawing threads share: the next episode to take, and a slot
+/// for each.
+struct Shared {
+    next: AtomicUsize,
+    stop: AtomicBool,
+    slots: Vec<OnceLock<Episode>>,
+}
+
+impl Shared {
+    fn new(episodes: usize) -> Self {
+        Shared {
+            next: AtomicUsize::new(0),
+            stop: AtomicBool::new(false),
+            slots: (0..episodes).map(|_| OnceLock::new()).collect(),
+        }
+    }
+}
+
 /// A redrawn epoch being drawn in the background ([`Source::redraw_ahead`]).
-/// Dropped unfinished (training stopped early), it stops drawing and joins.
+/// Dropped unfinished (training stopped early), it stops its threads once
+/// each has finished the episode in hand.
 pub struct DrawAhead {
     pub epoch: u64,
-    cancel: Arc<AtomicBool>,
-    handle: Option<std::thread::JoinHandle<Option<Source>>>,
+    plan: Arc<RedrawPlan>,
+    shared: Arc<Shared>,
+    workers: Vec<std::thread::JoinHandle<()>>,
 }
 
 impl DrawAhead {
-    /// The epoch's episodes; None if the drawing thread failed.
-    pub fn wait(mut self) -> Option<Source> {
-        self.handle.take().and_then(|h| h.join().ok()).flatten()
+    /// The epoch's episodes: the drawing threads stop taking new ones, and
+    /// those not drawn yet are drawn here, on the caller's pool and at its
+    /// priority (a busy machine gives the lowest priority almost nothing). A
+    /// drawing thread's panic is raised here.
+    pub fn finish(mut self) -> Source {
+        self.shared.stop.store(true, Ordering::Relaxed);
+        for worker in std::mem::take(&mut self.workers) {
+            if let Err(panic) = worker.join() {
+                std::panic::resume_unwind(panic);
+            }
+        }
+        let (plan, epoch) = (&self.plan, self.epoch);
+        // The threads are joined: the slots are this handle's alone.
+        let shared = std::mem::replace(&mut self.shared, Arc::new(Shared::new(0)));
+        let slots = match Arc::try_unwrap(shared) {
+            Ok(shared) => shared.slots,
+            Err(shared) => shared
+                .slots
+                .iter()
+                .map(|slot| {
+                    let lock = OnceLock::new();
+                    if let Some(ep) = slot.get() {
+                        let _ = lock.set(ep.clone());
+                    }
+                    lock
+                })
+                .collect(),
+        };
+        let episodes = slots
+            .into_par_iter()
+            .zip(&plan.train)
+            .map(|(slot, &i)| match slot.into_inner() {
+                Some(ep) => ep,
+                None => plan.redraw.redraw(epoch, i, plan.within),
+            })
+            .collect();
+        plan.source(episodes)
     }
 }
 
 impl Drop for DrawAhead {
     fn drop(&mut self) {
-        self.cancel.store(true, Ordering::Relaxed);
-        if let Some(h) = self.handle.take() {
-            let _ = h.join();
+        self.shared.stop.store(true, Ordering::Relaxed);
+        for worker in std::mem::take(&mut self.workers) {
+            let _ = worker.join();
         }
     }
 }
@@ -424,8 +472,8 @@ mod tests {
                 assert_eq!(x.labels, y.labels);
                 for (xi, yi) in x.inputs.iter().zip(&y.inputs) {
                     assert_eq!(
-                        (&xi.name, &xi.shape, &xi.mask),
-                        (&yi.name, &yi.shape, &yi.mask)
+                        (&xi.name, &xi.shape, &xi.mask, &xi.keys),
+                        (&yi.name, &yi.shape, &yi.mask, &yi.keys)
                     );
                     assert!(xi.values == yi.values, "input {} differs", xi.name);
                 }

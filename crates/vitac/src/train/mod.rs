@@ -566,10 +566,9 @@ fn train_on_pool(
         let t0 = Instant::now();
         let epoch = s.state.epochs_done as u64;
         let fresh = match ahead.take() {
-            Some(a) if a.epoch == epoch => a.wait(),
-            _ => None,
-        }
-        .or_else(|| source.redrawn(epoch, &s.split.train, &task));
+            Some(a) if a.epoch == epoch => Some(a.finish()),
+            _ => source.redrawn(epoch, &s.split.train, &task),
+        };
         let more = s.state.epochs_done + 1 < s.cfg.epochs
             && opts.stop_after.is_none_or(|n| calls_epochs + 1 < n);
         if more {
