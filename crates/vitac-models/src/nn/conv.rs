@@ -5,13 +5,15 @@
 //! (the input's channels as its batch, the images as its channels, the
 //! output gradient as an output-sized kernel), which the CPU backend runs as
 //! one small GEMM per input channel with as many rows as the kernel has
-//! positions (9 for 3x3): most of a ResNet training step went there
-//! (profile in the README's performance section). Here the input's patches
-//! are laid out once as rows `[B Ho Wo, C kh kw]` (im2col) and the weight
-//! gradient is one matmul, `dW = dY^T cols` with `dY` as `[O, B Ho Wo]`,
-//! in chunks of images that keep the rows within a fixed budget. The
-//! forward pass and the input's gradient are Burn's; a bias is added after
-//! the convolution, so its gradient is Burn's sum.
+//! positions (9 for 3x3); for STR-CMFNet's per-pixel change stem (1x1
+//! convolutions over whole frames) that was a third of an epoch (README's
+//! performance section). Here the input's patches are laid out once,
+//! transposed, as `[C kh kw, B Ho Wo]` (im2col; each kernel position of a
+//! channel is runs of input rows) and the weight gradient is one matmul,
+//! `dW^T = cols^T dY^T` with `dY^T` as `[B Ho Wo, O]`, in chunks of images
+//! that keep the columns within a fixed budget. The forward pass and the
+//! input's gradient are Burn's; a bias is added after the convolution, so
+//! its gradient is Burn's sum.
 //!
 //! Other backends, dtypes, grouped convolutions and asymmetric padding get
 //! Burn's convolution.
@@ -107,10 +109,8 @@ fn conv2d_tracked(
 /// Sizes of one convolution.
 #[derive(Debug, Clone, Copy)]
 struct Geometry {
-    channels: usize,
     height: usize,
     width: usize,
-    kernel: [usize; 2],
     out_hw: [usize; 2],
     stride: [usize; 2],
     padding: [usize; 2],
@@ -118,36 +118,46 @@ struct Geometry {
 }
 
 impl Geometry {
-    /// Columns of one im2col row: `C kh kw`, in the weight's order.
-    fn row_len(&self) -> usize {
-        self.channels * self.kernel[0] * self.kernel[1]
+    /// The output columns `x` whose input column `x sw + j dw - pw` lies
+    /// inside the image, for kernel column `j`.
+    fn columns_inside(&self, j: usize) -> std::ops::Range<usize> {
+        let (sw, reach) = (self.stride[1], j * self.dilation[1]);
+        // x sw + reach >= pw  and  x sw + reach < pw + width.
+        let first = self.padding[1].saturating_sub(reach).div_ceil(sw);
+        let past = (self.padding[1] + self.width)
+            .saturating_sub(reach)
+            .div_ceil(sw)
+            .min(self.out_hw[1]);
+        first..past.max(first)
     }
 
-    /// Row of output position `(y, x)` of `image` (`[C, H, W]`) into `out`.
-    fn im2col_row(&self, image: &[f32], (y, x): (usize, usize), out: &mut [f32]) {
-        let [kh, kw] = self.kernel;
-        let mut k = 0;
-        for c in 0..self.channels {
-            let plane = &image[c * self.height * self.width..(c + 1) * self.height * self.width];
-            for i in 0..kh {
-                let row = (y * self.stride[0] + i * self.dilation[0]).checked_sub(self.padding[0]);
-                for j in 0..kw {
-                    let col =
-                        (x * self.stride[1] + j * self.dilation[1]).checked_sub(self.padding[1]);
-                    out[k] = match (row, col) {
-                        (Some(r), Some(col)) if r < self.height && col < self.width => {
-                            plane[r * self.width + col]
-                        }
-                        _ => 0.0,
-                    };
-                    k += 1;
-                }
+    /// One row of the transposed im2col, kernel position `(i, j)` of one
+    /// channel `plane` (`[H, W]`) over one image's output positions `out`
+    /// (`[Ho Wo]`, zeros where the kernel reads padding).
+    fn im2col_plane(&self, plane: &[f32], (i, j): (usize, usize), out: &mut [f32]) {
+        let (sw, wo) = (self.stride[1], self.out_hw[1]);
+        let inside = self.columns_inside(j);
+        // Inside, x sw + reach >= pw: the input column never underflows.
+        let (reach, pw) = (j * self.dilation[1], self.padding[1]);
+        for (y, dst) in out.chunks_exact_mut(wo).enumerate() {
+            let row = (y * self.stride[0] + i * self.dilation[0]).checked_sub(self.padding[0]);
+            let Some(src) = row.filter(|&r| r < self.height).map(|r| {
+                let at = r * self.width;
+                &plane[at..at + self.width]
+            }) else {
+                continue;
+            };
+            for x in inside.clone() {
+                dst[x] = src[x * sw + reach - pw];
             }
         }
     }
 }
 
-/// `dW [O, C, kh, kw] = sum over images and output positions of dY x patch`.
+/// `dW [O, C, kh, kw] = sum over images and output positions of dY x patch`,
+/// as `dW^T = cols^T dY^T`: the transposed im2col `[C kh kw, B Ho Wo]` is
+/// built one kernel position of one channel at a time (contiguous runs of
+/// an input row), `dY^T` is `[B Ho Wo, O]`.
 fn weight_grad(
     x: &FlexTensor,
     [out_ch, channels, kh, kw]: [usize; 4],
@@ -158,58 +168,60 @@ fn weight_grad(
     let xd = x.layout().shape().clone();
     let gd = grad.layout().shape().clone();
     let geo = Geometry {
-        channels,
         height: xd[2],
         width: xd[3],
-        kernel: [kh, kw],
         out_hw: [gd[2], gd[3]],
         stride: options.stride,
         padding: [options.padding[0].0, options.padding[1].0],
         dilation: options.dilation,
     };
-    let (batch, positions, row_len) = (xd[0], gd[2] * gd[3], geo.row_len());
+    let (batch, positions, row_len) = (xd[0], gd[2] * gd[3], channels * kh * kw);
     if batch * positions * row_len * out_ch == 0 {
         let zeros = vec![0.0f32; out_ch * row_len];
         return FlexTensor::from_data(TensorData::new(zeros, [out_ch, channels, kh, kw]));
     }
     let (xs, gs) = (x.storage::<f32>(), grad.storage::<f32>());
-    let image_len = channels * geo.height * geo.width;
-    let per_chunk = (COLS_BUDGET / (positions * row_len).max(1)).clamp(1, batch.max(1));
+    let plane_len = geo.height * geo.width;
+    let per_chunk = (COLS_BUDGET / (positions * row_len)).clamp(1, batch);
     let mut total: Option<FlexTensor> = None;
     for first in (0..batch).step_by(per_chunk) {
         let images = per_chunk.min(batch - first);
         let rows = images * positions;
-        // im2col of the chunk: [images Ho Wo, C kh kw], one output row a task.
-        let mut cols = vec![0.0f32; rows * row_len];
-        let wo = geo.out_hw[1];
-        cols.par_chunks_mut(wo * row_len)
-            .enumerate()
-            .for_each(|(line, out)| {
-                let (b, y) = (first + line / geo.out_hw[0], line % geo.out_hw[0]);
-                let image = &xs[b * image_len..(b + 1) * image_len];
-                for (x, row) in out.chunks_mut(row_len).enumerate() {
-                    geo.im2col_row(image, (y, x), row);
-                }
-            });
-        // dY of the chunk as [O, images Ho Wo].
-        let mut dy = vec![0.0f32; out_ch * rows];
-        dy.par_chunks_mut(rows).enumerate().for_each(|(o, out)| {
-            for (k, dst) in out.chunks_mut(positions).enumerate() {
-                let at = ((first + k) * out_ch + o) * positions;
-                dst.copy_from_slice(&gs[at..at + positions]);
+        // cols^T of the chunk: [C kh kw, images Ho Wo], one kernel position a task.
+        let mut cols = vec![0.0f32; row_len * rows];
+        cols.par_chunks_mut(rows).enumerate().for_each(|(k, out)| {
+            let (c, i, j) = (k / (kh * kw), (k / kw) % kh, k % kw);
+            for (b, dst) in out.chunks_exact_mut(positions).enumerate() {
+                let at = ((first + b) * channels + c) * plane_len;
+                geo.im2col_plane(&xs[at..at + plane_len], (i, j), dst);
             }
         });
+        // dY^T of the chunk: [images Ho Wo, O].
+        let mut dy = vec![0.0f32; rows * out_ch];
+        dy.par_chunks_mut(positions * out_ch)
+            .enumerate()
+            .for_each(|(b, out)| {
+                let image = &gs[(first + b) * out_ch * positions..][..out_ch * positions];
+                for (o, plane) in image.chunks_exact(positions).enumerate() {
+                    for (p, &v) in plane.iter().enumerate() {
+                        out[p * out_ch + o] = v;
+                    }
+                }
+            });
         let part = <Flex as FloatTensorOps<Flex>>::float_matmul(
-            FlexTensor::from_data(TensorData::new(dy, [out_ch, rows])),
-            FlexTensor::from_data(TensorData::new(cols, [rows, row_len])),
+            FlexTensor::from_data(TensorData::new(cols, [row_len, rows])),
+            FlexTensor::from_data(TensorData::new(dy, [rows, out_ch])),
         );
         total = Some(match total {
             Some(t) => <Flex as FloatTensorOps<Flex>>::float_add(t, part),
             None => part,
         });
     }
-    let total = total.expect("a batch of at least one image");
-    <Flex as FloatTensorOps<Flex>>::float_reshape(total, [out_ch, channels, kh, kw].into())
+    let total = total.expect("a batch of at least one image"); // [C kh kw, O]
+    let dw = dense(&<Flex as FloatTensorOps<Flex>>::float_swap_dims(
+        total, 0, 1,
+    ));
+    <Flex as FloatTensorOps<Flex>>::float_reshape(dw, [out_ch, channels, kh, kw].into())
 }
 
 #[cfg(test)]
