@@ -209,47 +209,39 @@ impl DrawAhead {
     /// priority (a busy machine gives the lowest priority almost nothing). A
     /// drawing thread's panic is raised here.
     pub fn finish(mut self) -> Source {
-        self.shared.stop.store(true, Ordering::Relaxed);
-        for worker in std::mem::take(&mut self.workers) {
-            if let Err(panic) = worker.join() {
-                std::panic::resume_unwind(panic);
-            }
+        if let Some(panic) = self.stop_workers() {
+            std::panic::resume_unwind(panic);
         }
         let (plan, epoch) = (&self.plan, self.epoch);
-        // The threads are joined: the slots are this handle's alone.
+        // The threads are joined, so this handle holds the only reference.
         let shared = std::mem::replace(&mut self.shared, Arc::new(Shared::new(0)));
-        let slots = match Arc::try_unwrap(shared) {
-            Ok(shared) => shared.slots,
-            Err(shared) => shared
-                .slots
-                .iter()
-                .map(|slot| {
-                    let lock = OnceLock::new();
-                    if let Some(ep) = slot.get() {
-                        let _ = lock.set(ep.clone());
-                    }
-                    lock
-                })
-                .collect(),
+        let drawn: Vec<Option<Episode>> = match Arc::into_inner(shared) {
+            Some(shared) => shared.slots.into_iter().map(OnceLock::into_inner).collect(),
+            None => vec![None; plan.train.len()],
         };
-        let episodes = slots
+        let episodes = drawn
             .into_par_iter()
             .zip(&plan.train)
-            .map(|(slot, &i)| match slot.into_inner() {
-                Some(ep) => ep,
-                None => plan.redraw.redraw(epoch, i, plan.within),
-            })
+            .map(|(drawn, &i)| drawn.unwrap_or_else(|| plan.redraw.redraw(epoch, i, plan.within)))
             .collect();
         plan.source(episodes)
+    }
+
+    /// Stops the drawing threads once each has finished the episode in hand
+    /// and joins them; the first one's panic, if any.
+    fn stop_workers(&mut self) -> Option<Box<dyn std::any::Any + Send>> {
+        self.shared.stop.store(true, Ordering::Relaxed);
+        let joined: Vec<_> = std::mem::take(&mut self.workers)
+            .into_iter()
+            .map(|w| w.join())
+            .collect();
+        joined.into_iter().find_map(Result::err)
     }
 }
 
 impl Drop for DrawAhead {
     fn drop(&mut self) {
-        self.shared.stop.store(true, Ordering::Relaxed);
-        for worker in std::mem::take(&mut self.workers) {
-            let _ = worker.join();
-        }
+        let _ = self.stop_workers();
     }
 }
 
