@@ -223,16 +223,33 @@ impl std::fmt::Display for QuickstartReport {
     }
 }
 
+/// What a quick start runs.
+#[derive(Debug, Clone)]
+pub struct QuickstartOptions {
+    /// Simulated episodes of the fixed set (train / validation / test).
+    pub episodes: usize,
+    /// Seed of the episodes, the split and the training.
+    pub seed: u64,
+    /// Training epochs (0: baselines only).
+    pub epochs: usize,
+    /// Model settings applied after the quick start's own (`KEY=VALUE`).
+    pub settings: Vec<String>,
+}
+
 /// Runs the quick start into `out`: simulate in memory, train the small
 /// STR-CMFNet for `epochs` (0: skip training), evaluate it and the
 /// baselines on the same held-out episodes.
 pub fn run(
     out: &Path,
-    episodes: usize,
-    seed: u64,
-    epochs: usize,
+    options: &QuickstartOptions,
     quiet: bool,
 ) -> Result<QuickstartReport, QuickstartError> {
+    let QuickstartOptions {
+        episodes,
+        seed,
+        epochs,
+        ref settings,
+    } = *options;
     let start = std::time::Instant::now();
     std::fs::create_dir_all(out).map_err(|e| QuickstartError::Io {
         path: out.to_path_buf(),
@@ -273,6 +290,7 @@ pub fn run(
         &mut model_cfg,
         &[format!("delta_gain={QUICKSTART_DELTA_GAIN}")],
     )?;
+    crate::runs::apply_settings(&mut model_cfg, settings)?;
     let mut cfg = crate::train::TrainConfig::new(model_cfg);
     cfg.seed = seed;
     cfg.epochs = epochs.max(1);

@@ -167,6 +167,15 @@ pub struct StrCmfNetConfig {
     pub modality: Modality,
     /// Force parameters: 1 (threshold) or 2 (threshold, gripper width).
     pub force_params: usize,
+    /// Scale of the standardised force parameters where the head reads them
+    /// (1: as eq. 1 writes it). Every label is a side of a threshold on the
+    /// force, so the head needs a large weight on it; Adam moves a weight by
+    /// about `lr` a step whatever its gradient, and at 1 the force term
+    /// takes epochs to grow (training accuracy near chance after the first).
+    /// A gain `g` makes it `g` times faster without changing what the head
+    /// can express.
+    #[serde(default = "unit_gain")]
+    pub force_gain: f32,
     /// The phase window clips are read from: the exploration before the
     /// grasp (the paper), or through lift and hold (shows the outcome; for contrast only).
     #[serde(default = "exploration")]
@@ -218,6 +227,10 @@ fn all_stages() -> usize {
 
 fn frame_scale() -> f32 {
     4.0
+}
+
+fn unit_gain() -> f32 {
+    1.0
 }
 
 /// An input's name, its frames' (width, height) and its patches'.
@@ -292,6 +305,7 @@ impl StrCmfNetConfig {
             fusion_layers: 4,
             modality: Modality::Both,
             force_params: 1,
+            force_gain: unit_gain(),
             window: Window::Exploration,
             classes: 3,
             dropout: 0.1,
@@ -466,6 +480,12 @@ impl StrCmfNetConfig {
             return Err(format!(
                 "force_params must be 1 (threshold) or 2 (threshold, gripper width), found {}",
                 self.force_params
+            ));
+        }
+        if !(self.force_gain.is_finite() && self.force_gain > 0.0) {
+            return Err(format!(
+                "force_gain must be a positive number, found {}",
+                self.force_gain
             ));
         }
         if self.classes != 3 {
@@ -978,6 +998,7 @@ impl StrCmfNet {
             None => pooled,
         };
         let visual = self.dropout.forward(pooled);
+        let force = force.mul_scalar(c.force_gain);
         let features = Tensor::cat(vec![visual, force], 1);
         Outputs {
             logits: vec![self.head.forward(match &self.head_hidden {
@@ -1071,6 +1092,42 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// `force_gain` is the force input scaled: a model with gain 3 gives,
+    /// weight for weight, the logits of the same model at gain 1 fed three
+    /// times the force, and not those of the unscaled force.
+    #[test]
+    fn the_force_gain_scales_the_force_the_head_reads() {
+        let device = Device::flex();
+        let c = StrCmfNetConfig {
+            force_gain: 3.0,
+            ..StrCmfNetConfig::micro()
+        };
+        let gained = c.init(&device);
+        let mut plain = gained.clone();
+        plain.config.force_gain = 1.0;
+        let x = inputs(&c, 2, &device);
+        let Some(Values::R2(force)) = x.get("force").map(|i| i.values.clone()) else {
+            panic!("the test inputs hold a force matrix")
+        };
+        let tripled = x
+            .clone()
+            .with("force", Values::R2(force.mul_scalar(3.0)), None);
+        let gap = |a: &Outputs, b: &Outputs| {
+            (a.logits[0].clone() - b.logits[0].clone())
+                .abs()
+                .max()
+                .into_scalar::<f32>()
+        };
+        let with_gain = gained.forward(&x);
+        assert!(gap(&with_gain, &plain.forward(&tripled)) < 1e-5);
+        assert!(gap(&with_gain, &plain.forward(&x)) > 1e-4);
+        let bad = StrCmfNetConfig {
+            force_gain: 0.0,
+            ..StrCmfNetConfig::micro()
+        };
+        assert!(bad.validate().unwrap_err().contains("force_gain"));
     }
 
     /// The explained pass computes the same logits (explicit attention in

@@ -36,6 +36,10 @@ enum Command {
         /// Training epochs of the small STR-CMFNet, on fresh episodes each (0: baselines only).
         #[arg(long, default_value_t = 24)]
         epochs: usize,
+        /// Model settings over the quick start's own, `KEY=VALUE`, repeatable
+        /// (as `vitac train --set` takes them; `vitac models` lists the keys).
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        set: Vec<String>,
     },
     /// Simulate a preset into a dataset folder.
     Simulate {
@@ -461,13 +465,23 @@ fn run(cli: Cli) -> Result<()> {
             episodes,
             seed,
             epochs,
+            set,
         } => {
             if episodes < 40 {
                 bail!(
                     "--episodes must be at least 40 for train / val / test parts, found {episodes}"
                 );
             }
-            let report = vitac::quickstart::run(&out, episodes, seed, epochs, cli.quiet)?;
+            let report = vitac::quickstart::run(
+                &out,
+                &vitac::quickstart::QuickstartOptions {
+                    episodes,
+                    seed,
+                    epochs,
+                    settings: set,
+                },
+                cli.quiet,
+            )?;
             println!("{report}");
         }
         Command::Simulate {
