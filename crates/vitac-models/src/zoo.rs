@@ -302,7 +302,7 @@ mod tests {
         let e = ModelConfig::preset("str-cmfnet", "huge")
             .unwrap_err()
             .to_string();
-        assert!(e.contains("small, paper, micro"), "{e}");
+        assert!(e.contains("small, small-online, paper, micro"), "{e}");
         assert!(matches!(
             ModelConfig::preset("resnet", "small"),
             Err(ZooError::UnknownModel(_))

@@ -17,8 +17,9 @@ use crate::sheet::contact_sheet;
 /// The run folder inside the quick start's output.
 const RUN: &str = "run";
 
-/// `delta_gain` of the quick start's STR-CMFNet (the `small` preset's is 4).
-pub const QUICKSTART_DELTA_GAIN: f32 = 16.0;
+/// The quick start's STR-CMFNet preset: `small` as it learns best from
+/// fresh episodes every epoch (`StrCmfNetConfig::small_online`).
+pub const QUICKSTART_PRESET: &str = "small-online";
 
 #[derive(Debug, thiserror::Error)]
 pub enum QuickstartError {
@@ -178,7 +179,7 @@ impl std::fmt::Display for QuickstartReport {
         if let Some(m) = &self.model {
             writeln!(
                 f,
-                "  | STR-CMFNet (small), {:>2} online epochs, {:>4.0} s training | {:>7.1}% |",
+                "  | STR-CMFNet {QUICKSTART_PRESET}, {:>2} epochs, {:>4.0} s training  | {:>7.1}% |",
                 self.epochs,
                 self.train_seconds,
                 100.0 * m.accuracy
@@ -282,14 +283,8 @@ pub fn run(
             sheets.push((g, ep.id.clone(), p));
         }
     }
-    let mut model_cfg = vitac_models::ModelConfig::preset("str-cmfnet", "small")
+    let mut model_cfg = vitac_models::ModelConfig::preset("str-cmfnet", QUICKSTART_PRESET)
         .map_err(crate::train::TrainError::from)?;
-    // On fresh episodes a larger change gain learns faster (README's
-    // diagnosis table); on a fixed set it overfits, so `small` keeps 4.
-    crate::runs::apply_settings(
-        &mut model_cfg,
-        &[format!("delta_gain={QUICKSTART_DELTA_GAIN}")],
-    )?;
     crate::runs::apply_settings(&mut model_cfg, settings)?;
     let mut cfg = crate::train::TrainConfig::new(model_cfg);
     cfg.seed = seed;

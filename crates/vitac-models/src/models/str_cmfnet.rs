@@ -51,6 +51,11 @@
 //!   frame-to-frame change) beside force and object id in a logistic
 //!   regression: 82 % with them per frame, 76 % averaged per phase, 67 %
 //!   averaged over the clip, 64 % without them.
+//! - `small-online`, the quick start's, is `small` for training on fresh
+//!   episodes every epoch, where the network underfits rather than
+//!   memorises: a stronger change, tokens pooled without a norm (their
+//!   change magnitude kept) and the force amplified where the head reads it
+//!   (`force_gain`), all three for faster learning (`small_online`).
 //! - Single-modality variants (`modality = vision | tactile`) build only that
 //!   stream; FRM and cross-attention, which need two streams, are off, and
 //!   the head reads that stream's pooled features.
@@ -336,6 +341,27 @@ impl StrCmfNetConfig {
         }
     }
 
+    /// `small` for training on fresh episodes every epoch (`--online`; the
+    /// quick start), where nothing can be memorised and what limits the
+    /// network is how fast it learns (README, issue 8's tables):
+    /// - the change enters 4x stronger (`delta_gain = 16`): it starts on the
+    ///   frames' scale instead of a few grey levels;
+    /// - tokens are pooled as they are (`PoolNorm::None`), so how strongly a
+    ///   patch changed reaches the head as a magnitude, not only a direction;
+    /// - the head reads the force 8x amplified (`force_gain = 8`), so its
+    ///   weight on the force grows in the first epoch rather than over five.
+    ///
+    /// On a fixed set the first two memorise it (README), so `small` keeps
+    /// neither.
+    pub fn small_online() -> Self {
+        StrCmfNetConfig {
+            delta_gain: 16.0,
+            pool_norm: PoolNorm::None,
+            force_gain: 8.0,
+            ..Self::small()
+        }
+    }
+
     /// The project's recipe on top of an architecture, where it differs from
     /// the paper (measured on simulated fruit grasps; figures in the README):
     /// - each frame's change since the clip's first frame is embedded beside
@@ -508,6 +534,7 @@ impl ModelSpec for StrCmfNetConfig {
     fn presets() -> Vec<(&'static str, Self)> {
         vec![
             ("small", Self::small()),
+            ("small-online", Self::small_online()),
             ("paper", Self::paper()),
             ("micro", Self::micro()),
         ]

@@ -459,7 +459,9 @@ impl Stream {
         }
         // Mean over real frames (all frames without a mask).
         let weights = frames.unwrap_or_else(|| Tensor::ones([b, t], &x.device())); // [B, T]
-        let real = weights.clone().sum_dim(1).reshape([b, 1]); // [B, 1]
+                                                                                   // A window without one real frame sums to 0 over 0 frames: a zero
+                                                                                   // summary, not 0 / 0.
+        let real = weights.clone().sum_dim(1).reshape([b, 1]).clamp_min(1.0); // [B, 1]
         let summary = if self.spatial.is_empty() {
             let per_frame = x.mean_dim(2).reshape([b, t, d]); // [B, T, d]
             (per_frame * weights.reshape([b, t, 1]))
@@ -644,6 +646,46 @@ mod tests {
             ..VivitConfig::micro()
         };
         assert!(taxels.validate().unwrap_err().contains("taxel"));
+    }
+
+    /// A slip window whose camera has no real frame (all masked) gives
+    /// finite logits that do not depend on what the masked frames hold.
+    #[test]
+    fn a_window_without_real_frames_gives_finite_logits() {
+        let device = Device::flex();
+        for factorisation in [Factorisation::Heads, Factorisation::Encoder] {
+            let mut g = GvtConfig::d0();
+            g.vision_size = (16, 12);
+            g.tactile_size = (16, 12);
+            g.vision_frames = 4;
+            g.tactile_steps = 4;
+            let c = VivitConfig {
+                samples: SamplesOf::Slip(g),
+                slip_grid: (4, 3),
+                factorisation,
+                ..VivitConfig::micro()
+            };
+            let m = c.init(&device);
+            let clip =
+                || Tensor::<5>::random([1, 4, 3, 12, 16], Distribution::Uniform(0.0, 1.0), &device);
+            let tactile = clip();
+            let logits = |vision: Tensor<5>| {
+                let none = Tensor::<2>::zeros([1, 4], &device);
+                let x = Inputs::new()
+                    .with("vision", Values::R5(vision), Some(none))
+                    .with("tactile", Values::R5(tactile.clone()), None);
+                m.forward(&x).logits[0]
+                    .clone()
+                    .into_data()
+                    .try_to_vec::<f32>()
+                    .unwrap()
+            };
+            let (a, b) = (logits(clip()), logits(clip()));
+            assert!(a.iter().all(|v| v.is_finite()), "{factorisation:?}: {a:?}");
+            for (p, q) in a.iter().zip(&b) {
+                assert!((p - q).abs() < 1e-5, "{factorisation:?}: {a:?} vs {b:?}");
+            }
+        }
     }
 
     #[test]
