@@ -592,21 +592,27 @@ mod tests {
 
     /// A slip window whose last two camera frames are padding gives the
     /// logits of the same window without them, in both factorisations.
+    /// Micro ViViT on GVT's D0 slip windows of 16 x 12 frames, `steps`
+    /// camera frames and GelSight steps a window.
+    fn slip_vivit(factorisation: Factorisation, steps: usize) -> VivitConfig {
+        let mut g = GvtConfig::d0();
+        g.vision_size = (16, 12);
+        g.tactile_size = (16, 12);
+        g.vision_frames = steps;
+        g.tactile_steps = steps;
+        VivitConfig {
+            samples: SamplesOf::Slip(g),
+            slip_grid: (4, 3),
+            factorisation,
+            ..VivitConfig::micro()
+        }
+    }
+
     #[test]
     fn slip_windows_give_two_logits_and_padding_changes_nothing() {
         let device = Device::flex();
         for factorisation in [Factorisation::Heads, Factorisation::Encoder] {
-            let mut g = GvtConfig::d0();
-            g.vision_size = (16, 12);
-            g.tactile_size = (16, 12);
-            g.vision_frames = 5;
-            g.tactile_steps = 5;
-            let c = VivitConfig {
-                samples: SamplesOf::Slip(g),
-                slip_grid: (4, 3),
-                factorisation,
-                ..VivitConfig::micro()
-            };
+            let c = slip_vivit(factorisation, 5);
             c.validate().unwrap();
             let m = c.init(&device);
             let clip = |l: usize| {
@@ -654,18 +660,7 @@ mod tests {
     fn a_window_without_real_frames_gives_finite_logits() {
         let device = Device::flex();
         for factorisation in [Factorisation::Heads, Factorisation::Encoder] {
-            let mut g = GvtConfig::d0();
-            g.vision_size = (16, 12);
-            g.tactile_size = (16, 12);
-            g.vision_frames = 4;
-            g.tactile_steps = 4;
-            let c = VivitConfig {
-                samples: SamplesOf::Slip(g),
-                slip_grid: (4, 3),
-                factorisation,
-                ..VivitConfig::micro()
-            };
-            let m = c.init(&device);
+            let m = slip_vivit(factorisation, 4).init(&device);
             let clip =
                 || Tensor::<5>::random([1, 4, 3, 12, 16], Distribution::Uniform(0.0, 1.0), &device);
             let tactile = clip();
