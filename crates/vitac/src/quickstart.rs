@@ -163,6 +163,8 @@ pub struct QuickstartReport {
     pub baselines: BaselineTable,
     pub model: Option<crate::eval::metrics::Metrics>,
     pub epochs: usize,
+    /// Settings given over the preset's (`--set`).
+    pub settings: Vec<String>,
     pub train_seconds: f64,
     pub sheets: Vec<(GraspState, String, PathBuf)>,
     pub seconds: f64,
@@ -184,6 +186,13 @@ impl std::fmt::Display for QuickstartReport {
                 self.train_seconds,
                 100.0 * m.accuracy
             )?;
+            if !self.settings.is_empty() {
+                writeln!(
+                    f,
+                    "model settings over {QUICKSTART_PRESET}: {}",
+                    self.settings.join(", ")
+                )?;
+            }
             writeln!(
                 f,
                 "model macro F1 {:.1} %; per class F1: {}",
@@ -325,6 +334,7 @@ pub fn run(
         baselines,
         model,
         epochs: cfg.epochs,
+        settings: settings.clone(),
         train_seconds,
         sheets,
         seconds,
