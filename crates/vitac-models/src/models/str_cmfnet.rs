@@ -349,7 +349,7 @@ impl StrCmfNetConfig {
     /// - tokens are pooled as they are (`PoolNorm::None`), so how strongly a
     ///   patch changed reaches the head as a magnitude, not only a direction;
     /// - the head reads the force 8x amplified (`force_gain = 8`), so its
-    ///   weight on the force grows in the first epoch rather than over five.
+    ///   weight on the force grows within the first epochs rather than over six.
     ///
     /// On a fixed set the first two memorise it (README), so `small` keeps
     /// neither.

@@ -457,10 +457,9 @@ impl Stream {
                 );
             }
         }
-        // Mean over real frames (all frames without a mask).
+        // Mean over real frames (all frames without a mask). A window without
+        // one real frame sums to 0 over 0 frames: a zero summary, not 0 / 0.
         let weights = frames.unwrap_or_else(|| Tensor::ones([b, t], &x.device())); // [B, T]
-                                                                                   // A window without one real frame sums to 0 over 0 frames: a zero
-                                                                                   // summary, not 0 / 0.
         let real = weights.clone().sum_dim(1).reshape([b, 1]).clamp_min(1.0); // [B, 1]
         let summary = if self.spatial.is_empty() {
             let per_frame = x.mean_dim(2).reshape([b, t, d]); // [B, T, d]
@@ -590,8 +589,6 @@ mod tests {
         }
     }
 
-    /// A slip window whose last two camera frames are padding gives the
-    /// logits of the same window without them, in both factorisations.
     /// Micro ViViT on GVT's D0 slip windows of 16 x 12 frames, `steps`
     /// camera frames and GelSight steps a window.
     fn slip_vivit(factorisation: Factorisation, steps: usize) -> VivitConfig {
@@ -608,6 +605,8 @@ mod tests {
         }
     }
 
+    /// A slip window whose last two camera frames are padding gives the
+    /// logits of the same window without them, in both factorisations.
     #[test]
     fn slip_windows_give_two_logits_and_padding_changes_nothing() {
         let device = Device::flex();
