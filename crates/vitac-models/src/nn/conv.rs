@@ -1,22 +1,29 @@
-//! 2-d convolution whose weight gradient is one im2col matmul on the CPU
-//! backend.
+//! 2-d convolution as im2col matmuls on the CPU backend, forward and
+//! backward.
 //!
-//! Why: Burn differentiates a convolution's weights by another convolution
-//! (the input's channels as its batch, the images as its channels, the
-//! output gradient as an output-sized kernel), which the CPU backend runs as
-//! one small GEMM per input channel with as many rows as the kernel has
-//! positions (9 for 3x3); for STR-CMFNet's per-pixel change stem (1x1
-//! convolutions over whole frames) that was a third of an epoch (README's
-//! performance section). Here the input's patches are laid out once,
-//! transposed, as `[C kh kw, B Ho Wo]` (im2col; each kernel position of a
-//! channel is runs of input rows) and the weight gradient is one matmul,
-//! `dW^T = cols^T dY^T` with `dY^T` as `[B Ho Wo, O]`, in chunks of images
-//! that keep the columns within a fixed budget. The forward pass and the
-//! input's gradient are Burn's; a bias is added after the convolution, so
-//! its gradient is Burn's sum.
+//! Why: Burn's CPU backend runs a convolution of few channels (the first
+//! layers of the frame CNNs: 3 -> 16 -> 32) on a direct per-channel path,
+//! differentiates the input by a transposed convolution and the weights by
+//! another convolution (the input's channels as its batch, the output
+//! gradient as an output-sized kernel), which it runs as one small GEMM per
+//! input channel with as many rows as the kernel has positions (9 for 3x3).
+//! For the frame CNN of CNN+LSTM and the ResNet of VTFSA these were most of
+//! a step (README's performance section). Here every pass is one matmul over
+//! the input's patches, laid out once, transposed, as
+//! `cols = [C kh kw, B Ho Wo]` (im2col; each kernel position of a channel is
+//! runs of input rows), with the weight `W` as `[O, C kh kw]` and the output
+//! gradient as `dY = [O, B Ho Wo]`:
 //!
-//! Other backends, dtypes, grouped convolutions and asymmetric padding get
-//! Burn's convolution.
+//! - forward `Y = W cols`,
+//! - weight gradient `dW = dY cols^T`,
+//! - input gradient `dX = col2im(W^T dY)` (each patch value added back where
+//!   it was read),
+//!
+//! in chunks of images that keep the columns within a fixed budget. A bias
+//! is added after the convolution, so its gradient is Burn's sum.
+//! Pointwise unstrided unpadded kernels keep Burn's forward, which is
+//! already one GEMM on the NCHW data. Other backends, dtypes, grouped
+//! convolutions and asymmetric padding get Burn's convolution.
 
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::checkpoint::strategy::NoCheckpointing;
@@ -49,14 +56,20 @@ pub fn conv2d(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
     let (Some(padding), 1, DType::F32) = (padding, conv.groups, x.dtype()) else {
         return conv.forward(x);
     };
-    let (Ok(input), Ok(weight)) = (
+    let options = ConvOptions::new(conv.stride, padding, conv.dilation, 1);
+    let y = if let (Ok(input), Ok(weight)) = (
         x.clone().try_into_primitive::<Autodiff<Flex>>(),
         conv.weight.val().try_into_primitive::<Autodiff<Flex>>(),
-    ) else {
+    ) {
+        Tensor::from_primitive::<Autodiff<Flex>>(conv2d_tracked(input, weight, options))
+    } else if let (Ok(input), Ok(weight)) = (
+        x.clone().try_into_primitive::<Flex>(),
+        conv.weight.val().try_into_primitive::<Flex>(),
+    ) {
+        Tensor::from_primitive::<Flex>(forward(input, weight, options, false).0)
+    } else {
         return conv.forward(x);
     };
-    let options = ConvOptions::new(conv.stride, padding, conv.dilation, 1);
-    let y = Tensor::from_primitive::<Autodiff<Flex>>(conv2d_tracked(input, weight, options));
     match &conv.bias {
         Some(bias) => {
             let out = bias.val().dims()[0];
@@ -75,42 +88,52 @@ fn conv2d_tracked(
     struct Conv2dBackward;
 
     impl Backward<Flex, 2> for Conv2dBackward {
-        /// The input, the weight, the options.
-        type State = (FlexTensor, FlexTensor, ConvOptions<2>);
+        /// The input, the weight, the options, the forward pass's columns
+        /// where it kept them.
+        type State = (FlexTensor, FlexTensor, ConvOptions<2>, Option<FlexTensor>);
 
         fn backward(self, ops: Ops<Self::State, 2>, grads: &mut Gradients, _: &mut Checkpointer) {
             let [node_x, node_weight] = ops.parents;
             let grad = grads.consume::<Flex>(&ops.node);
-            let (x, weight, options) = ops.state;
-            if let Some(node) = node_weight {
-                let dims = weight.layout().shape().clone();
-                let dw = weight_grad(&x, [dims[0], dims[1], dims[2], dims[3]], &grad, &options);
+            let (x, weight, options, cols) = ops.state;
+            let wanted = Wanted {
+                input: node_x.is_some(),
+                weight: node_weight.is_some(),
+            };
+            let (dx, dw) = backward(&x, &weight, &grad, &options, wanted, cols);
+            if let (Some(node), Some(dw)) = (node_weight, dw) {
                 grads.register::<Flex>(node.id, dw);
             }
-            if let Some(node) = node_x {
-                let dx = <Flex as ModuleOps<Flex>>::conv2d_x_backward(x, weight, grad, options);
+            if let (Some(node), Some(dx)) = (node_x, dx) {
                 grads.register::<Flex>(node.id, dx);
             }
         }
     }
 
     let (xp, wp) = (x.primitive().clone(), weight.primitive().clone());
-    let y = <Flex as ModuleOps<Flex>>::conv2d(xp.clone(), wp.clone(), None, options.clone());
     match Conv2dBackward
         .prepare::<NoCheckpointing>([x.node(), weight.node()])
         .compute_bound()
         .stateful()
     {
-        OpsKind::Tracked(prep) => prep.finish((xp, wp, options), y),
-        OpsKind::UnTracked(prep) => prep.finish(y),
+        OpsKind::Tracked(prep) => {
+            // Kept for the weight's gradient, which training always wants.
+            let (y, cols) = forward(xp.clone(), wp.clone(), options.clone(), true);
+            prep.finish((xp, wp, options, cols), y)
+        }
+        OpsKind::UnTracked(prep) => prep.finish(forward(xp, wp, options, false).0),
     }
 }
 
 /// Sizes of one convolution.
 #[derive(Debug, Clone, Copy)]
 struct Geometry {
+    batch: usize,
+    channels: usize,
+    out_channels: usize,
     height: usize,
     width: usize,
+    kernel: [usize; 2],
     out_hw: [usize; 2],
     stride: [usize; 2],
     padding: [usize; 2],
@@ -118,17 +141,66 @@ struct Geometry {
 }
 
 impl Geometry {
+    /// `x` `[B, C, H, W]`, `weight` `[O, C, kh, kw]`.
+    fn new(x: &FlexTensor, weight: &FlexTensor, options: &ConvOptions<2>) -> Self {
+        let (xd, wd) = (x.layout().shape(), weight.layout().shape());
+        let [ph, pw] = [options.padding[0].0, options.padding[1].0];
+        let out = |size: usize, k: usize, axis: usize| {
+            let reach = options.dilation[axis] * k.saturating_sub(1) + 1;
+            (size + 2 * [ph, pw][axis])
+                .checked_sub(reach)
+                .map_or(0, |room| room / options.stride[axis] + 1)
+        };
+        Geometry {
+            batch: xd[0],
+            channels: xd[1],
+            out_channels: wd[0],
+            height: xd[2],
+            width: xd[3],
+            kernel: [wd[2], wd[3]],
+            out_hw: [out(xd[2], wd[2], 0), out(xd[3], wd[3], 1)],
+            stride: options.stride,
+            padding: [ph, pw],
+            dilation: options.dilation,
+        }
+    }
+
+    /// Output positions of one image, `Ho Wo`.
+    fn positions(&self) -> usize {
+        self.out_hw[0] * self.out_hw[1]
+    }
+
+    /// Rows of `cols`: `C kh kw`.
+    fn patch_len(&self) -> usize {
+        self.channels * self.kernel[0] * self.kernel[1]
+    }
+
+    /// Images a chunk of columns holds.
+    fn images_per_chunk(&self) -> usize {
+        (COLS_BUDGET / (self.positions() * self.patch_len()).max(1)).clamp(1, self.batch.max(1))
+    }
+
     /// The output columns `x` whose input column `x sw + j dw - pw` lies
     /// inside the image, for kernel column `j`.
     fn columns_inside(&self, j: usize) -> std::ops::Range<usize> {
         let (sw, reach) = (self.stride[1], j * self.dilation[1]);
         // x sw + reach >= pw  and  x sw + reach < pw + width.
-        let first = self.padding[1].saturating_sub(reach).div_ceil(sw);
+        let first = self.padding[1]
+            .saturating_sub(reach)
+            .div_ceil(sw)
+            .min(self.out_hw[1]);
         let past = (self.padding[1] + self.width)
             .saturating_sub(reach)
             .div_ceil(sw)
             .min(self.out_hw[1]);
         first..past.max(first)
+    }
+
+    /// The input row kernel row `i` reads at output row `y`, if inside.
+    fn input_row(&self, y: usize, i: usize) -> Option<usize> {
+        (y * self.stride[0] + i * self.dilation[0])
+            .checked_sub(self.padding[0])
+            .filter(|&r| r < self.height)
     }
 
     /// One row of the transposed im2col, kernel position `(i, j)` of one
@@ -140,88 +212,240 @@ impl Geometry {
         // Inside, x sw + reach >= pw: the input column never underflows.
         let (reach, pw) = (j * self.dilation[1], self.padding[1]);
         for (y, dst) in out.chunks_exact_mut(wo).enumerate() {
-            let row = (y * self.stride[0] + i * self.dilation[0]).checked_sub(self.padding[0]);
-            let Some(src) = row.filter(|&r| r < self.height).map(|r| {
-                let at = r * self.width;
-                &plane[at..at + self.width]
-            }) else {
+            let Some(r) = self.input_row(y, i) else {
+                dst.fill(0.0);
                 continue;
             };
-            for x in inside.clone() {
-                dst[x] = src[x * sw + reach - pw];
+            let src = &plane[r * self.width..(r + 1) * self.width];
+            dst[..inside.start].fill(0.0);
+            dst[inside.end..].fill(0.0);
+            let at = inside.start * sw + reach - pw;
+            if sw == 1 {
+                dst[inside.clone()].copy_from_slice(&src[at..at + inside.len()]);
+            } else {
+                // Whole strides as fixed-size chunks (no bounds check per
+                // value, so the gather vectorises), then the last value alone.
+                let dst = &mut dst[inside.clone()];
+                let whole = ((src.len() - at) / sw).min(dst.len());
+                for (d, step) in dst.iter_mut().zip(src[at..].chunks_exact(sw)) {
+                    *d = step[0];
+                }
+                if whole < dst.len() {
+                    dst[whole] = src[at + whole * sw];
+                }
             }
         }
     }
-}
 
-/// `dW [O, C, kh, kw] = sum over images and output positions of dY x patch`,
-/// as `dW^T = cols^T dY^T`: the transposed im2col `[C kh kw, B Ho Wo]` is
-/// built one kernel position of one channel at a time (contiguous runs of
-/// an input row), `dY^T` is `[B Ho Wo, O]`.
-fn weight_grad(
-    x: &FlexTensor,
-    [out_ch, channels, kh, kw]: [usize; 4],
-    grad: &FlexTensor,
-    options: &ConvOptions<2>,
-) -> FlexTensor {
-    let (x, grad) = (dense(x), dense(grad));
-    let xd = x.layout().shape().clone();
-    let gd = grad.layout().shape().clone();
-    let geo = Geometry {
-        height: xd[2],
-        width: xd[3],
-        out_hw: [gd[2], gd[3]],
-        stride: options.stride,
-        padding: [options.padding[0].0, options.padding[1].0],
-        dilation: options.dilation,
-    };
-    let (batch, positions, row_len) = (xd[0], gd[2] * gd[3], channels * kh * kw);
-    if batch * positions * row_len * out_ch == 0 {
-        let zeros = vec![0.0f32; out_ch * row_len];
-        return FlexTensor::from_data(TensorData::new(zeros, [out_ch, channels, kh, kw]));
+    /// The transpose of [`im2col_plane`](Self::im2col_plane): adds one row
+    /// of patch gradients `cols` (`[Ho Wo]`) where kernel position `(i, j)`
+    /// read the channel's `plane`.
+    fn col2im_plane(&self, cols: &[f32], (i, j): (usize, usize), plane: &mut [f32]) {
+        let (sw, wo) = (self.stride[1], self.out_hw[1]);
+        let inside = self.columns_inside(j);
+        let (reach, pw) = (j * self.dilation[1], self.padding[1]);
+        for (y, src) in cols.chunks_exact(wo).enumerate() {
+            let Some(r) = self.input_row(y, i) else {
+                continue;
+            };
+            let dst = &mut plane[r * self.width..(r + 1) * self.width];
+            let at = inside.start * sw + reach - pw;
+            if sw == 1 {
+                for (d, s) in dst[at..at + inside.len()]
+                    .iter_mut()
+                    .zip(&src[inside.clone()])
+                {
+                    *d += s;
+                }
+            } else {
+                let src = &src[inside.clone()];
+                let whole = ((dst.len() - at) / sw).min(src.len());
+                for (step, s) in dst[at..].chunks_exact_mut(sw).zip(src) {
+                    step[0] += s;
+                }
+                if whole < src.len() {
+                    dst[at + whole * sw] += src[whole];
+                }
+            }
+        }
     }
-    let (xs, gs) = (x.storage::<f32>(), grad.storage::<f32>());
-    let plane_len = geo.height * geo.width;
-    let per_chunk = (COLS_BUDGET / (positions * row_len)).clamp(1, batch);
-    let mut total: Option<FlexTensor> = None;
-    for first in (0..batch).step_by(per_chunk) {
-        let images = per_chunk.min(batch - first);
+
+    /// `cols` `[C kh kw, images Ho Wo]` of the images from `first`, one
+    /// kernel position of one channel a task.
+    fn im2col(&self, xs: &[f32], first: usize, images: usize) -> Vec<f32> {
+        let [kh, kw] = self.kernel;
+        let (positions, plane_len) = (self.positions(), self.height * self.width);
         let rows = images * positions;
-        // cols^T of the chunk: [C kh kw, images Ho Wo], one kernel position a task.
-        let mut cols = vec![0.0f32; row_len * rows];
+        let mut cols = vec![0.0f32; self.patch_len() * rows];
         cols.par_chunks_mut(rows).enumerate().for_each(|(k, out)| {
             let (c, i, j) = (k / (kh * kw), (k / kw) % kh, k % kw);
             for (b, dst) in out.chunks_exact_mut(positions).enumerate() {
-                let at = ((first + b) * channels + c) * plane_len;
-                geo.im2col_plane(&xs[at..at + plane_len], (i, j), dst);
+                let at = ((first + b) * self.channels + c) * plane_len;
+                self.im2col_plane(&xs[at..at + plane_len], (i, j), dst);
             }
         });
-        // dY^T of the chunk: [images Ho Wo, O].
-        let mut dy = vec![0.0f32; rows * out_ch];
-        dy.par_chunks_mut(positions * out_ch)
+        cols
+    }
+
+    /// Adds `dcols` `[C kh kw, images Ho Wo]` into `dx`, the `[images, C, H, W]`
+    /// gradient of the images from the chunk's first, one image channel a task.
+    fn col2im(&self, dcols: &[f32], images: usize, dx: &mut [f32]) {
+        let [kh, kw] = self.kernel;
+        let (positions, plane_len) = (self.positions(), self.height * self.width);
+        let rows = images * positions;
+        dx.par_chunks_mut(plane_len)
             .enumerate()
-            .for_each(|(b, out)| {
-                let image = &gs[(first + b) * out_ch * positions..][..out_ch * positions];
-                for (o, plane) in image.chunks_exact(positions).enumerate() {
-                    for (p, &v) in plane.iter().enumerate() {
-                        out[p * out_ch + o] = v;
-                    }
+            .for_each(|(bc, plane)| {
+                let (b, c) = (bc / self.channels, bc % self.channels);
+                for (i, j) in (0..kh).flat_map(|i| (0..kw).map(move |j| (i, j))) {
+                    let k = (c * kh + i) * kw + j;
+                    let src = &dcols[k * rows + b * positions..][..positions];
+                    self.col2im_plane(src, (i, j), plane);
                 }
             });
-        let part = <Flex as FloatTensorOps<Flex>>::float_matmul(
-            FlexTensor::from_data(TensorData::new(cols, [row_len, rows])),
-            FlexTensor::from_data(TensorData::new(dy, [rows, out_ch])),
-        );
-        total = Some(match total {
-            Some(t) => <Flex as FloatTensorOps<Flex>>::float_add(t, part),
-            None => part,
-        });
     }
-    let total = total.expect("a batch of at least one image"); // [C kh kw, O]
-    let dw = dense(&<Flex as FloatTensorOps<Flex>>::float_swap_dims(
-        total, 0, 1,
-    ));
-    <Flex as FloatTensorOps<Flex>>::float_reshape(dw, [out_ch, channels, kh, kw].into())
+}
+
+fn matmul(lhs: FlexTensor, rhs: FlexTensor) -> FlexTensor {
+    <Flex as FloatTensorOps<Flex>>::float_matmul(lhs, rhs)
+}
+
+fn matrix(values: Vec<f32>, rows: usize, columns: usize) -> FlexTensor {
+    FlexTensor::from_data(TensorData::new(values, [rows, columns]))
+}
+
+/// `Y [B, O, Ho, Wo] = W cols`, chunk by chunk; with `keep`, also the
+/// columns `[C kh kw, B Ho Wo]` where the whole batch is one chunk, for the
+/// weight gradient to reuse.
+fn forward(
+    x: FlexTensor,
+    weight: FlexTensor,
+    options: ConvOptions<2>,
+    keep: bool,
+) -> (FlexTensor, Option<FlexTensor>) {
+    let geo = Geometry::new(&x, &weight, &options);
+    let pointwise = geo.kernel == [1, 1] && geo.stride == [1, 1] && geo.padding == [0, 0];
+    if pointwise || geo.batch * geo.positions() * geo.out_channels * geo.patch_len() == 0 {
+        let y = <Flex as ModuleOps<Flex>>::conv2d(x, weight, None, options);
+        return (y, None);
+    }
+    let (x, w) = (dense(&x), dense(&weight));
+    let w = w.reshape([geo.out_channels, geo.patch_len()].into());
+    let (out_ch, positions) = (geo.out_channels, geo.positions());
+    let [ho, wo] = geo.out_hw;
+    let per_chunk = geo.images_per_chunk();
+    let whole = per_chunk >= geo.batch;
+    let mut kept = None;
+    let mut out = (geo.batch > 1).then(|| vec![0.0f32; geo.batch * out_ch * positions]);
+    for first in (0..geo.batch).step_by(per_chunk) {
+        let images = per_chunk.min(geo.batch - first);
+        let rows = images * positions;
+        let cols = matrix(
+            geo.im2col(x.storage::<f32>(), first, images),
+            geo.patch_len(),
+            rows,
+        );
+        if keep && whole {
+            kept = Some(cols.clone());
+        }
+        let y = dense(&matmul(w.clone(), cols)); // [O, images Ho Wo]
+        let Some(out) = out.as_mut() else {
+            // One image: `W cols` is `[O, Ho Wo]`, the output's own layout.
+            return (y.reshape([1, out_ch, ho, wo].into()), kept);
+        };
+        let ys = y.storage::<f32>();
+        out[first * out_ch * positions..][..images * out_ch * positions]
+            .par_chunks_mut(out_ch * positions)
+            .enumerate()
+            .for_each(|(b, image)| {
+                for (o, plane) in image.chunks_exact_mut(positions).enumerate() {
+                    plane.copy_from_slice(&ys[o * rows + b * positions..][..positions]);
+                }
+            });
+    }
+    let out = out.unwrap_or_default();
+    let y = FlexTensor::from_data(TensorData::new(out, [geo.batch, out_ch, ho, wo]));
+    (y, kept)
+}
+
+/// Which gradients the backward pass computes.
+#[derive(Debug, Clone, Copy)]
+struct Wanted {
+    input: bool,
+    weight: bool,
+}
+
+/// `(dX [B, C, H, W], dW [O, C, kh, kw])` from the output gradient `grad`
+/// `[B, O, Ho, Wo]`: per chunk, `dY` as `[O, images Ho Wo]`, `dW += dY cols^T`
+/// and `dX = col2im(W^T dY)`; `kept_cols` are the forward pass's columns of
+/// the whole batch, if it kept them.
+fn backward(
+    x: &FlexTensor,
+    weight: &FlexTensor,
+    grad: &FlexTensor,
+    options: &ConvOptions<2>,
+    wanted: Wanted,
+    kept_cols: Option<FlexTensor>,
+) -> (Option<FlexTensor>, Option<FlexTensor>) {
+    let geo = Geometry::new(x, weight, options);
+    let (out_ch, positions, patch_len) = (geo.out_channels, geo.positions(), geo.patch_len());
+    let (x, grad) = (dense(x), dense(grad));
+    let w = dense(weight).reshape([out_ch, patch_len].into());
+    let w_t = <Flex as FloatTensorOps<Flex>>::float_swap_dims(w, 0, 1); // [C kh kw, O]
+    let (xs, gs) = (x.storage::<f32>(), grad.storage::<f32>());
+    let plane_len = geo.height * geo.width;
+    let mut dx = wanted
+        .input
+        .then(|| vec![0.0f32; geo.batch * geo.channels * plane_len]);
+    let mut dw: Option<FlexTensor> = None;
+    let per_chunk = geo.images_per_chunk();
+    for first in (0..geo.batch).step_by(per_chunk) {
+        let images = per_chunk.min(geo.batch - first);
+        let rows = images * positions;
+        let image_grads = &gs[first * out_ch * positions..][..images * out_ch * positions];
+        let dy = if images == 1 {
+            image_grads.to_vec()
+        } else {
+            let mut dy = vec![0.0f32; out_ch * rows];
+            dy.par_chunks_mut(rows).enumerate().for_each(|(o, row)| {
+                for (b, dst) in row.chunks_exact_mut(positions).enumerate() {
+                    dst.copy_from_slice(&image_grads[(b * out_ch + o) * positions..][..positions]);
+                }
+            });
+            dy
+        };
+        let dy = matrix(dy, out_ch, rows);
+        if wanted.weight {
+            let cols = match (&kept_cols, first) {
+                (Some(cols), 0) => cols.clone(),
+                _ => matrix(geo.im2col(xs, first, images), patch_len, rows),
+            };
+            let cols_t = <Flex as FloatTensorOps<Flex>>::float_swap_dims(cols, 0, 1);
+            let part = matmul(dy.clone(), cols_t); // [O, C kh kw]
+            dw = Some(match dw {
+                Some(t) => <Flex as FloatTensorOps<Flex>>::float_add(t, part),
+                None => part,
+            });
+        }
+        if let Some(dx) = dx.as_mut() {
+            let dcols = dense(&matmul(w_t.clone(), dy)); // [C kh kw, images Ho Wo]
+            let chunk =
+                &mut dx[first * geo.channels * plane_len..][..images * geo.channels * plane_len];
+            geo.col2im(dcols.storage::<f32>(), images, chunk);
+        }
+    }
+    let [kh, kw] = geo.kernel;
+    let dw = wanted.weight.then(|| {
+        let dw = dw.unwrap_or_else(|| matrix(vec![0.0; out_ch * patch_len], out_ch, patch_len));
+        dense(&dw).reshape([out_ch, geo.channels, kh, kw].into())
+    });
+    let dx = dx.map(|v| {
+        FlexTensor::from_data(TensorData::new(
+            v,
+            [geo.batch, geo.channels, geo.height, geo.width],
+        ))
+    });
+    (dx, dw)
 }
 
 #[cfg(test)]
@@ -234,9 +458,10 @@ mod tests {
     /// Under autodiff the op gives Burn's convolution and Burn's gradients of
     /// the input, the weight and the bias, for the ResNet's kernels (7x7
     /// stride 2, 3x3 strides 1 and 2, 1x1 stride 2), a dilated one, an
-    /// unpadded one, a non-square one, on a transposed view of the input, on
-    /// an input that needs no gradient (a first layer), and for a batch
-    /// of three images in chunks of two (the last one partial).
+    /// unpadded one, a non-square one, a pointwise one, one image, padding
+    /// wider than the kernel, on a transposed view of the input, on an input
+    /// that needs no gradient (a first layer), and for a batch of three
+    /// images in chunks of two (the last one partial).
     #[test]
     fn equals_burns_convolution_in_value_and_gradient() {
         let device = Device::flex().autodiff();
@@ -283,6 +508,12 @@ mod tests {
             },
             case([2, 3], [3, 3], [1, 1], [0, 0], [2, 6, 5]),
             case([3, 4], [3, 5], [1, 2], [1, 2], [2, 9, 12]),
+            // Pointwise: Burn's forward, this op's gradients.
+            case([5, 3], [1, 1], [1, 1], [0, 0], [2, 6, 7]),
+            // One image: the output is the matmul's own layout.
+            case([3, 8], [3, 3], [2, 2], [1, 1], [1, 12, 10]),
+            // Padding wider than the kernel's reach on the left.
+            case([2, 3], [2, 2], [3, 3], [3, 3], [2, 5, 4]),
             // 200 x 210 positions x 72 columns: two images a chunk.
             case([8, 4], [3, 3], [1, 1], [1, 1], [3, 200, 210]),
         ];
@@ -357,14 +588,23 @@ mod tests {
         }
     }
 
-    /// Without autodiff (inference) the convolution is Burn's own.
+    /// Without autodiff (inference) the op gives Burn's convolution too, for
+    /// one image (the output written in place) and for a batch.
     #[test]
-    fn inference_is_burns_convolution() {
+    fn inference_equals_burns_convolution() {
         let device = Device::flex();
         let conv = Conv2dConfig::new([3, 4], [3, 3])
+            .with_stride([2, 1])
             .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
             .init(&device);
-        let x = Tensor::<4>::random([2, 3, 8, 6], Distribution::Normal(0.0, 1.0), &device);
-        assert_eq!(values(conv2d(&conv, x.clone())), values(conv.forward(x)));
+        for batch in [1, 3] {
+            let x = Tensor::<4>::random([batch, 3, 9, 6], Distribution::Normal(0.0, 1.0), &device);
+            assert!(x.clone().try_into_primitive::<Flex>().is_ok());
+            let (ours, burns) = (conv2d(&conv, x.clone()), conv.forward(x));
+            assert_eq!(ours.dims(), burns.dims());
+            for (p, q) in values(ours).iter().zip(&values(burns)) {
+                assert!((p - q).abs() < 1e-5, "{p} vs {q}");
+            }
+        }
     }
 }
