@@ -16,6 +16,7 @@
 //!   self-attention blocks over the frames (padding masked), the last real
 //!   step, FC -> ReLU -> FC -> 2 logits, as GVT's head.
 
+use crate::nn::linear::linear;
 use burn::module::Module;
 use burn::nn::{Dropout, DropoutConfig, Linear, LinearConfig};
 use burn::tensor::activation::relu;
@@ -249,7 +250,7 @@ impl Network for EarlyFusion {
             .expect("inputs are checked against the task before the forward");
         let [_, l, _] = steps.dims();
         let mut h =
-            self.embed.forward(steps) + positions(l, self.config.dim, &steps_device(&self.fc2));
+            linear(&self.embed, steps) + positions(l, self.config.dim, &steps_device(&self.fc2));
         for block in &self.blocks {
             h = block.forward(h, mask.clone()); // [B, L, dim]
         }

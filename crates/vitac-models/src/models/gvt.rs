@@ -42,6 +42,7 @@
 //!   zeroed before the Conv1D, masked as keys everywhere, and the "last" step
 //!   is each sample's last real one, so padding does not change the logits.
 
+use crate::nn::linear::linear as fold_linear;
 use crate::nn::softmax::softmax;
 use burn::module::Module;
 use burn::nn::conv::{Conv1d, Conv1dConfig};
@@ -513,8 +514,8 @@ impl SelfBlock {
     /// x `[B, L, d]`, mask `[B, L]` -> `[B, L, d]`.
     pub(crate) fn forward(&self, x: Tensor<3>, mask: Option<Tensor<2>>) -> Tensor<3> {
         let h = self.norm1.forward(x.clone());
-        let a = self.attention.forward_masked(h.clone(), h, mask, false);
-        let x = x + self.dropout.forward(a.context);
+        let a = self.attention.forward_context_masked(h.clone(), h, mask);
+        let x = x + self.dropout.forward(a);
         let m = self.mlp.forward(self.norm2.forward(x.clone()));
         x + self.dropout.forward(m)
     }
@@ -577,9 +578,9 @@ impl CrossLayer {
         let d = self.value.weight.dims()[1];
         let (h, hd) = (self.heads, d / self.heads);
         let split = |x: Tensor<3>, l: usize| x.reshape([b, l, h, hd]).swap_dims(1, 2);
-        let qh = split(self.query.forward(self.norm_q.forward(q)), lq);
-        let kh = split(self.key.forward(self.norm_k.forward(k)), lk);
-        let vh = split(self.value.forward(self.norm_v.forward(v)), lk);
+        let qh = split(fold_linear(&self.query, self.norm_q.forward(q)), lq);
+        let kh = split(fold_linear(&self.key, self.norm_k.forward(k)), lk);
+        let vh = split(fold_linear(&self.value, self.norm_v.forward(v)), lk);
         let mut scores = qh.matmul(kh.swap_dims(2, 3)).div_scalar((hd as f32).sqrt());
         if let Some(m) = key_mask {
             scores = scores + m.sub_scalar(1.0).mul_scalar(1e9).reshape([b, 1, 1, lk]);
@@ -590,7 +591,7 @@ impl CrossLayer {
             .matmul(vh)
             .swap_dims(1, 2)
             .reshape([b, lq, d]);
-        (self.output.forward(context), weights)
+        (fold_linear(&self.output, context), weights)
     }
 
     /// The layer: residual + attention, then residual + feed-forward; shapes

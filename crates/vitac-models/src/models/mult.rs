@@ -20,6 +20,7 @@
 //! masked as well. GVT differs in taking keys and values from different
 //! projections (X_TV and X_TT) and keeping a modal-specific branch.
 
+use crate::nn::linear::linear;
 use burn::module::Module;
 use burn::nn::{Dropout, DropoutConfig, LayerNorm, LayerNormConfig, Linear, LinearConfig};
 use burn::tensor::activation::relu;
@@ -261,7 +262,7 @@ impl Mult {
             Some(cnn) => cnn.forward(x.clip(name).ok()?),
             None => x.series(name).ok()?,
         };
-        let h = branch.project.forward(features);
+        let h = linear(&branch.project, features);
         let [_, l, d] = h.dims();
         let device = h.device();
         Some(h.mul_scalar((d as f32).sqrt()) + positions(l, d, &device))

@@ -15,6 +15,7 @@
 //! - input widths (series channels) and head classes (object classes) come
 //!   from the data through [`ModelSpec::fit_to_data`].
 
+use crate::nn::linear::linear;
 use std::collections::BTreeMap;
 
 use crate::nn::gelu::gelu;
@@ -268,7 +269,7 @@ impl InputEncoder {
     /// steps: `[B, L, F]`, mask `[B, L]` -> `[B, dim]` (masked mean over L).
     fn sequence(&self, steps: Tensor<3>, mask: Option<Tensor<2>>) -> Tensor<2> {
         let [b, l, _] = steps.dims();
-        let mut h = self.project.forward(steps); // [B, L, dim]
+        let mut h = linear(&self.project, steps); // [B, L, dim]
         if let (Some(norm), Some(attn)) = (&self.norm, &self.attention) {
             let a = attn.forward_masked(
                 norm.forward(h.clone()),

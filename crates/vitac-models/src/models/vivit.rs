@@ -25,6 +25,8 @@
 //! frames (100 tokens a frame), D = 256, depth 8, 16 heads; `slip` the
 //! `small` width on GVT's D0 windows, cut into `slip_grid` patches.
 
+use crate::nn::fused_attention::attention_masked;
+use crate::nn::linear::linear;
 use crate::nn::softmax::softmax;
 use burn::module::{Module, Param};
 use burn::nn::conv::{Conv2d, Conv2dConfig};
@@ -252,24 +254,31 @@ impl ModelSpec for VivitConfig {
 }
 
 /// Scaled dot-product attention of `[G, h, L, dh]` queries, keys and
-/// values; `keys` `[G, L]` (1 real, 0 padding) masks padded keys out.
+/// values; `keys` `[G, L]` (1 real, 0 padding) masks padded keys out. With
+/// `maps`, the explicit path and its weights `[G, h, L, L]`; without, the
+/// fused op (`nn::fused_attention`, the same function).
 fn attend(
     q: Tensor<4>,
     k: Tensor<4>,
     v: Tensor<4>,
     keys: Option<Tensor<2>>,
-) -> (Tensor<4>, Tensor<4>) {
+    maps: bool,
+) -> (Tensor<4>, Option<Tensor<4>>) {
+    if !maps {
+        return (attention_masked(q, k, v, keys), None);
+    }
     let [g, _, l, dh] = q.dims();
     let mut scores = q.matmul(k.swap_dims(2, 3)) / (dh as f64).sqrt();
     if let Some(m) = keys {
         scores = scores + (m.reshape([g, 1, 1, l]) - 1.0) * 1e9;
     }
     let weights = softmax(scores, 3);
-    (weights.clone().matmul(v), weights)
+    (weights.clone().matmul(v), Some(weights))
 }
 
-/// A layer's space maps `[B*T, h/2, N, N]` and time maps `[B*N, h/2, T, T]`.
-type FactorisedMaps = (Tensor<4>, Tensor<4>);
+/// A layer's space maps `[B*T, h/2, N, N]` and time maps `[B*N, h/2, T, T]`,
+/// where they were asked for.
+type FactorisedMaps = Option<(Tensor<4>, Tensor<4>)>;
 
 /// Factorised dot-product attention: heads `0 .. h/2` over each frame's
 /// tokens, `h/2 .. h` over each token position's frames.
@@ -296,17 +305,22 @@ impl FactorisedAttention {
     }
 
     /// x `[B, T, N, d]`, frames `[B, T]` (1 real, 0 padding) -> `[B, T, N, d]`,
-    /// and the space and time heads' maps.
-    fn forward(&self, x: Tensor<4>, frames: Option<Tensor<2>>) -> (Tensor<4>, FactorisedMaps) {
+    /// and with `maps` the space and time heads' maps.
+    fn forward(
+        &self,
+        x: Tensor<4>,
+        frames: Option<Tensor<2>>,
+        maps: bool,
+    ) -> (Tensor<4>, FactorisedMaps) {
         let [b, t, n, d] = x.dims();
         let (h, dh) = (self.heads, d / self.heads);
         let half = h / 2;
         // [B, T, N, h, dh], then one head group as [groups, heads, length, dh].
         let split = |y: Tensor<4>| y.reshape([b, t, n, h, dh]);
         let (q, k, v) = (
-            split(self.q.forward(x.clone())),
-            split(self.k.forward(x.clone())),
-            split(self.v.forward(x)),
+            split(linear(&self.q, x.clone())),
+            split(linear(&self.k, x.clone())),
+            split(linear(&self.v, x)),
         );
         let space = |y: &Tensor<5>| {
             y.clone()
@@ -321,17 +335,17 @@ impl FactorisedAttention {
                 .reshape([b * n, t, h - half, dh])
                 .swap_dims(1, 2) // [BN, h/2, T, dh]
         };
-        let (s, space_maps) = attend(space(&q), space(&k), space(&v), None);
+        let (s, space_maps) = attend(space(&q), space(&k), space(&v), None, maps);
         let s = s.swap_dims(1, 2).reshape([b, t, n, half * dh]);
         // Each token position's time heads see its sample's real frames.
         let keys = frames.map(|m| m.reshape([b, 1, t]).expand([b, n, t]).reshape([b * n, t]));
-        let (tm, time_maps) = attend(time(&q), time(&k), time(&v), keys);
+        let (tm, time_maps) = attend(time(&q), time(&k), time(&v), keys, maps);
         let tm = tm
             .swap_dims(1, 2) // [BN, T, h/2, dh]
             .reshape([b, n, t, (h - half) * dh])
             .swap_dims(1, 2); // [B, T, N, h/2 dh]
-        let y = self.out.forward(Tensor::cat(vec![s, tm], 3));
-        (y, (space_maps, time_maps))
+        let y = linear(&self.out, Tensor::cat(vec![s, tm], 3));
+        (y, space_maps.zip(time_maps))
     }
 }
 
@@ -354,11 +368,17 @@ impl FactorisedBlock {
         }
     }
 
-    /// x `[B, T, N, d]`, frames `[B, T]` -> `[B, T, N, d]`, and the layer's maps.
-    fn forward(&self, x: Tensor<4>, frames: Option<Tensor<2>>) -> (Tensor<4>, FactorisedMaps) {
+    /// x `[B, T, N, d]`, frames `[B, T]` -> `[B, T, N, d]`, and with `maps`
+    /// the layer's maps.
+    fn forward(
+        &self,
+        x: Tensor<4>,
+        frames: Option<Tensor<2>>,
+        maps: bool,
+    ) -> (Tensor<4>, FactorisedMaps) {
         let (context, maps) = self
             .attention
-            .forward(self.norm1.forward(x.clone()), frames);
+            .forward(self.norm1.forward(x.clone()), frames, maps);
         let x = x + context;
         (x.clone() + self.mlp.forward(self.norm2.forward(x)), maps)
     }
@@ -426,9 +446,9 @@ impl Stream {
         let pos_time = self.pos_time.val().narrow(1, 0, t);
         let mut x = tokens + self.pos_space.val() + pos_time;
         for (layer, block) in self.blocks.iter().enumerate() {
-            let (y, (space, time)) = block.forward(x, frames.clone());
+            let (y, layer_maps) = block.forward(x, frames.clone(), record.is_some());
             x = y;
-            if let Some((input, maps)) = record {
+            if let (Some((input, maps)), Some((space, time))) = (record, layer_maps) {
                 let (rows, cols) = (gh, gw);
                 let frame_grid = TokenPlace::PerFrame {
                     input: input.into(),
@@ -724,7 +744,7 @@ mod tests {
             Tensor::random([1, 1, 3, 8], Distribution::Normal(0.0, 1.0), &device),
         );
         let frame0 = |a: &FactorisedAttention, x: Tensor<4>| {
-            a.forward(x, None)
+            a.forward(x, None, false)
                 .0
                 .narrow(1, 0, 1)
                 .into_data()

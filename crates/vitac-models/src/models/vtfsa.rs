@@ -47,6 +47,7 @@
 //! [mean v; mean t], so `no-sa` computes exactly `direct`; and with gamma =
 //! 0, VTFSA equals `direct` at initialisation.
 
+use crate::nn::linear::linear;
 use crate::nn::softmax::softmax;
 use burn::module::{Module, Param};
 use burn::nn::conv::{Conv1d, Conv1dConfig};
@@ -522,9 +523,9 @@ impl SelfAttention2d {
 
     /// x `[B, N, C]` -> (y `[B, N, C]`, the weights `[B, 1, N, N]` if asked for).
     pub fn forward(&self, x: Tensor<3>, keep_weights: bool) -> (Tensor<3>, Option<Tensor<4>>) {
-        let q = self.query.forward(x.clone()); // [B, N, C~]
-        let k = self.key.forward(x.clone()); // [B, N, C~]
-        let v = self.value.forward(x.clone()); // [B, N, C]
+        let q = linear(&self.query, x.clone()); // [B, N, C~]
+        let k = linear(&self.key, x.clone()); // [B, N, C~]
+        let v = linear(&self.value, x.clone()); // [B, N, C]
         let (attended, weights) = self.attend_chunked(q, k, v, keep_weights);
         let gamma = self.gamma.val().reshape([1, 1, 1]);
         (attended * gamma + x, weights)

@@ -455,7 +455,7 @@ impl ConvBranch {
     fn maps(&self, x: Tensor<4>) -> Tensor<4> {
         let mut x = x;
         for conv in &self.convs {
-            x = self.pool.forward(relu(conv.forward(x))); // [B, c, H / 2, W / 2]
+            x = self.pool.forward(relu(crate::nn::conv::conv2d(conv, x))); // [B, c, H / 2, W / 2]
         }
         x
     }

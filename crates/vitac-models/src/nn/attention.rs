@@ -2,6 +2,7 @@
 //! self-attention and for cross-attention (queries from one sequence, keys
 //! and values from another), with optional padding and causal masks.
 
+use super::linear::linear;
 use super::softmax::softmax;
 use burn::module::Module;
 use burn::nn::{Linear, LinearConfig};
@@ -55,34 +56,34 @@ impl MultiHeadAttention {
         let (h, d) = (self.heads, c / self.heads);
         let split = |x: Tensor<3>, l: usize| x.reshape([n, l, h, d]).swap_dims(1, 2);
         (
-            split(self.query.forward(q), lq),
-            split(self.key.forward(kv.clone()), lk),
-            split(self.value.forward(kv), lk),
+            split(linear(&self.query, q), lq),
+            split(linear(&self.key, kv.clone()), lk),
+            split(linear(&self.value, kv), lk),
         )
     }
 
-    /// The context of [`forward`](Self::forward) without the weights. At
-    /// inference it runs the backend's fused attention kernel (on the CPU
-    /// backend: softmax and both products per head in one pass, no score
-    /// tensor of the whole batch); while training, the explicit path, whose
-    /// backward pass Burn derives op by op.
+    /// The context of [`forward`](Self::forward) without the weights, by
+    /// [`fused_attention`](super::fused_attention::attention): at inference
+    /// the backend's fused attention kernel (on the CPU backend: softmax and
+    /// both products per head in one pass, no score tensor of the whole
+    /// batch), in training on the CPU backend one op with its own backward
+    /// pass per head, elsewhere the explicit path.
     pub fn forward_context(&self, q: Tensor<3>, kv: Tensor<3>) -> Tensor<3> {
-        if q.is_require_grad() || kv.is_require_grad() {
-            return self.forward(q, kv).context;
-        }
+        self.forward_context_masked(q, kv, None)
+    }
+
+    /// [`forward_context`](Self::forward_context) with the `key_mask` of
+    /// [`forward_masked`](Self::forward_masked).
+    pub fn forward_context_masked(
+        &self,
+        q: Tensor<3>,
+        kv: Tensor<3>,
+        key_mask: Option<Tensor<2>>,
+    ) -> Tensor<3> {
         let [n, lq, c] = q.dims();
         let (query, key, value) = self.project_heads(q, kv);
-        // Scale 1 / sqrt(d_head), no mask: the same function as `forward`.
-        let context = burn::tensor::module::attention(
-            query,
-            key,
-            value,
-            None,
-            None,
-            burn::tensor::ops::AttentionModuleOptions::default(),
-        );
-        self.output
-            .forward(context.swap_dims(1, 2).reshape([n, lq, c]))
+        let context = super::fused_attention::attention_masked(query, key, value, key_mask);
+        linear(&self.output, context.swap_dims(1, 2).reshape([n, lq, c]))
     }
 
     /// As [`forward`](Self::forward), with `key_mask` `[N, Lk]` (1: a real
@@ -146,7 +147,7 @@ impl MultiHeadAttention {
             .swap_dims(1, 2)
             .reshape([n, lq, c]);
         Attended {
-            context: self.output.forward(context),
+            context: linear(&self.output, context),
             weights,
         }
     }

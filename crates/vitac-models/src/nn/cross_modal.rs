@@ -6,6 +6,7 @@
 //! Eq. 9 writes one W_q, W_k, W_v for both directions while the text speaks
 //! of "another linear layer": `shared` chooses (default shared, as the equation).
 
+use super::linear::linear;
 use burn::module::Module;
 use burn::nn::{LayerNorm, LayerNormConfig, Linear, LinearConfig};
 use burn::tensor::{Device, Tensor};
@@ -63,8 +64,8 @@ impl CrossModalFusion {
             .unwrap_or(&self.v_from_t)
             .forward(nt, nv);
         let both = Tensor::cat(vec![a_v.context, a_t.context], 2);
-        let tv = tv + self.proj_v.forward(both.clone());
-        let tt = tt + self.proj_t.forward(both);
+        let tv = tv + linear(&self.proj_v, both.clone());
+        let tt = tt + linear(&self.proj_t, both);
         Fused {
             vision: from_frame_tokens(tv, b, frames, h, w),
             tactile: from_frame_tokens(tt, b, frames, h, w),

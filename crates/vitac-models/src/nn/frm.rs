@@ -12,6 +12,7 @@
 //! - Out = In + L_T rec^T + L_S rec^S (eq. 7), L_T = L_S = 0.5 by default;
 //!   the time-only / space-only ablations set (1, 0) / (0, 1).
 
+use super::conv::conv2d;
 use burn::module::{Module, Param};
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::{Linear, LinearConfig, Relu};
@@ -89,10 +90,8 @@ impl FeatureRectification {
             ],
             1,
         );
-        let maps = sigmoid(
-            self.spatial_conv2
-                .forward(self.relu.forward(self.spatial_conv1.forward(both))),
-        );
+        let hidden = self.relu.forward(conv2d(&self.spatial_conv1, both));
+        let maps = sigmoid(conv2d(&self.spatial_conv2, hidden));
         let maps = maps.reshape([b, frames, 2, h, w]);
         (maps.clone().narrow(2, 0, 1), maps.narrow(2, 1, 1))
     }

@@ -4,6 +4,8 @@ use burn::module::Module;
 use burn::nn::{Linear, LinearConfig};
 use burn::tensor::{Device, Tensor};
 
+use super::linear::linear;
+
 #[derive(Module, Debug)]
 pub struct Mlp {
     pub fc1: Linear,
@@ -21,6 +23,7 @@ impl Mlp {
 
     /// x: `[..., dim]`.
     pub fn forward<const D: usize>(&self, x: Tensor<D>) -> Tensor<D> {
-        self.fc2.forward(super::gelu::gelu(self.fc1.forward(x)))
+        let hidden = super::gelu::gelu(linear(&self.fc1, x));
+        linear(&self.fc2, hidden)
     }
 }
