@@ -8,8 +8,10 @@
 //! of time attention per patch), and the backend runs a batched matmul as
 //! one GEMM call per head, whose setup and packing outweigh products of
 //! 8 x 24 x 8: 40 % of a TimeSformer training step was spent there (README's
-//! performance section). Here each head is one pass over its rows: scores,
-//! softmax and the weighted values forward; `dV = P^T dO`,
+//! performance section). Here each head is one pass over its rows: scores
+//! (for many keys as `d` passes over the transposed keys, which vectorise
+//! over the keys however few the head dimensions are), softmax and the
+//! weighted values forward; `dV = P^T dO`,
 //! `dS = P (dO V^T - rowsum(P dO V^T))`, `dQ = dS K / sqrt(d)`,
 //! `dK = dS^T Q / sqrt(d)` backward, with the weights `P` kept from the
 //! forward pass (what the explicit path keeps too). Heads run in parallel.
@@ -137,6 +139,13 @@ impl Sizes {
         1.0 / (self.d as f32).sqrt()
     }
 
+    /// Whether scores go over transposed keys: where a row of them fills
+    /// several vectors (measured: ViViT's 100-token frames gain, TimeSformer's
+    /// 8-frame time attention loses).
+    fn by_columns(&self) -> bool {
+        self.lk >= 32
+    }
+
     /// `[N h, Lq, dv]` values as the `[N, h, Lq, dv]` output.
     fn output(&self, values: Vec<f32>) -> FlexTensor {
         let n = self.groups / self.heads.max(1);
@@ -227,6 +236,25 @@ impl<'a> Operands<'a> {
     }
 }
 
+/// `out_j = scale x . y_j` for the rows `y_j` of `y` `[L, d]`: as `d`
+/// passes over `y_t` (`y` transposed, `[d, L]`) where given, which
+/// vectorise over the rows however short `d` is, else one dot product a row.
+fn scores(x: &[f32], y: &[f32], y_t: Option<&[f32]>, scale: f32, out: &mut [f32]) {
+    match y_t {
+        Some(y_t) => {
+            out.fill(0.0);
+            for (&xc, column) in x.iter().zip(y_t.chunks_exact(out.len())) {
+                axpy(xc * scale, column, out);
+            }
+        }
+        None => {
+            for (o, yj) in out.iter_mut().zip(y.chunks_exact(x.len())) {
+                *o = dot(x, yj) * scale;
+            }
+        }
+    }
+}
+
 /// `sum a b` in eight independent lanes, so it vectorises.
 fn dot(a: &[f32], b: &[f32]) -> f32 {
     let mut lanes = [0.0f32; 8];
@@ -239,6 +267,17 @@ fn dot(a: &[f32], b: &[f32]) -> f32 {
     }
     let tail: f32 = a_rest.iter().zip(b_rest).map(|(x, y)| x * y).sum();
     lanes.iter().sum::<f32>() + tail
+}
+
+/// `[rows, cols]` -> `[cols, rows]`.
+fn transposed(x: &[f32], rows: usize, cols: usize) -> Vec<f32> {
+    let mut t = vec![0.0f32; rows * cols];
+    for (r, row) in x.chunks_exact(cols).enumerate() {
+        for (c, &v) in row.iter().enumerate() {
+            t[c * rows + r] = v;
+        }
+    }
+    t
 }
 
 /// `out += a x`.
@@ -275,14 +314,13 @@ fn forward(x: Operands, s: Sizes) -> (Vec<f32>, Vec<f32>) {
             let k = &x.k[g * s.lk * s.d..][..s.lk * s.d];
             let v = &x.v[g * s.lk * s.dv..][..s.lk * s.dv];
             let mask = x.mask.map(|m| &m[(g / s.heads) * s.lk..][..s.lk]);
+            let k_t = s.by_columns().then(|| transposed(k, s.lk, s.d)); // [d, Lk]
             for ((qi, oi), pi) in q
                 .chunks_exact(s.d)
                 .zip(out.chunks_exact_mut(s.dv))
                 .zip(weights.chunks_exact_mut(s.lk))
             {
-                for (p, kj) in pi.iter_mut().zip(k.chunks_exact(s.d)) {
-                    *p = dot(qi, kj) * scale;
-                }
+                scores(qi, k, k_t.as_deref(), scale, pi);
                 if let Some(mask) = mask {
                     for (p, m) in pi.iter_mut().zip(mask) {
                         *p += (m - 1.0) * 1e9;
@@ -319,18 +357,16 @@ fn backward(
             let v = &x.v[g * s.lk * s.dv..][..s.lk * s.dv];
             let p = &weights[g * s.lq * s.lk..][..s.lq * s.lk];
             let dout = &grad[g * s.lq * s.dv..][..s.lq * s.dv];
+            let v_t = s.by_columns().then(|| transposed(v, s.lk, s.dv)); // [dv, Lk]
             let mut ds = vec![0.0f32; s.lk];
             for i in 0..s.lq {
                 let (pi, doi) = (&p[i * s.lk..][..s.lk], &dout[i * s.dv..][..s.dv]);
-                // dV_j += P_ij dO_i; dP_ij = dO_i . V_j.
-                for ((&pij, dvj), (vj, dpij)) in pi
-                    .iter()
-                    .zip(dv.chunks_exact_mut(s.dv))
-                    .zip(v.chunks_exact(s.dv).zip(ds.iter_mut()))
-                {
+                // dV_j += P_ij dO_i.
+                for (&pij, dvj) in pi.iter().zip(dv.chunks_exact_mut(s.dv)) {
                     axpy(pij, doi, dvj);
-                    *dpij = dot(doi, vj);
                 }
+                // dP_ij = dO_i . V_j.
+                scores(doi, v, v_t.as_deref(), 1.0, &mut ds);
                 // Softmax's backward: dS_ij = P_ij (dP_ij - sum_j P_ij dP_ij).
                 let row: f32 = pi.iter().zip(&ds).map(|(p, d)| p * d).sum();
                 for (d, &pij) in ds.iter_mut().zip(pi) {
@@ -369,12 +405,14 @@ mod tests {
         let device = Device::flex().autodiff();
         device.seed(11);
         // (N, heads, Lq, Lk, d, dv, key needs a gradient, real keys per sample)
-        let cases: [(usize, usize, usize, usize, usize, usize, bool, &[usize]); 5] = [
+        let cases: [(usize, usize, usize, usize, usize, usize, bool, &[usize]); 6] = [
             (3, 4, 8, 8, 24, 24, true, &[]),
             (2, 2, 5, 13, 16, 7, true, &[]),
             (1, 3, 21, 21, 11, 11, false, &[]),
             (3, 2, 6, 6, 8, 8, true, &[6, 4, 1]),
             (2, 2, 4, 5, 9, 9, true, &[3, 0]),
+            // Enough keys for scores over the transposed keys.
+            (2, 2, 7, 40, 16, 12, true, &[40, 33]),
         ];
         for (n, h, lq, lk, d, dv, key_grad, real) in cases {
             // Made as [N, L, h, d] and split as the model splits heads.
