@@ -404,17 +404,59 @@ mod tests {
     fn equals_the_explicit_path_in_value_and_gradient() {
         let device = Device::flex().autodiff();
         device.seed(11);
-        // (N, heads, Lq, Lk, d, dv, key needs a gradient, real keys per sample)
-        let cases: [(usize, usize, usize, usize, usize, usize, bool, &[usize]); 6] = [
-            (3, 4, 8, 8, 24, 24, true, &[]),
-            (2, 2, 5, 13, 16, 7, true, &[]),
-            (1, 3, 21, 21, 11, 11, false, &[]),
-            (3, 2, 6, 6, 8, 8, true, &[6, 4, 1]),
-            (2, 2, 4, 5, 9, 9, true, &[3, 0]),
+        /// `real`: real keys per sample (empty: no mask).
+        struct Case {
+            n: usize,
+            heads: usize,
+            lq: usize,
+            lk: usize,
+            d: usize,
+            dv: usize,
+            key_grad: bool,
+            real: &'static [usize],
+        }
+        let case = |n, heads, lq, lk, d, dv| Case {
+            n,
+            heads,
+            lq,
+            lk,
+            d,
+            dv,
+            key_grad: true,
+            real: &[],
+        };
+        let cases = [
+            case(3, 4, 8, 8, 24, 24),
+            case(2, 2, 5, 13, 16, 7),
+            Case {
+                key_grad: false,
+                ..case(1, 3, 21, 21, 11, 11)
+            },
+            Case {
+                real: &[6, 4, 1],
+                ..case(3, 2, 6, 6, 8, 8)
+            },
+            Case {
+                real: &[3, 0],
+                ..case(2, 2, 4, 5, 9, 9)
+            },
             // Enough keys for scores over the transposed keys.
-            (2, 2, 7, 40, 16, 12, true, &[40, 33]),
+            Case {
+                real: &[40, 33],
+                ..case(2, 2, 7, 40, 16, 12)
+            },
         ];
-        for (n, h, lq, lk, d, dv, key_grad, real) in cases {
+        for c in cases {
+            let Case {
+                n,
+                heads: h,
+                lq,
+                lk,
+                d,
+                dv,
+                key_grad,
+                real,
+            } = c;
             // Made as [N, L, h, d] and split as the model splits heads.
             let make = |l: usize, width: usize, grad: bool| {
                 let x =
