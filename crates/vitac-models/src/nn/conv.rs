@@ -2,13 +2,13 @@
 //! backward.
 //!
 //! Why: Burn's CPU backend runs a convolution of few channels (the first
-//! layers of the frame CNNs: 3 -> 16 -> 32) on a direct per-channel path,
+//! layers of the frame CNNs) on a direct per-channel path,
 //! differentiates the input by a transposed convolution and the weights by
 //! another convolution (the input's channels as its batch, the output
 //! gradient as an output-sized kernel), which it runs as one small GEMM per
 //! input channel with as many rows as the kernel has positions (9 for 3x3).
-//! For the frame CNN of CNN+LSTM and the ResNet of VTFSA these were most of
-//! a step (README's performance section). Here every pass is one matmul over
+//! Together they were about a third of CNN+LSTM's profile (README's
+//! performance section). Here every pass is one matmul over
 //! the input's patches, laid out once, transposed, as
 //! `cols = [C kh kw, B Ho Wo]` (im2col; each kernel position of a channel is
 //! runs of input rows), with the weight `W` as `[O, C kh kw]` and the output

@@ -7,8 +7,8 @@
 //! STR-CMFNet's blocks has hundreds of heads of a few tokens each (8 frames
 //! of time attention per patch), and the backend runs a batched matmul as
 //! one GEMM call per head, whose setup and packing outweigh products of
-//! 8 x 24 x 8: 40 % of a TimeSformer training step was spent there (README's
-//! performance section). Here each head is one pass over its rows: scores
+//! 8 x 24 x 8: batched GEMMs, these and the linear layers' (`nn::linear`),
+//! were 40 % of a TimeSformer training step (README's performance section). Here each head is one pass over its rows: scores
 //! (for many keys as `d` passes over the transposed keys, which vectorise
 //! over the keys however few the head dimensions are), softmax and the
 //! weighted values forward; `dV = P^T dO`,
