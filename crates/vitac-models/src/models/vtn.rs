@@ -47,6 +47,7 @@
 //! - Both heads' cross-entropies and both judgers' are summed in one loss;
 //!   the stages decide which parts they move.
 
+use crate::nn::conv::conv2d;
 use burn::module::Module;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::lstm::{Lstm, LstmConfig};
@@ -455,7 +456,7 @@ impl ConvBranch {
     fn maps(&self, x: Tensor<4>) -> Tensor<4> {
         let mut x = x;
         for conv in &self.convs {
-            x = self.pool.forward(relu(crate::nn::conv::conv2d(conv, x))); // [B, c, H / 2, W / 2]
+            x = self.pool.forward(relu(conv2d(conv, x))); // [B, c, H / 2, W / 2]
         }
         x
     }

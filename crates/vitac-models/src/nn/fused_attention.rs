@@ -49,33 +49,37 @@ pub fn attention_masked(
     key_mask: Option<Tensor<2>>,
 ) -> Tensor<4> {
     let tracked = query.is_require_grad() || key.is_require_grad() || value.is_require_grad();
-    let mask = || {
+    // The mask on the host, read only once a CPU path is taken.
+    let host_mask = || {
         key_mask
             .clone()
             .map(|m| m.into_data().convert::<f32>().try_into_vec::<f32>())
             .transpose()
     };
     if [query.dtype(), key.dtype(), value.dtype()] == [DType::F32; 3] {
-        if let (Ok(q), Ok(k), Ok(v), Ok(mask)) = (
+        if let (Ok(q), Ok(k), Ok(v)) = (
             query.clone().try_into_primitive::<Autodiff<Flex>>(),
             key.clone().try_into_primitive::<Autodiff<Flex>>(),
             value.clone().try_into_primitive::<Autodiff<Flex>>(),
-            mask(),
         ) {
-            return Tensor::from_primitive::<Autodiff<Flex>>(attention_tracked(q, k, v, mask));
-        }
-        if let (Ok(q), Ok(k), Ok(v), Ok(Some(mask))) = (
-            query.clone().try_into_primitive::<Flex>(),
-            key.clone().try_into_primitive::<Flex>(),
-            value.clone().try_into_primitive::<Flex>(),
-            mask(),
-        ) {
-            // The backend's kernel masks with -inf (0 / 0 on a query without
-            // a real key): this op's forward pass instead.
-            let (q, k, v) = (dense(&q), dense(&k), dense(&v));
-            let sizes = Sizes::new(&q, &v);
-            let (out, _) = forward(Operands::of(&q, &k, &v, Some(&mask)), sizes);
-            return Tensor::from_primitive::<Flex>(sizes.output(out));
+            if let Ok(mask) = host_mask() {
+                return Tensor::from_primitive::<Autodiff<Flex>>(attention_tracked(q, k, v, mask));
+            }
+        } else if key_mask.is_some() {
+            if let (Ok(q), Ok(k), Ok(v)) = (
+                query.clone().try_into_primitive::<Flex>(),
+                key.clone().try_into_primitive::<Flex>(),
+                value.clone().try_into_primitive::<Flex>(),
+            ) {
+                if let Ok(Some(mask)) = host_mask() {
+                    // The backend's kernel masks with -inf (0 / 0 on a query
+                    // without a real key): this op's forward pass instead.
+                    let (q, k, v) = (dense(&q), dense(&k), dense(&v));
+                    let sizes = Sizes::new(&q, &v);
+                    let (out, _) = forward(Operands::of(&q, &k, &v, Some(&mask)), sizes);
+                    return Tensor::from_primitive::<Flex>(sizes.output(out));
+                }
+            }
         }
     }
     match key_mask {
