@@ -80,7 +80,7 @@ use vitac_data::task::{
 use vitac_data::StreamKind;
 
 use crate::io::{AttentionMap, InputError, Inputs, Outputs, Readout, TokenPlace};
-use crate::nn::cross_modal::{CrossModalFusion, Fused};
+use crate::nn::cross_modal::{CrossModalFusion, FusionWeights};
 use crate::nn::frm::FeatureRectification;
 use crate::nn::patch::{merged, ChangeEmbedding, PatchEmbed, PatchMerge};
 use crate::nn::space_time::SpaceTimeBlock;
@@ -887,10 +887,16 @@ impl StrCmfNet {
     }
 
     /// The cross-modal fusion's two maps, one rollout step into both streams
-    /// (both directions' contexts are concatenated into each stream).
-    fn fusion_maps(name: &str, fused: &Fused, step: usize) -> Vec<AttentionMap> {
-        let [_, _, lq, _] = fused.vision_to_tactile.dims();
-        let [_, frames, _, rows, cols] = fused.vision.dims();
+    /// (both directions' contexts are concatenated into each stream), on
+    /// streams of `dims` `[B, T, C, H, W]`.
+    fn fusion_maps(
+        name: &str,
+        maps: &FusionWeights,
+        dims: [usize; 5],
+        step: usize,
+    ) -> Vec<AttentionMap> {
+        let [_, _, lq, _] = maps.vision_to_tactile.dims();
+        let [_, frames, _, rows, cols] = dims;
         debug_assert_eq!(lq, rows * cols);
         let grid = |input: &str| TokenPlace::PerFrame {
             input: input.into(),
@@ -903,13 +909,13 @@ impl StrCmfNet {
         [
             (
                 "vision_to_tactile",
-                &fused.vision_to_tactile,
+                &maps.vision_to_tactile,
                 "vision",
                 "tactile",
             ),
             (
                 "tactile_to_vision",
-                &fused.tactile_to_vision,
+                &maps.tactile_to_vision,
                 "tactile",
                 "vision",
             ),
@@ -964,10 +970,12 @@ impl StrCmfNet {
                 });
                 step += 2;
                 if let (Some(ca), Some(vv), Some(tt)) = (&self.cross[block], v.clone(), t.clone()) {
-                    let fused = ca.forward(vv, tt);
-                    // The fusion's weights are computed anyway: always returned.
-                    let name = format!("stage{}.block{block}", s + 1);
-                    attention.extend(Self::fusion_maps(&name, &fused, step));
+                    let fused = ca.forward(vv, tt, explain);
+                    if let Some(maps) = &fused.weights {
+                        let name = format!("stage{}.block{block}", s + 1);
+                        let dims = fused.vision.dims();
+                        attention.extend(Self::fusion_maps(&name, maps, dims, step));
+                    }
                     step += 1;
                     v = Some(fused.vision);
                     t = Some(fused.tactile);
@@ -1100,12 +1108,14 @@ mod tests {
                             [2, 3],
                             "{frm:?} {cross_attention} {fusion_layers} {modality:?}"
                         );
-                        let expect_maps = if modality == Modality::Both && cross_attention {
-                            2 * c.fusion_blocks().len()
+                        let fusions = if modality == Modality::Both && cross_attention {
+                            c.fusion_blocks().len()
                         } else {
                             0
                         };
-                        assert_eq!(out.attention.len(), expect_maps);
+                        assert_eq!(m.cross.iter().filter(|f| f.is_some()).count(), fusions);
+                        // The plain pass computes no weights (the fused attention).
+                        assert!(out.attention.is_empty());
                         let frms = m.frms.iter().filter(|f| f.is_some()).count();
                         assert_eq!(
                             frms,

@@ -25,10 +25,15 @@ pub struct CrossModalFusion {
     pub proj_t: Linear,
 }
 
-/// Both streams after fusion, and the attention weights `[B*T, heads, HW, HW]`.
+/// Both streams after fusion, and the attention weights where asked for.
 pub struct Fused {
     pub vision: Tensor<5>,
     pub tactile: Tensor<5>,
+    pub weights: Option<FusionWeights>,
+}
+
+/// The two directions' attention weights, `[B*T, heads, HW, HW]` each.
+pub struct FusionWeights {
     pub vision_to_tactile: Tensor<4>,
     pub tactile_to_vision: Tensor<4>,
 }
@@ -49,28 +54,36 @@ impl CrossModalFusion {
         }
     }
 
-    /// v, t: `[B, T, C, H, W]` on the same grid.
-    pub fn forward(&self, v: Tensor<5>, t: Tensor<5>) -> Fused {
+    /// v, t: `[B, T, C, H, W]` on the same grid; with `weights`, both
+    /// directions' attention weights by the explicit path, else the context
+    /// alone by the fused one (the same values to float precision).
+    pub fn forward(&self, v: Tensor<5>, t: Tensor<5>, weights: bool) -> Fused {
         let [b, frames, _, h, w] = v.dims();
         let (tv, tt) = (frame_tokens(v), frame_tokens(t));
         let (nv, nt) = (
             self.norm_v.forward(tv.clone()),
             self.norm_t.forward(tt.clone()),
         );
-        let a_v = self.v_from_t.forward(nv.clone(), nt.clone());
-        let a_t = self
-            .t_from_v
-            .as_ref()
-            .unwrap_or(&self.v_from_t)
-            .forward(nt, nv);
-        let both = Tensor::cat(vec![a_v.context, a_t.context], 2);
+        let t_from_v = self.t_from_v.as_ref().unwrap_or(&self.v_from_t);
+        let (a_v, a_t, maps) = if weights {
+            let a_v = self.v_from_t.forward(nv.clone(), nt.clone());
+            let a_t = t_from_v.forward(nt, nv);
+            let maps = FusionWeights {
+                vision_to_tactile: a_v.weights,
+                tactile_to_vision: a_t.weights,
+            };
+            (a_v.context, a_t.context, Some(maps))
+        } else {
+            let a_v = self.v_from_t.forward_context(nv.clone(), nt.clone());
+            (a_v, t_from_v.forward_context(nt, nv), None)
+        };
+        let both = Tensor::cat(vec![a_v, a_t], 2);
         let tv = tv + linear(&self.proj_v, both.clone());
         let tt = tt + linear(&self.proj_t, both);
         Fused {
             vision: from_frame_tokens(tv, b, frames, h, w),
             tactile: from_frame_tokens(tt, b, frames, h, w),
-            vision_to_tactile: a_v.weights,
-            tactile_to_vision: a_t.weights,
+            weights: maps,
         }
     }
 }
@@ -87,9 +100,10 @@ mod tests {
         // A 1 x 1 grid: every query has one key.
         let v = Tensor::<5>::random([2, 3, 8, 1, 1], Distribution::Normal(0.0, 1.0), &device);
         let t = Tensor::<5>::random([2, 3, 8, 1, 1], Distribution::Normal(0.0, 1.0), &device);
-        let fused = ca.forward(v.clone(), t.clone());
-        assert_eq!(fused.vision_to_tactile.dims(), [6, 2, 1, 1]);
-        let w: Vec<f32> = fused
+        let fused = ca.forward(v.clone(), t.clone(), true);
+        let maps = fused.weights.expect("weights were asked for");
+        assert_eq!(maps.vision_to_tactile.dims(), [6, 2, 1, 1]);
+        let w: Vec<f32> = maps
             .vision_to_tactile
             .into_data()
             .try_to_vec::<f32>()
@@ -111,14 +125,21 @@ mod tests {
         let ca = CrossModalFusion::new(8, 4, false, &device);
         let v = Tensor::<5>::random([1, 2, 8, 3, 3], Distribution::Normal(0.0, 1.0), &device);
         let t = Tensor::<5>::random([1, 2, 8, 3, 3], Distribution::Normal(0.0, 1.0), &device);
-        let fused = ca.forward(v, t);
-        assert_eq!(fused.tactile_to_vision.dims(), [2, 4, 9, 9]);
-        let sums: Vec<f32> = fused
+        let fused = ca.forward(v.clone(), t.clone(), true);
+        let maps = fused.weights.expect("weights were asked for");
+        assert_eq!(maps.tactile_to_vision.dims(), [2, 4, 9, 9]);
+        let sums: Vec<f32> = maps
             .tactile_to_vision
             .sum_dim(3)
             .into_data()
             .try_to_vec::<f32>()
             .unwrap();
         assert!(sums.iter().all(|s| (s - 1.0).abs() < 1e-5));
+        // Without weights, the fused path gives the same streams.
+        let plain = ca.forward(v, t, false);
+        assert!(plain.weights.is_none());
+        for (a, b) in [(plain.vision, fused.vision), (plain.tactile, fused.tactile)] {
+            assert!((a - b).abs().max().into_scalar::<f32>() < 1e-5);
+        }
     }
 }

@@ -8,16 +8,23 @@
 //! of time attention per patch), and the backend runs a batched matmul as
 //! one GEMM call per head, whose setup and packing outweigh products of
 //! 8 x 24 x 8: batched GEMMs, these and the linear layers' (`nn::linear`),
-//! were 40 % of a TimeSformer training step (README's performance section). Here each head is one pass over its rows: scores
-//! (for many keys as `d` passes over the transposed keys, which vectorise
-//! over the keys however few the head dimensions are), softmax and the
-//! weighted values forward; `dV = P^T dO`,
-//! `dS = P (dO V^T - rowsum(P dO V^T))`, `dQ = dS K / sqrt(d)`,
-//! `dK = dS^T Q / sqrt(d)` backward, with the weights `P` kept from the
-//! forward pass (what the explicit path keeps too). Heads run in parallel.
+//! were 40 % of a TimeSformer training step (README's performance section).
+//! Here each head is one task: scores, softmax and the weighted values
+//! forward; `dV = P^T dO`, `dS = P (dO V^T - rowsum(P dO V^T))`,
+//! `dQ = dS K / sqrt(d)`, `dK = dS^T Q / sqrt(d)` backward, with the weights
+//! `P` kept from the forward pass (what the explicit path keeps too). A head
+//! of many keys runs these products as GEMM calls on its strided rows; a
+//! head of a few keys as plain loops, where a GEMM call's setup would
+//! outweigh the product. Heads run in parallel.
 //!
-//! Without autodiff the backend's fused attention kernel runs; on other
-//! backends and dtypes, the explicit path.
+//! Heads are read where they lie: the `[N, L, h, d]` projections split by
+//! `swap_dims` are strided views, read row by row without a copy, and the
+//! output and the gradients are written as `[N, L, h, d]` and returned as
+//! their `[N, h, L, d]` views, so merging the heads back is a reshape, not a
+//! copy.
+//!
+//! Without autodiff the same forward pass runs, keeping no weights; on other
+//! backends and dtypes, the backend's attention or the explicit path.
 
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::checkpoint::strategy::NoCheckpointing;
@@ -30,7 +37,6 @@ use burn::tensor::{DType, Tensor, TensorData};
 use rayon::prelude::*;
 
 use super::softmax::softmax;
-use crate::cpu::dense;
 
 /// `softmax(Q K^T / sqrt(d)) V` per head: query `[N, h, Lq, d]`, key
 /// `[N, h, Lk, d]`, value `[N, h, Lk, dv]` -> `[N, h, Lq, dv]`.
@@ -65,20 +71,15 @@ pub fn attention_masked(
             if let Ok(mask) = host_mask() {
                 return Tensor::from_primitive::<Autodiff<Flex>>(attention_tracked(q, k, v, mask));
             }
-        } else if key_mask.is_some() {
-            if let (Ok(q), Ok(k), Ok(v)) = (
-                query.clone().try_into_primitive::<Flex>(),
-                key.clone().try_into_primitive::<Flex>(),
-                value.clone().try_into_primitive::<Flex>(),
-            ) {
-                if let Ok(Some(mask)) = host_mask() {
-                    // The backend's kernel masks with -inf (0 / 0 on a query
-                    // without a real key): this op's forward pass instead.
-                    let (q, k, v) = (dense(&q), dense(&k), dense(&v));
-                    let sizes = Sizes::new(&q, &v);
-                    let (out, _) = forward(Operands::of(&q, &k, &v, Some(&mask)), sizes);
-                    return Tensor::from_primitive::<Flex>(sizes.output(out));
-                }
+        } else if let (Ok(q), Ok(k), Ok(v)) = (
+            query.clone().try_into_primitive::<Flex>(),
+            key.clone().try_into_primitive::<Flex>(),
+            value.clone().try_into_primitive::<Flex>(),
+        ) {
+            if let Ok(mask) = host_mask() {
+                let (q, k, v) = (readable(&q), readable(&k), readable(&v));
+                let x = Operands::of(&q, &k, &v, mask.as_deref());
+                return Tensor::from_primitive::<Flex>(forward(x, false).0);
             }
         }
     }
@@ -114,6 +115,303 @@ pub fn explicit(
     softmax(scores, 3).matmul(value)
 }
 
+fn attention_tracked(
+    q: FloatTensor<Autodiff<Flex>>,
+    k: FloatTensor<Autodiff<Flex>>,
+    v: FloatTensor<Autodiff<Flex>>,
+    mask: Option<Vec<f32>>,
+) -> FloatTensor<Autodiff<Flex>> {
+    #[derive(Debug)]
+    struct AttentionBackward;
+
+    impl Backward<Flex, 3> for AttentionBackward {
+        /// The query, key and value as read ([`readable`]) and the weights
+        /// `[N h, Lq, Lk]`.
+        type State = (FlexTensor, FlexTensor, FlexTensor, Vec<f32>);
+
+        fn backward(self, ops: Ops<Self::State, 3>, grads: &mut Gradients, _: &mut Checkpointer) {
+            let [node_q, node_k, node_v] = ops.parents;
+            let grad = readable(&grads.consume::<Flex>(&ops.node));
+            let (q, k, v, weights) = ops.state;
+            // Masked keys have weight 0, so the backward pass needs no mask.
+            let x = Operands::of(&q, &k, &v, None);
+            let [dq, dk, dv] = backward(x, &weights, Heads::of(&grad));
+            for (node, values) in [(node_q, dq), (node_k, dk), (node_v, dv)] {
+                if let Some(node) = node {
+                    grads.register::<Flex>(node.id, values);
+                }
+            }
+        }
+    }
+
+    let (qr, kr, vr) = (
+        readable(q.primitive()),
+        readable(k.primitive()),
+        readable(v.primitive()),
+    );
+    let (out, weights) = forward(Operands::of(&qr, &kr, &vr, mask.as_deref()), true);
+    match AttentionBackward
+        .prepare::<NoCheckpointing>([q.node(), k.node(), v.node()])
+        .compute_bound()
+        .stateful()
+    {
+        OpsKind::Tracked(prep) => prep.finish((qr, kr, vr, weights), out),
+        OpsKind::UnTracked(prep) => prep.finish(out),
+    }
+}
+
+/// `x` itself where [`Heads`] reads it in place (non-negative strides, rows
+/// of unit stride), else a dense copy.
+fn readable(x: &FlexTensor) -> FlexTensor {
+    if Heads::layout(x).is_some() {
+        x.clone()
+    } else {
+        x.to_contiguous()
+    }
+}
+
+/// A `[N, h, L, w]` f32 tensor read head by head in place: row `i` of head
+/// `g = n h + j` starts at `start + n sn + j sh + i sl`, its `w` values
+/// adjacent.
+#[derive(Clone, Copy)]
+struct Heads<'a> {
+    data: &'a [f32],
+    start: usize,
+    /// `[sn, sh, sl]`.
+    strides: [usize; 3],
+    samples: usize,
+    heads: usize,
+    rows: usize,
+    width: usize,
+}
+
+impl<'a> Heads<'a> {
+    /// `(start, strides)` where the layout is readable in place.
+    fn layout(x: &FlexTensor) -> Option<(usize, [usize; 3])> {
+        let layout = x.layout();
+        let (shape, strides) = (layout.shape(), layout.strides());
+        if strides.len() != 4 || strides.iter().any(|&s| s < 0) {
+            return None;
+        }
+        if strides[3] != 1 && shape[3] > 1 {
+            return None;
+        }
+        let s = |i: usize| strides[i] as usize;
+        Some((layout.start_offset(), [s(0), s(1), s(2)]))
+    }
+
+    /// `x` as read by [`readable`].
+    fn of(x: &'a FlexTensor) -> Self {
+        let (start, strides) = Self::layout(x).expect("a tensor made readable");
+        let shape = x.layout().shape();
+        Heads {
+            data: x.storage::<f32>(),
+            start,
+            strides,
+            samples: shape[0],
+            heads: shape[1],
+            rows: shape[2],
+            width: shape[3],
+        }
+    }
+
+    /// Head `g` as a `[L, w]` matrix.
+    fn head(&self, g: usize) -> Mat<'a> {
+        let (n, j) = (g / self.heads, g % self.heads);
+        Mat::new(
+            self.data,
+            self.start + n * self.strides[0] + j * self.strides[1],
+            [self.rows, self.width],
+            [self.strides[2], 1],
+        )
+    }
+
+    /// Head `g`'s rows, dense `[L, w]`.
+    fn gather(&self, g: usize) -> Vec<f32> {
+        let head = self.head(g);
+        (0..self.rows).flat_map(|i| head.row(i)).copied().collect()
+    }
+}
+
+/// A strided f32 matrix: element `(r, c)` at `offset + r rs + c cs`, every
+/// element inside `data` (checked on construction).
+#[derive(Clone, Copy)]
+struct Mat<'a> {
+    data: &'a [f32],
+    offset: usize,
+    dims: [usize; 2],
+    /// `[rs, cs]`.
+    strides: [usize; 2],
+}
+
+impl<'a> Mat<'a> {
+    fn new(data: &'a [f32], offset: usize, dims: [usize; 2], strides: [usize; 2]) -> Self {
+        assert!(offset + span(dims, strides) <= data.len(), "a matrix outside its storage");
+        Mat {
+            data,
+            offset,
+            dims,
+            strides,
+        }
+    }
+
+    /// Row-major and dense.
+    fn dense(data: &'a [f32], dims: [usize; 2]) -> Self {
+        Self::new(data, 0, dims, [dims[1], 1])
+    }
+
+    fn t(self) -> Self {
+        Mat {
+            dims: [self.dims[1], self.dims[0]],
+            strides: [self.strides[1], self.strides[0]],
+            ..self
+        }
+    }
+
+    /// Row `r` where its values are adjacent.
+    fn row(&self, r: usize) -> &'a [f32] {
+        debug_assert_eq!(self.strides[1], 1);
+        &self.data[self.offset + r * self.strides[0]..][..self.dims[1]]
+    }
+}
+
+/// Elements from a matrix's first to past its last.
+fn span(dims: [usize; 2], strides: [usize; 2]) -> usize {
+    if dims[0] == 0 || dims[1] == 0 {
+        0
+    } else {
+        (dims[0] - 1) * strides[0] + (dims[1] - 1) * strides[1] + 1
+    }
+}
+
+/// The `[N, L, h, w]` values that parallel head tasks write, head `g`'s rows
+/// by one task each, returned as the `[N, h, L, w]` tensor.
+struct HeadsOut {
+    values: Vec<f32>,
+    /// `[N, L, h, w]`.
+    dims: [usize; 4],
+}
+
+impl HeadsOut {
+    fn zeros(groups: usize, heads: usize, rows: usize, width: usize) -> Self {
+        let dims = [groups / heads.max(1), rows, heads, width];
+        HeadsOut {
+            values: vec![0.0; dims.iter().product()],
+            dims,
+        }
+    }
+
+    fn writer(&mut self) -> HeadsWriter<'_> {
+        HeadsWriter {
+            ptr: self.values.as_mut_ptr(),
+            len: self.values.len(),
+            dims: self.dims,
+            buffer: std::marker::PhantomData,
+        }
+    }
+
+    fn into_tensor(self) -> FlexTensor {
+        FlexTensor::from_data(TensorData::new(self.values, self.dims)).transpose(1, 2)
+    }
+}
+
+/// Writes the rows of [`HeadsOut`] from parallel tasks (it borrows the
+/// buffer mutably, so nothing else reads it meanwhile).
+struct HeadsWriter<'a> {
+    ptr: *mut f32,
+    len: usize,
+    dims: [usize; 4],
+    buffer: std::marker::PhantomData<&'a mut [f32]>,
+}
+
+// SAFETY: a head's rows are handed out only by `head`, whose contract keeps
+// two tasks off the same head.
+unsafe impl Sync for HeadsWriter<'_> {}
+unsafe impl Send for HeadsWriter<'_> {}
+
+impl HeadsWriter<'_> {
+    /// Head `g`'s `[L, w]` rows (row stride `h w`).
+    ///
+    /// # Safety
+    /// No other task holds head `g` meanwhile.
+    unsafe fn head(&self, g: usize) -> MatMut<'_> {
+        let [_, rows, heads, width] = self.dims;
+        let (n, j) = (g / heads, g % heads);
+        let offset = (n * rows * heads + j) * width;
+        let strides = [heads * width, 1];
+        assert!(offset + span([rows, width], strides) <= self.len);
+        MatMut {
+            // SAFETY: in bounds (asserted above).
+            ptr: unsafe { self.ptr.add(offset) },
+            dims: [rows, width],
+            rs: heads * width,
+            values: std::marker::PhantomData,
+        }
+    }
+}
+
+/// A row-major f32 matrix to write: element `(r, c)` at `ptr + r rs + c`.
+struct MatMut<'a> {
+    ptr: *mut f32,
+    dims: [usize; 2],
+    rs: usize,
+    values: std::marker::PhantomData<&'a mut [f32]>,
+}
+
+impl<'a> MatMut<'a> {
+    fn dense(values: &'a mut [f32], dims: [usize; 2]) -> Self {
+        assert!(dims[0] * dims[1] <= values.len());
+        MatMut {
+            ptr: values.as_mut_ptr(),
+            dims,
+            rs: dims[1],
+            values: std::marker::PhantomData,
+        }
+    }
+
+    fn row(&mut self, r: usize) -> &mut [f32] {
+        assert!(r < self.dims[0]);
+        // SAFETY: in bounds by construction; `&mut self` keeps it unique.
+        unsafe { std::slice::from_raw_parts_mut(self.ptr.add(r * self.rs), self.dims[1]) }
+    }
+}
+
+/// `dst = scale a b` by one single-threaded GEMM call (heads are the tasks).
+fn matmul(dst: &mut MatMut, a: Mat, b: Mat, scale: f32) {
+    let [m, k] = a.dims;
+    let n = b.dims[1];
+    assert!(b.dims[0] == k && dst.dims == [m, n], "matmul of mismatched shapes");
+    if m == 0 || n == 0 {
+        return;
+    }
+    // SAFETY: every element of a, b (checked by `Mat::new`) and dst (by its
+    // constructors) lies in its buffer; dst is not aliased by a or b (a
+    // `MatMut` is made from a mutable borrow or from a head no one reads).
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            dst.ptr,
+            1,
+            dst.rs as isize,
+            false,
+            a.data.as_ptr().add(a.offset),
+            a.strides[1] as isize,
+            a.strides[0] as isize,
+            b.data.as_ptr().add(b.offset),
+            b.strides[1] as isize,
+            b.strides[0] as isize,
+            0.0,
+            scale,
+            false,
+            false,
+            false,
+            gemm::Parallelism::None,
+        );
+    }
+}
+
 /// Sizes of one attention: `groups` = N h heads.
 #[derive(Debug, Clone, Copy)]
 struct Sizes {
@@ -127,100 +425,25 @@ struct Sizes {
 }
 
 impl Sizes {
-    fn new(q: &FlexTensor, v: &FlexTensor) -> Self {
-        let (qs, vs) = (q.layout().shape(), v.layout().shape());
-        Sizes {
-            groups: qs[0] * qs[1],
-            heads: qs[1],
-            lq: qs[2],
-            lk: vs[2],
-            d: qs[3],
-            dv: vs[3],
-        }
-    }
-
     fn scale(&self) -> f32 {
         1.0 / (self.d as f32).sqrt()
     }
 
-    /// Whether scores go over transposed keys: where a row of them fills
-    /// several vectors (measured: ViViT's 100-token frames gain, TimeSformer's
-    /// 8-frame time attention loses).
-    fn by_columns(&self) -> bool {
+    /// Whether a head's products run as GEMM calls: where a row of scores
+    /// fills several vectors (measured: ViViT's 100-token frames gain,
+    /// TimeSformer's 8-frame time attention loses).
+    fn by_gemm(&self) -> bool {
         self.lk >= 32
     }
-
-    /// `[N h, Lq, dv]` values as the `[N, h, Lq, dv]` output.
-    fn output(&self, values: Vec<f32>) -> FlexTensor {
-        let n = self.groups / self.heads.max(1);
-        FlexTensor::from_data(TensorData::new(values, [n, self.heads, self.lq, self.dv]))
-    }
 }
 
-fn attention_tracked(
-    q: FloatTensor<Autodiff<Flex>>,
-    k: FloatTensor<Autodiff<Flex>>,
-    v: FloatTensor<Autodiff<Flex>>,
-    mask: Option<Vec<f32>>,
-) -> FloatTensor<Autodiff<Flex>> {
-    #[derive(Debug)]
-    struct AttentionBackward;
-
-    impl Backward<Flex, 3> for AttentionBackward {
-        /// Dense query, key, value and the weights `[N h, Lq, Lk]`.
-        type State = (FlexTensor, FlexTensor, FlexTensor, Vec<f32>);
-
-        fn backward(self, ops: Ops<Self::State, 3>, grads: &mut Gradients, _: &mut Checkpointer) {
-            let [node_q, node_k, node_v] = ops.parents;
-            let grad = dense(&grads.consume::<Flex>(&ops.node));
-            let (q, k, v, weights) = ops.state;
-            let sizes = Sizes::new(&q, &v);
-            // Masked keys have weight 0, so the backward pass needs no mask.
-            let (dq, dk, dv) = backward(
-                Operands::of(&q, &k, &v, None),
-                &weights,
-                grad.storage::<f32>(),
-                sizes,
-            );
-            let shaped = |values: Vec<f32>, like: &FlexTensor| {
-                let dims = like.layout().shape();
-                FlexTensor::from_data(TensorData::new(
-                    values,
-                    [dims[0], dims[1], dims[2], dims[3]],
-                ))
-            };
-            for (node, values, like) in [(node_q, dq, &q), (node_k, dk, &k), (node_v, dv, &v)] {
-                if let Some(node) = node {
-                    grads.register::<Flex>(node.id, shaped(values, like));
-                }
-            }
-        }
-    }
-
-    let (qd, kd, vd) = (
-        dense(q.primitive()),
-        dense(k.primitive()),
-        dense(v.primitive()),
-    );
-    let sizes = Sizes::new(&qd, &vd);
-    let (out, weights) = forward(Operands::of(&qd, &kd, &vd, mask.as_deref()), sizes);
-    let out = sizes.output(out);
-    match AttentionBackward
-        .prepare::<NoCheckpointing>([q.node(), k.node(), v.node()])
-        .compute_bound()
-        .stateful()
-    {
-        OpsKind::Tracked(prep) => prep.finish((qd, kd, vd, weights), out),
-        OpsKind::UnTracked(prep) => prep.finish(out),
-    }
-}
-
-/// Dense `[N h, L, d]` operands and the key mask `[N, Lk]`.
+/// Query, key and value read in place ([`readable`] tensors) and the key
+/// mask `[N, Lk]`.
 #[derive(Clone, Copy)]
 struct Operands<'a> {
-    q: &'a [f32],
-    k: &'a [f32],
-    v: &'a [f32],
+    q: Heads<'a>,
+    k: Heads<'a>,
+    v: Heads<'a>,
     mask: Option<&'a [f32]>,
 }
 
@@ -232,28 +455,167 @@ impl<'a> Operands<'a> {
         mask: Option<&'a [f32]>,
     ) -> Self {
         Operands {
-            q: q.storage::<f32>(),
-            k: k.storage::<f32>(),
-            v: v.storage::<f32>(),
+            q: Heads::of(q),
+            k: Heads::of(k),
+            v: Heads::of(v),
             mask,
+        }
+    }
+
+    fn sizes(&self) -> Sizes {
+        Sizes {
+            groups: self.q.samples * self.q.heads,
+            heads: self.q.heads,
+            lq: self.q.rows,
+            lk: self.k.rows,
+            d: self.q.width,
+            dv: self.v.width,
         }
     }
 }
 
-/// `out_j = scale x . y_j` for the rows `y_j` of `y` `[L, d]`: as `d`
-/// passes over `y_t` (`y` transposed, `[d, L]`) where given, which
-/// vectorise over the rows however short `d` is, else one dot product a row.
-fn scores(x: &[f32], y: &[f32], y_t: Option<&[f32]>, scale: f32, out: &mut [f32]) {
-    match y_t {
-        Some(y_t) => {
-            out.fill(0.0);
-            for (&xc, column) in x.iter().zip(y_t.chunks_exact(out.len())) {
-                axpy(xc * scale, column, out);
+/// The output `[N, h, Lq, dv]` (laid out `[N, Lq, h, dv]`) and, with
+/// `keep`, the weights `[N h, Lq, Lk]`; one head a task.
+fn forward(x: Operands, keep: bool) -> (FlexTensor, Vec<f32>) {
+    let s = x.sizes();
+    let mut out = HeadsOut::zeros(s.groups, s.heads, s.lq, s.dv);
+    let mut weights = Vec::new();
+    if s.lq * s.lk > 0 {
+        let rows = out.writer();
+        let head = |g: usize, p: &mut [f32]| {
+            // SAFETY: head g is this task's alone.
+            let mut o = unsafe { rows.head(g) };
+            forward_head(x, s, g, p, &mut o)
+        };
+        if keep {
+            weights = vec![0.0f32; s.groups * s.lq * s.lk];
+            weights
+                .par_chunks_mut(s.lq * s.lk)
+                .enumerate()
+                .for_each(|(g, p)| head(g, p));
+        } else {
+            (0..s.groups)
+                .into_par_iter()
+                .for_each_init(|| vec![0.0f32; s.lq * s.lk], |p, g| head(g, p));
+        }
+    }
+    (out.into_tensor(), weights)
+}
+
+/// Head `g` forward: its weights into `p` `[Lq, Lk]`, its output into `o`.
+fn forward_head(x: Operands, s: Sizes, g: usize, p: &mut [f32], o: &mut MatMut) {
+    let (q, k, v) = (x.q.head(g), x.k.head(g), x.v.head(g));
+    let scale = s.scale();
+    if s.by_gemm() {
+        matmul(&mut MatMut::dense(p, [s.lq, s.lk]), q, k.t(), scale);
+    } else {
+        let k = x.k.gather(g);
+        for (i, pi) in p.chunks_exact_mut(s.lk).enumerate() {
+            let qi = q.row(i);
+            for (pij, kj) in pi.iter_mut().zip(k.chunks_exact(s.d.max(1))) {
+                *pij = dot(qi, kj) * scale;
             }
         }
-        None => {
-            for (o, yj) in out.iter_mut().zip(y.chunks_exact(x.len())) {
-                *o = dot(x, yj) * scale;
+    }
+    let mask = x.mask.map(|m| &m[(g / s.heads) * s.lk..][..s.lk]);
+    for pi in p.chunks_exact_mut(s.lk) {
+        if let Some(mask) = mask {
+            for (p, m) in pi.iter_mut().zip(mask) {
+                *p += (m - 1.0) * 1e9;
+            }
+        }
+        softmax_row(pi);
+    }
+    if s.by_gemm() {
+        matmul(o, Mat::dense(p, [s.lq, s.lk]), v, 1.0);
+    } else {
+        for (i, pi) in p.chunks_exact(s.lk).enumerate() {
+            let oi = o.row(i);
+            for (j, &pij) in pi.iter().enumerate() {
+                axpy(pij, v.row(j), oi);
+            }
+        }
+    }
+}
+
+/// `[dQ, dK, dV]` (each laid out `[N, L, h, w]`) from the output gradient
+/// `grad` and the forward pass's weights, one head a task.
+fn backward(x: Operands, weights: &[f32], grad: Heads) -> [FlexTensor; 3] {
+    let s = x.sizes();
+    let mut dq = HeadsOut::zeros(s.groups, s.heads, s.lq, s.d);
+    let mut dk = HeadsOut::zeros(s.groups, s.heads, s.lk, s.d);
+    let mut dv = HeadsOut::zeros(s.groups, s.heads, s.lk, s.dv);
+    if s.lq * s.lk > 0 {
+        let (wq, wk, wv) = (dq.writer(), dk.writer(), dv.writer());
+        (0..s.groups).into_par_iter().for_each_init(
+            || vec![0.0f32; s.lq * s.lk],
+            |ds, g| {
+                let p = &weights[g * s.lq * s.lk..][..s.lq * s.lk];
+                // SAFETY: head g is this task's alone.
+                let mut out = unsafe { [wq.head(g), wk.head(g), wv.head(g)] };
+                backward_head(x, s, g, (p, grad.head(g)), ds, &mut out);
+            },
+        );
+    }
+    [dq.into_tensor(), dk.into_tensor(), dv.into_tensor()]
+}
+
+/// Head `g` backward from its weights `p` and output gradient `dout`, with
+/// `ds` `[Lq, Lk]` as scratch: `[dQ, dK, dV]` into `out`.
+fn backward_head(
+    x: Operands,
+    s: Sizes,
+    g: usize,
+    (p, dout): (&[f32], Mat),
+    ds: &mut [f32],
+    [dq, dk, dv]: &mut [MatMut; 3],
+) {
+    let (q, k, v) = (x.q.head(g), x.k.head(g), x.v.head(g));
+    let weights = Mat::dense(p, [s.lq, s.lk]);
+    // dV = P^T dO; dP = dO V^T (into ds).
+    if s.by_gemm() {
+        matmul(dv, weights.t(), dout, 1.0);
+        matmul(&mut MatMut::dense(ds, [s.lq, s.lk]), dout, v.t(), 1.0);
+    } else {
+        for j in 0..s.lk {
+            let dvj = dv.row(j);
+            for i in 0..s.lq {
+                axpy(p[i * s.lk + j], dout.row(i), dvj);
+            }
+        }
+        let v = x.v.gather(g);
+        for (i, dsi) in ds.chunks_exact_mut(s.lk).enumerate() {
+            let doi = dout.row(i);
+            for (d, vj) in dsi.iter_mut().zip(v.chunks_exact(s.dv.max(1))) {
+                *d = dot(doi, vj);
+            }
+        }
+    }
+    // Softmax's backward, with the scale: dS_ij = P_ij (dP_ij - sum_j P_ij dP_ij) / sqrt(d).
+    let scale = s.scale();
+    for (dsi, pi) in ds.chunks_exact_mut(s.lk).zip(p.chunks_exact(s.lk)) {
+        let row: f32 = pi.iter().zip(dsi.iter()).map(|(p, d)| p * d).sum();
+        for (d, &pij) in dsi.iter_mut().zip(pi) {
+            *d = pij * (*d - row) * scale;
+        }
+    }
+    let scores = Mat::dense(ds, [s.lq, s.lk]);
+    // dQ = dS K; dK = dS^T Q.
+    if s.by_gemm() {
+        matmul(dq, scores, k, 1.0);
+        matmul(dk, scores.t(), q, 1.0);
+    } else {
+        let k = x.k.gather(g);
+        for i in 0..s.lq {
+            let dqi = dq.row(i);
+            for (j, kj) in k.chunks_exact(s.d.max(1)).enumerate() {
+                axpy(ds[i * s.lk + j], kj, dqi);
+            }
+        }
+        for j in 0..s.lk {
+            let dkj = dk.row(j);
+            for i in 0..s.lq {
+                axpy(ds[i * s.lk + j], q.row(i), dkj);
             }
         }
     }
@@ -271,17 +633,6 @@ fn dot(a: &[f32], b: &[f32]) -> f32 {
     }
     let tail: f32 = a_rest.iter().zip(b_rest).map(|(x, y)| x * y).sum();
     lanes.iter().sum::<f32>() + tail
-}
-
-/// `[rows, cols]` -> `[cols, rows]`.
-fn transposed(x: &[f32], rows: usize, cols: usize) -> Vec<f32> {
-    let mut t = vec![0.0f32; rows * cols];
-    for (r, row) in x.chunks_exact(cols).enumerate() {
-        for (c, &v) in row.iter().enumerate() {
-            t[c * rows + r] = v;
-        }
-    }
-    t
 }
 
 /// `out += a x`.
@@ -305,91 +656,6 @@ fn softmax_row(row: &mut [f32]) {
     }
 }
 
-/// `(O [N h, Lq, dv], P [N h, Lq, Lk])`, one head a task.
-fn forward(x: Operands, s: Sizes) -> (Vec<f32>, Vec<f32>) {
-    let mut out = vec![0.0f32; s.groups * s.lq * s.dv];
-    let mut weights = vec![0.0f32; s.groups * s.lq * s.lk];
-    let scale = s.scale();
-    out.par_chunks_mut(s.lq * s.dv)
-        .zip(weights.par_chunks_mut(s.lq * s.lk))
-        .enumerate()
-        .for_each(|(g, (out, weights))| {
-            let q = &x.q[g * s.lq * s.d..][..s.lq * s.d];
-            let k = &x.k[g * s.lk * s.d..][..s.lk * s.d];
-            let v = &x.v[g * s.lk * s.dv..][..s.lk * s.dv];
-            let mask = x.mask.map(|m| &m[(g / s.heads) * s.lk..][..s.lk]);
-            let k_t = s.by_columns().then(|| transposed(k, s.lk, s.d)); // [d, Lk]
-            for ((qi, oi), pi) in q
-                .chunks_exact(s.d)
-                .zip(out.chunks_exact_mut(s.dv))
-                .zip(weights.chunks_exact_mut(s.lk))
-            {
-                scores(qi, k, k_t.as_deref(), scale, pi);
-                if let Some(mask) = mask {
-                    for (p, m) in pi.iter_mut().zip(mask) {
-                        *p += (m - 1.0) * 1e9;
-                    }
-                }
-                softmax_row(pi);
-                for (&p, vj) in pi.iter().zip(v.chunks_exact(s.dv)) {
-                    axpy(p, vj, oi);
-                }
-            }
-        });
-    (out, weights)
-}
-
-/// `(dQ, dK, dV)` from the output gradient `grad` `[N h, Lq, dv]` and the
-/// forward pass's weights, one head a task.
-fn backward(
-    x: Operands,
-    weights: &[f32],
-    grad: &[f32],
-    s: Sizes,
-) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
-    let mut dq = vec![0.0f32; s.groups * s.lq * s.d];
-    let mut dk = vec![0.0f32; s.groups * s.lk * s.d];
-    let mut dv = vec![0.0f32; s.groups * s.lk * s.dv];
-    let scale = s.scale();
-    dq.par_chunks_mut(s.lq * s.d)
-        .zip(dk.par_chunks_mut(s.lk * s.d))
-        .zip(dv.par_chunks_mut(s.lk * s.dv))
-        .enumerate()
-        .for_each(|(g, ((dq, dk), dv))| {
-            let q = &x.q[g * s.lq * s.d..][..s.lq * s.d];
-            let k = &x.k[g * s.lk * s.d..][..s.lk * s.d];
-            let v = &x.v[g * s.lk * s.dv..][..s.lk * s.dv];
-            let p = &weights[g * s.lq * s.lk..][..s.lq * s.lk];
-            let dout = &grad[g * s.lq * s.dv..][..s.lq * s.dv];
-            let v_t = s.by_columns().then(|| transposed(v, s.lk, s.dv)); // [dv, Lk]
-            let mut ds = vec![0.0f32; s.lk];
-            for i in 0..s.lq {
-                let (pi, doi) = (&p[i * s.lk..][..s.lk], &dout[i * s.dv..][..s.dv]);
-                // dV_j += P_ij dO_i.
-                for (&pij, dvj) in pi.iter().zip(dv.chunks_exact_mut(s.dv)) {
-                    axpy(pij, doi, dvj);
-                }
-                // dP_ij = dO_i . V_j.
-                scores(doi, v, v_t.as_deref(), 1.0, &mut ds);
-                // Softmax's backward: dS_ij = P_ij (dP_ij - sum_j P_ij dP_ij).
-                let row: f32 = pi.iter().zip(&ds).map(|(p, d)| p * d).sum();
-                for (d, &pij) in ds.iter_mut().zip(pi) {
-                    *d = pij * (*d - row) * scale;
-                }
-                let (qi, dqi) = (&q[i * s.d..][..s.d], &mut dq[i * s.d..][..s.d]);
-                for ((&dsij, kj), dkj) in ds
-                    .iter()
-                    .zip(k.chunks_exact(s.d))
-                    .zip(dk.chunks_exact_mut(s.d))
-                {
-                    axpy(dsij, kj, dqi);
-                    axpy(dsij, qi, dkj);
-                }
-            }
-        });
-    (dq, dk, dv)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -402,8 +668,10 @@ mod tests {
     /// and a value width other than the key's, head sizes that are not a
     /// multiple of the dot product's 8 lanes, inputs that are strided views
     /// (heads split by `swap_dims`), a key that needs no gradient, and key
-    /// masks (padding at the end; one sample without a real key). Without
-    /// autodiff, the masked forward pass is the explicit path's as well.
+    /// masks (padding at the end; one sample without a real key), heads of
+    /// many keys (their GEMM calls) with and without a mask, and dense
+    /// inputs. Without autodiff, the forward pass is the explicit path's as
+    /// well.
     #[test]
     fn equals_the_explicit_path_in_value_and_gradient() {
         let device = Device::flex().autodiff();
@@ -418,6 +686,8 @@ mod tests {
             dv: usize,
             key_grad: bool,
             real: &'static [usize],
+            /// Inputs made `[N, L, h, d]` and split by `swap_dims` (else dense `[N, h, L, d]`).
+            split: bool,
         }
         let case = |n, heads, lq, lk, d, dv| Case {
             n,
@@ -428,6 +698,7 @@ mod tests {
             dv,
             key_grad: true,
             real: &[],
+            split: true,
         };
         let cases = [
             case(3, 4, 8, 8, 24, 24),
@@ -444,10 +715,19 @@ mod tests {
                 real: &[3, 0],
                 ..case(2, 2, 4, 5, 9, 9)
             },
-            // Enough keys for scores over the transposed keys.
+            // Enough keys for GEMM calls.
             Case {
                 real: &[40, 33],
                 ..case(2, 2, 7, 40, 16, 12)
+            },
+            case(2, 3, 45, 50, 16, 12),
+            Case {
+                split: false,
+                ..case(2, 2, 33, 33, 8, 8)
+            },
+            Case {
+                split: false,
+                ..case(3, 2, 6, 5, 8, 4)
             },
         ];
         for c in cases {
@@ -460,11 +740,12 @@ mod tests {
                 dv,
                 key_grad,
                 real,
+                split,
             } = c;
-            // Made as [N, L, h, d] and split as the model splits heads.
+            // Made as [N, L, h, d] and split as the model splits heads, or dense.
             let make = |l: usize, width: usize, grad: bool| {
-                let x =
-                    Tensor::<4>::random([n, l, h, width], Distribution::Normal(0.0, 1.5), &device);
+                let dims = if split { [n, l, h, width] } else { [n, h, l, width] };
+                let x = Tensor::<4>::random(dims, Distribution::Normal(0.0, 1.5), &device);
                 if grad {
                     x.require_grad()
                 } else {
@@ -479,7 +760,13 @@ mod tests {
                 Tensor::<2>::from_data(TensorData::new(m, [n, lk]), &device)
             });
             let (q, k, v) = (make(lq, d, true), make(lk, d, key_grad), make(lk, dv, true));
-            let heads = |x: &Tensor<4>| x.clone().swap_dims(1, 2);
+            let heads = |x: &Tensor<4>| {
+                if split {
+                    x.clone().swap_dims(1, 2)
+                } else {
+                    x.clone()
+                }
+            };
             let ours = attention_masked(heads(&q), heads(&k), heads(&v), mask.clone());
             let reference = explicit(heads(&q), heads(&k), heads(&v), mask.clone());
             assert_eq!(ours.dims(), [n, h, lq, dv]);
