@@ -1,5 +1,6 @@
 //! Helpers of the CPU backend's own kernels (`nn::gelu`, `nn::softmax`,
-//! `optim`), which read and write Burn's CPU tensors directly.
+//! `nn::fused_attention`, `optim`), which read and write Burn's CPU tensors
+//! directly.
 
 use burn::backend::flex::FlexTensor;
 
@@ -12,5 +13,46 @@ pub(crate) fn dense(x: &FlexTensor) -> FlexTensor {
         x.clone()
     } else {
         x.to_contiguous()
+    }
+}
+
+/// `exp(u)` for `u <= 0`, relative error about 1e-7 down to u = -87
+/// (below, it returns exp(-87), about 1.6e-38: every use here is then
+/// a product that is zero to f32's precision).
+#[inline(always)]
+pub(crate) fn exp_nonpositive(u: f32) -> f32 {
+    // 1.5 * 2^23: adding and subtracting it rounds to the nearest integer.
+    const ROUND: f32 = 12_582_912.0;
+    // ln 2 split so that k * LN2_HI is exact for |k| < 2^11.
+    const LN2_HI: f32 = 0.693_145_75;
+    const LN2_LO: f32 = 1.428_606_8e-6;
+    let u = u.max(-87.0);
+    let shifted = u * std::f32::consts::LOG2_E + ROUND;
+    let k = shifted - ROUND;
+    let r = u - k * LN2_HI - k * LN2_LO;
+    // e^r for |r| <= ln 2 / 2, Taylor to r^7 (remainder below 6e-9).
+    let p = 1.0
+        + r * (1.0
+            + r * (0.5
+                + r * (1.0 / 6.0
+                    + r * (1.0 / 24.0
+                        + r * (1.0 / 120.0 + r * (1.0 / 720.0 + r * (1.0 / 5040.0)))))));
+    // 2^k from k's integer bits, which the rounding left in the low
+    // mantissa of `shifted`; wrapping integer ops (no float-to-int cast,
+    // no overflow check) keep the loop vectorisable.
+    let k_bits = shifted.to_bits().wrapping_sub(ROUND.to_bits());
+    f32::from_bits(k_bits.wrapping_add(127) << 23) * p
+}
+
+/// Whether this CPU runs AVX2 and FMA, the instruction sets the kernels
+/// compiled for them need (the build targets baseline x86-64).
+pub(crate) fn avx2_fma() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
     }
 }

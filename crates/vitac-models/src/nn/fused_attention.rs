@@ -37,6 +37,7 @@ use burn::tensor::{DType, Tensor, TensorData};
 use rayon::prelude::*;
 
 use super::softmax::softmax;
+use crate::cpu::exp_nonpositive;
 
 /// `softmax(Q K^T / sqrt(d)) V` per head: query `[N, h, Lq, d]`, key
 /// `[N, h, Lk, d]`, value `[N, h, Lk, dv]` -> `[N, h, Lq, dv]`.
@@ -226,10 +227,14 @@ impl<'a> Heads<'a> {
         )
     }
 
-    /// Head `g`'s rows, dense `[L, w]`.
-    fn gather(&self, g: usize) -> Vec<f32> {
+    /// Head `g`'s rows, dense `[L, w]`, in `buffer`.
+    fn gather<'b>(&self, g: usize, buffer: &'b mut Vec<f32>) -> &'b [f32] {
         let head = self.head(g);
-        (0..self.rows).flat_map(|i| head.row(i)).copied().collect()
+        buffer.clear();
+        for i in 0..self.rows {
+            buffer.extend_from_slice(head.row(i));
+        }
+        buffer
     }
 }
 
@@ -482,38 +487,67 @@ fn forward(x: Operands, keep: bool) -> (FlexTensor, Vec<f32>) {
     let mut weights = Vec::new();
     if s.lq * s.lk > 0 {
         let rows = out.writer();
-        let head = |g: usize, p: &mut [f32]| {
+        let head = |g: usize, p: &mut [f32], gathered: &mut Vec<f32>| {
             // SAFETY: head g is this task's alone.
             let mut o = unsafe { rows.head(g) };
-            forward_head(x, s, g, p, &mut o)
+            forward_head(x, s, g, (p, gathered), &mut o)
         };
         if keep {
             weights = vec![0.0f32; s.groups * s.lq * s.lk];
             weights
                 .par_chunks_mut(s.lq * s.lk)
                 .enumerate()
-                .for_each(|(g, p)| head(g, p));
+                .for_each_init(Vec::new, |gathered, (g, p)| head(g, p, gathered));
         } else {
-            (0..s.groups)
-                .into_par_iter()
-                .for_each_init(|| vec![0.0f32; s.lq * s.lk], |p, g| head(g, p));
+            (0..s.groups).into_par_iter().for_each_init(
+                || (vec![0.0f32; s.lq * s.lk], Vec::new()),
+                |(p, gathered), g| head(g, p, gathered),
+            );
         }
     }
     (out.into_tensor(), weights)
 }
 
-/// Head `g` forward: its weights into `p` `[Lq, Lk]`, its output into `o`.
-fn forward_head(x: Operands, s: Sizes, g: usize, p: &mut [f32], o: &mut MatMut) {
-    let (q, k, v) = (x.q.head(g), x.k.head(g), x.v.head(g));
+/// Head `g` forward: its weights into `p` `[Lq, Lk]`, its output into `o`
+/// (`gathered`: scratch for a small head's keys), compiled for AVX2 and FMA
+/// where the CPU has them.
+fn forward_head(x: Operands, s: Sizes, g: usize, scratch: Scratch, o: &mut MatMut) {
+    #[cfg(target_arch = "x86_64")]
+    if crate::cpu::avx2_fma() {
+        // SAFETY: the CPU runs AVX2 and FMA (just checked).
+        return unsafe { forward_head_avx2(x, s, g, scratch, o) };
+    }
+    forward_head_with::<false>(x, s, g, scratch, o)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn forward_head_avx2(x: Operands, s: Sizes, g: usize, scratch: Scratch, o: &mut MatMut) {
+    forward_head_with::<true>(x, s, g, scratch, o)
+}
+
+/// A head's `[Lq, Lk]` weights (or their gradients) and a buffer to gather
+/// a small head's rows into.
+type Scratch<'a> = (&'a mut [f32], &'a mut Vec<f32>);
+
+#[inline(always)]
+fn forward_head_with<const FMA: bool>(
+    x: Operands,
+    s: Sizes,
+    g: usize,
+    (p, gathered): Scratch,
+    o: &mut MatMut,
+) {
+    let (q, v) = (x.q.head(g), x.v.head(g));
     let scale = s.scale();
     if s.by_gemm() {
-        matmul(&mut MatMut::dense(p, [s.lq, s.lk]), q, k.t(), scale);
+        matmul(&mut MatMut::dense(p, [s.lq, s.lk]), q, x.k.head(g).t(), scale);
     } else {
-        let k = x.k.gather(g);
+        let k = x.k.gather(g, gathered);
         for (i, pi) in p.chunks_exact_mut(s.lk).enumerate() {
             let qi = q.row(i);
             for (pij, kj) in pi.iter_mut().zip(k.chunks_exact(s.d.max(1))) {
-                *pij = dot(qi, kj) * scale;
+                *pij = dot::<FMA>(qi, kj) * scale;
             }
         }
     }
@@ -532,7 +566,7 @@ fn forward_head(x: Operands, s: Sizes, g: usize, p: &mut [f32], o: &mut MatMut) 
         for (i, pi) in p.chunks_exact(s.lk).enumerate() {
             let oi = o.row(i);
             for (j, &pij) in pi.iter().enumerate() {
-                axpy(pij, v.row(j), oi);
+                axpy::<FMA>(pij, v.row(j), oi);
             }
         }
     }
@@ -548,26 +582,58 @@ fn backward(x: Operands, weights: &[f32], grad: Heads) -> [FlexTensor; 3] {
     if s.lq * s.lk > 0 {
         let (wq, wk, wv) = (dq.writer(), dk.writer(), dv.writer());
         (0..s.groups).into_par_iter().for_each_init(
-            || vec![0.0f32; s.lq * s.lk],
-            |ds, g| {
+            || (vec![0.0f32; s.lq * s.lk], Vec::new()),
+            |(ds, gathered), g| {
                 let p = &weights[g * s.lq * s.lk..][..s.lq * s.lk];
                 // SAFETY: head g is this task's alone.
                 let mut out = unsafe { [wq.head(g), wk.head(g), wv.head(g)] };
-                backward_head(x, s, g, (p, grad.head(g)), ds, &mut out);
+                let from = (p, grad.head(g));
+                backward_head(x, s, g, from, (ds, gathered), &mut out);
             },
         );
     }
     [dq.into_tensor(), dk.into_tensor(), dv.into_tensor()]
 }
 
-/// Head `g` backward from its weights `p` and output gradient `dout`, with
-/// `ds` `[Lq, Lk]` as scratch: `[dQ, dK, dV]` into `out`.
+/// Head `g` backward from its weights `p` and output gradient `dout`, the
+/// score gradients in the scratch: `[dQ, dK, dV]` into `out`; compiled for
+/// AVX2 and FMA where the CPU has them.
 fn backward_head(
     x: Operands,
     s: Sizes,
     g: usize,
+    from: (&[f32], Mat),
+    scratch: Scratch,
+    out: &mut [MatMut; 3],
+) {
+    #[cfg(target_arch = "x86_64")]
+    if crate::cpu::avx2_fma() {
+        // SAFETY: the CPU runs AVX2 and FMA (just checked).
+        return unsafe { backward_head_avx2(x, s, g, from, scratch, out) };
+    }
+    backward_head_with::<false>(x, s, g, from, scratch, out)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn backward_head_avx2(
+    x: Operands,
+    s: Sizes,
+    g: usize,
+    from: (&[f32], Mat),
+    scratch: Scratch,
+    out: &mut [MatMut; 3],
+) {
+    backward_head_with::<true>(x, s, g, from, scratch, out)
+}
+
+#[inline(always)]
+fn backward_head_with<const FMA: bool>(
+    x: Operands,
+    s: Sizes,
+    g: usize,
     (p, dout): (&[f32], Mat),
-    ds: &mut [f32],
+    (ds, gathered): Scratch,
     [dq, dk, dv]: &mut [MatMut; 3],
 ) {
     let (q, k, v) = (x.q.head(g), x.k.head(g), x.v.head(g));
@@ -580,21 +646,21 @@ fn backward_head(
         for j in 0..s.lk {
             let dvj = dv.row(j);
             for i in 0..s.lq {
-                axpy(p[i * s.lk + j], dout.row(i), dvj);
+                axpy::<FMA>(p[i * s.lk + j], dout.row(i), dvj);
             }
         }
-        let v = x.v.gather(g);
+        let v = x.v.gather(g, gathered);
         for (i, dsi) in ds.chunks_exact_mut(s.lk).enumerate() {
             let doi = dout.row(i);
             for (d, vj) in dsi.iter_mut().zip(v.chunks_exact(s.dv.max(1))) {
-                *d = dot(doi, vj);
+                *d = dot::<FMA>(doi, vj);
             }
         }
     }
     // Softmax's backward, with the scale: dS_ij = P_ij (dP_ij - sum_j P_ij dP_ij) / sqrt(d).
     let scale = s.scale();
     for (dsi, pi) in ds.chunks_exact_mut(s.lk).zip(p.chunks_exact(s.lk)) {
-        let row: f32 = pi.iter().zip(dsi.iter()).map(|(p, d)| p * d).sum();
+        let row = dot::<FMA>(pi, dsi);
         for (d, &pij) in dsi.iter_mut().zip(pi) {
             *d = pij * (*d - row) * scale;
         }
@@ -605,30 +671,41 @@ fn backward_head(
         matmul(dq, scores, k, 1.0);
         matmul(dk, scores.t(), q, 1.0);
     } else {
-        let k = x.k.gather(g);
+        let k = x.k.gather(g, gathered);
         for i in 0..s.lq {
             let dqi = dq.row(i);
             for (j, kj) in k.chunks_exact(s.d.max(1)).enumerate() {
-                axpy(ds[i * s.lk + j], kj, dqi);
+                axpy::<FMA>(ds[i * s.lk + j], kj, dqi);
             }
         }
         for j in 0..s.lk {
             let dkj = dk.row(j);
             for i in 0..s.lq {
-                axpy(ds[i * s.lk + j], q.row(i), dkj);
+                axpy::<FMA>(ds[i * s.lk + j], q.row(i), dkj);
             }
         }
     }
 }
 
+/// `a b + c`, as one fused instruction where `FMA` (in code compiled for it).
+#[inline(always)]
+fn madd<const FMA: bool>(a: f32, b: f32, c: f32) -> f32 {
+    if FMA {
+        a.mul_add(b, c)
+    } else {
+        a * b + c
+    }
+}
+
 /// `sum a b` in eight independent lanes, so it vectorises.
-fn dot(a: &[f32], b: &[f32]) -> f32 {
+#[inline(always)]
+fn dot<const FMA: bool>(a: &[f32], b: &[f32]) -> f32 {
     let mut lanes = [0.0f32; 8];
     let (a8, a_rest) = a.as_chunks::<8>();
     let (b8, b_rest) = b.as_chunks::<8>();
     for (x, y) in a8.iter().zip(b8) {
         for l in 0..8 {
-            lanes[l] += x[l] * y[l];
+            lanes[l] = madd::<FMA>(x[l], y[l], lanes[l]);
         }
     }
     let tail: f32 = a_rest.iter().zip(b_rest).map(|(x, y)| x * y).sum();
@@ -636,18 +713,23 @@ fn dot(a: &[f32], b: &[f32]) -> f32 {
 }
 
 /// `out += a x`.
-fn axpy(a: f32, x: &[f32], out: &mut [f32]) {
-    for (o, v) in out.iter_mut().zip(x) {
-        *o += a * v;
+#[inline(always)]
+fn axpy<const FMA: bool>(a: f32, x: &[f32], out: &mut [f32]) {
+    for (o, &v) in out.iter_mut().zip(x) {
+        *o = madd::<FMA>(a, v, *o);
     }
 }
 
-/// Softmax of one row of scores, in place.
+/// Softmax of one row of scores, in place; a vectorisable exp, with a
+/// masked key's score (-1e9 below the row's maximum) giving exactly 0, as
+/// f32's exp does.
+#[inline(always)]
 fn softmax_row(row: &mut [f32]) {
     let max = row.iter().copied().fold(f32::NEG_INFINITY, f32::max);
     let mut sum = 0.0;
     for s in row.iter_mut() {
-        *s = (*s - max).exp();
+        let u = *s - max;
+        *s = if u < -87.0 { 0.0 } else { exp_nonpositive(u) };
         sum += *s;
     }
     let inv = 1.0 / sum;

@@ -112,6 +112,8 @@ fn for_chunks(out: &mut [f32], kernel: impl Fn(std::ops::Range<usize>, &mut [f32
 /// The element-wise functions, compiled once for each instruction set and
 /// chosen at run time.
 mod kernels {
+    use crate::cpu::exp_nonpositive;
+
     /// `out = gelu(x)`.
     pub fn gelu(x: &[f32], out: &mut [f32]) {
         #[cfg(target_arch = "x86_64")]
@@ -205,34 +207,6 @@ mod kernels {
         let cdf = if x < 0.0 { tail } else { 1.0 - tail };
         (cdf, FRAC_1_SQRT_2PI * gauss)
     }
-
-    /// `exp(u)` for `u <= 0`, relative error about 1e-7 down to u = -87
-    /// (below, it returns exp(-87), about 1.6e-38: every use here is then
-    /// a product that is zero to f32's precision).
-    #[inline(always)]
-    pub(super) fn exp_nonpositive(u: f32) -> f32 {
-        // 1.5 * 2^23: adding and subtracting it rounds to the nearest integer.
-        const ROUND: f32 = 12_582_912.0;
-        // ln 2 split so that k * LN2_HI is exact for |k| < 2^11.
-        const LN2_HI: f32 = 0.693_145_75;
-        const LN2_LO: f32 = 1.428_606_8e-6;
-        let u = u.max(-87.0);
-        let shifted = u * std::f32::consts::LOG2_E + ROUND;
-        let k = shifted - ROUND;
-        let r = u - k * LN2_HI - k * LN2_LO;
-        // e^r for |r| <= ln 2 / 2, Taylor to r^7 (remainder below 6e-9).
-        let p = 1.0
-            + r * (1.0
-                + r * (0.5
-                    + r * (1.0 / 6.0
-                        + r * (1.0 / 24.0
-                            + r * (1.0 / 120.0 + r * (1.0 / 720.0 + r * (1.0 / 5040.0)))))));
-        // 2^k from k's integer bits, which the rounding left in the low
-        // mantissa of `shifted`; wrapping integer ops (no float-to-int cast,
-        // no overflow check) keep the loop vectorisable.
-        let k_bits = shifted.to_bits().wrapping_sub(ROUND.to_bits());
-        f32::from_bits(k_bits.wrapping_add(127) << 23) * p
-    }
 }
 
 #[cfg(test)]
@@ -262,7 +236,7 @@ mod tests {
             }
             let u = -(i.abs() as f32) * 4.3e-3; // 0 .. -86
             let e = (u as f64).exp();
-            worst_exp = worst_exp.max((kernels::exp_nonpositive(u) as f64 - e).abs() / e);
+            worst_exp = worst_exp.max((crate::cpu::exp_nonpositive(u) as f64 - e).abs() / e);
         }
         // A&S 7.1.26 bounds erf's error by 1.5e-7, Φ's by half of it; f32
         // arithmetic adds about as much again.
