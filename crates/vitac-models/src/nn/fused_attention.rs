@@ -226,16 +226,6 @@ impl<'a> Heads<'a> {
             [self.strides[2], 1],
         )
     }
-
-    /// Head `g`'s rows, dense `[L, w]`, in `buffer`.
-    fn gather<'b>(&self, g: usize, buffer: &'b mut Vec<f32>) -> &'b [f32] {
-        let head = self.head(g);
-        buffer.clear();
-        for i in 0..self.rows {
-            buffer.extend_from_slice(head.row(i));
-        }
-        buffer
-    }
 }
 
 /// A strided f32 matrix: element `(r, c)` at `offset + r rs + c cs`, every
@@ -487,21 +477,21 @@ fn forward(x: Operands, keep: bool) -> (FlexTensor, Vec<f32>) {
     let mut weights = Vec::new();
     if s.lq * s.lk > 0 {
         let rows = out.writer();
-        let head = |g: usize, p: &mut [f32], gathered: &mut Vec<f32>| {
+        let head = |g: usize, p: &mut [f32], packs: &mut Packs| {
             // SAFETY: head g is this task's alone.
             let mut o = unsafe { rows.head(g) };
-            forward_head(x, s, g, (p, gathered), &mut o)
+            forward_head(x, s, g, (p, packs), &mut o)
         };
         if keep {
             weights = vec![0.0f32; s.groups * s.lq * s.lk];
             weights
                 .par_chunks_mut(s.lq * s.lk)
                 .enumerate()
-                .for_each_init(Vec::new, |gathered, (g, p)| head(g, p, gathered));
+                .for_each_init(Packs::default, |packs, (g, p)| head(g, p, packs));
         } else {
             (0..s.groups).into_par_iter().for_each_init(
-                || (vec![0.0f32; s.lq * s.lk], Vec::new()),
-                |(p, gathered), g| head(g, p, gathered),
+                || (vec![0.0f32; s.lq * s.lk], Packs::default()),
+                |(p, packs), g| head(g, p, packs),
             );
         }
     }
@@ -526,49 +516,47 @@ unsafe fn forward_head_avx2(x: Operands, s: Sizes, g: usize, scratch: Scratch, o
     forward_head_with::<true>(x, s, g, scratch, o)
 }
 
-/// A head's `[Lq, Lk]` weights (or their gradients) and a buffer to gather
-/// a small head's rows into.
-type Scratch<'a> = (&'a mut [f32], &'a mut Vec<f32>);
+/// A head's `[Lq, Lk]` weights (or their gradients) and buffers to pack a
+/// small head's operands into.
+type Scratch<'a> = (&'a mut [f32], &'a mut Packs);
+
+/// Two operands of a small head's product, packed ([`pack`]).
+#[derive(Default)]
+struct Packs {
+    a: Vec<f32>,
+    b: Vec<f32>,
+}
 
 #[inline(always)]
 fn forward_head_with<const FMA: bool>(
     x: Operands,
     s: Sizes,
     g: usize,
-    (p, gathered): Scratch,
+    (p, packs): Scratch,
     o: &mut MatMut,
 ) {
-    let (q, v) = (x.q.head(g), x.v.head(g));
+    let (q, k, v) = (x.q.head(g), x.k.head(g), x.v.head(g));
     let scale = s.scale();
+    let mut scores = MatMut::dense(p, [s.lq, s.lk]);
     if s.by_gemm() {
-        matmul(&mut MatMut::dense(p, [s.lq, s.lk]), q, x.k.head(g).t(), scale);
+        matmul(&mut scores, q, k.t(), scale);
     } else {
-        let k = x.k.gather(g, gathered);
-        for (i, pi) in p.chunks_exact_mut(s.lk).enumerate() {
-            let qi = q.row(i);
-            for (pij, kj) in pi.iter_mut().zip(k.chunks_exact(s.d.max(1))) {
-                *pij = dot::<FMA>(qi, kj) * scale;
-            }
-        }
+        let kt = pack(k.t(), &mut packs.b);
+        small_matmul::<FMA>(&mut scores, q, kt, scale);
     }
-    let mask = x.mask.map(|m| &m[(g / s.heads) * s.lk..][..s.lk]);
-    for pi in p.chunks_exact_mut(s.lk) {
-        if let Some(mask) = mask {
+    if let Some(mask) = x.mask.map(|m| &m[(g / s.heads) * s.lk..][..s.lk]) {
+        for pi in p.chunks_exact_mut(s.lk) {
             for (p, m) in pi.iter_mut().zip(mask) {
                 *p += (m - 1.0) * 1e9;
             }
         }
-        softmax_row(pi);
     }
+    softmax_rows(p, s.lk);
+    let weights = Mat::dense(p, [s.lq, s.lk]);
     if s.by_gemm() {
-        matmul(o, Mat::dense(p, [s.lq, s.lk]), v, 1.0);
+        matmul(o, weights, v, 1.0);
     } else {
-        for (i, pi) in p.chunks_exact(s.lk).enumerate() {
-            let oi = o.row(i);
-            for (j, &pij) in pi.iter().enumerate() {
-                axpy::<FMA>(pij, v.row(j), oi);
-            }
-        }
+        small_matmul::<FMA>(o, weights, pack(v, &mut packs.b), 1.0);
     }
 }
 
@@ -582,13 +570,13 @@ fn backward(x: Operands, weights: &[f32], grad: Heads) -> [FlexTensor; 3] {
     if s.lq * s.lk > 0 {
         let (wq, wk, wv) = (dq.writer(), dk.writer(), dv.writer());
         (0..s.groups).into_par_iter().for_each_init(
-            || (vec![0.0f32; s.lq * s.lk], Vec::new()),
-            |(ds, gathered), g| {
+            || (vec![0.0f32; s.lq * s.lk], Packs::default()),
+            |(ds, packs), g| {
                 let p = &weights[g * s.lq * s.lk..][..s.lq * s.lk];
                 // SAFETY: head g is this task's alone.
                 let mut out = unsafe { [wq.head(g), wk.head(g), wv.head(g)] };
                 let from = (p, grad.head(g));
-                backward_head(x, s, g, from, (ds, gathered), &mut out);
+                backward_head(x, s, g, from, (ds, packs), &mut out);
             },
         );
     }
@@ -633,7 +621,7 @@ fn backward_head_with<const FMA: bool>(
     s: Sizes,
     g: usize,
     (p, dout): (&[f32], Mat),
-    (ds, gathered): Scratch,
+    (ds, packs): Scratch,
     [dq, dk, dv]: &mut [MatMut; 3],
 ) {
     let (q, k, v) = (x.q.head(g), x.k.head(g), x.v.head(g));
@@ -643,19 +631,10 @@ fn backward_head_with<const FMA: bool>(
         matmul(dv, weights.t(), dout, 1.0);
         matmul(&mut MatMut::dense(ds, [s.lq, s.lk]), dout, v.t(), 1.0);
     } else {
-        for j in 0..s.lk {
-            let dvj = dv.row(j);
-            for i in 0..s.lq {
-                axpy::<FMA>(p[i * s.lk + j], dout.row(i), dvj);
-            }
-        }
-        let v = x.v.gather(g, gathered);
-        for (i, dsi) in ds.chunks_exact_mut(s.lk).enumerate() {
-            let doi = dout.row(i);
-            for (d, vj) in dsi.iter_mut().zip(v.chunks_exact(s.dv.max(1))) {
-                *d = dot::<FMA>(doi, vj);
-            }
-        }
+        let pt = pack(weights.t(), &mut packs.a);
+        small_matmul::<FMA>(dv, pt, pack(dout, &mut packs.b), 1.0);
+        let vt = pack(v.t(), &mut packs.b);
+        small_matmul::<FMA>(&mut MatMut::dense(ds, [s.lq, s.lk]), dout, vt, 1.0);
     }
     // Softmax's backward, with the scale: dS_ij = P_ij (dP_ij - sum_j P_ij dP_ij) / sqrt(d).
     let scale = s.scale();
@@ -671,18 +650,126 @@ fn backward_head_with<const FMA: bool>(
         matmul(dq, scores, k, 1.0);
         matmul(dk, scores.t(), q, 1.0);
     } else {
-        let k = x.k.gather(g, gathered);
-        for i in 0..s.lq {
-            let dqi = dq.row(i);
-            for (j, kj) in k.chunks_exact(s.d.max(1)).enumerate() {
-                axpy::<FMA>(ds[i * s.lk + j], kj, dqi);
+        small_matmul::<FMA>(dq, scores, pack(k, &mut packs.b), 1.0);
+        let st = pack(scores.t(), &mut packs.a);
+        small_matmul::<FMA>(dk, st, pack(q, &mut packs.b), 1.0);
+    }
+}
+
+/// `src` copied into `buffer` as a dense row-major matrix whose rows are
+/// padded with zeros to a multiple of 8 values: [`small_matmul`]'s right
+/// operand (and, transposed, a left one).
+fn pack<'b>(src: Mat, buffer: &'b mut Vec<f32>) -> Mat<'b> {
+    let [rows, cols] = src.dims;
+    let width = cols.next_multiple_of(8);
+    buffer.clear();
+    buffer.resize(rows * width, 0.0);
+    if src.strides[1] == 1 {
+        for (r, row) in buffer.chunks_exact_mut(width.max(1)).enumerate().take(rows) {
+            row[..cols].copy_from_slice(src.row(r));
+        }
+    } else if src.strides[0] == 1 {
+        // A transposed view: its columns are adjacent.
+        for c in 0..cols {
+            let column = &src.data[src.offset + c * src.strides[1]..][..rows];
+            for (r, &v) in column.iter().enumerate() {
+                buffer[r * width + c] = v;
             }
         }
-        for j in 0..s.lk {
-            let dkj = dk.row(j);
-            for i in 0..s.lq {
-                axpy::<FMA>(ds[i * s.lk + j], q.row(i), dkj);
+    } else {
+        for r in 0..rows {
+            for c in 0..cols {
+                let at = src.offset + r * src.strides[0] + c * src.strides[1];
+                buffer[r * width + c] = src.data[at];
             }
+        }
+    }
+    Mat::new(buffer, 0, [rows, cols], [width, 1])
+}
+
+/// `c = scale a b` for a small head's product, in register tiles of 4 rows
+/// by 8 or 16 columns (where a GEMM call's setup would outweigh it): `a`
+/// with rows of unit stride, `b` [`pack`]ed.
+#[inline(always)]
+fn small_matmul<const FMA: bool>(c: &mut MatMut, a: Mat, b: Mat, scale: f32) {
+    let ([m, k], n) = (a.dims, b.dims[1]);
+    assert!(b.dims[0] == k && c.dims == [m, n] && b.strides == [n.next_multiple_of(8), 1]);
+    let mut i = 0;
+    while i + 4 <= m {
+        row_tiles::<FMA, 4>(c, a, b, scale, i);
+        i += 4;
+    }
+    while i < m {
+        row_tiles::<FMA, 1>(c, a, b, scale, i);
+        i += 1;
+    }
+}
+
+/// Rows `i0..i0 + R` of [`small_matmul`].
+#[inline(always)]
+fn row_tiles<const FMA: bool, const R: usize>(
+    c: &mut MatMut,
+    a: Mat,
+    b: Mat,
+    scale: f32,
+    i0: usize,
+) {
+    let ([_, k], n) = (a.dims, b.dims[1]);
+    let rows: [&[f32]; R] = std::array::from_fn(|r| &a.row(i0 + r)[..k]);
+    let packed = &b.data[..k * b.strides[0]];
+    let mut j = 0;
+    while j < n {
+        if n - j > 8 {
+            let tile = tile::<FMA, R, 16>(rows, packed, b.strides[0], j);
+            store(c, i0, j, &tile, scale);
+            j += 16;
+        } else {
+            let tile = tile::<FMA, R, 8>(rows, packed, b.strides[0], j);
+            store(c, i0, j, &tile, scale);
+            j += 8;
+        }
+    }
+}
+
+/// `sum_p a_r[p] b[p, j..j + W]` for the R rows `a_r`, in registers.
+#[inline(always)]
+fn tile<const FMA: bool, const R: usize, const W: usize>(
+    rows: [&[f32]; R],
+    packed: &[f32],
+    width: usize,
+    j: usize,
+) -> [[f32; W]; R] {
+    let mut acc = [[0.0f32; W]; R];
+    for (p, bp) in packed.chunks_exact(width).enumerate() {
+        let Some(bp) = bp[j..].first_chunk::<W>() else {
+            // A 16-wide tile only runs where 16 columns are packed.
+            unreachable!("a tile past the packed columns")
+        };
+        for r in 0..R {
+            let ar = rows[r][p];
+            for l in 0..W {
+                acc[r][l] = madd::<FMA>(ar, bp[l], acc[r][l]);
+            }
+        }
+    }
+    acc
+}
+
+/// A tile into rows `i0..` and columns `j..` of `c`, scaled, as many of
+/// its columns as `c` has.
+#[inline(always)]
+fn store<const R: usize, const W: usize>(
+    c: &mut MatMut,
+    i0: usize,
+    j: usize,
+    tile: &[[f32; W]; R],
+    scale: f32,
+) {
+    for (r, values) in tile.iter().enumerate() {
+        let row = c.row(i0 + r);
+        let end = (j + W).min(row.len());
+        for (o, &v) in row[j..end].iter_mut().zip(values) {
+            *o = v * scale;
         }
     }
 }
@@ -712,29 +799,39 @@ fn dot<const FMA: bool>(a: &[f32], b: &[f32]) -> f32 {
     lanes.iter().sum::<f32>() + tail
 }
 
-/// `out += a x`.
+/// `sum x` in eight independent lanes, so it vectorises.
 #[inline(always)]
-fn axpy<const FMA: bool>(a: f32, x: &[f32], out: &mut [f32]) {
-    for (o, &v) in out.iter_mut().zip(x) {
-        *o = madd::<FMA>(a, v, *o);
+fn sum(x: &[f32]) -> f32 {
+    let mut lanes = [0.0f32; 8];
+    let (x8, rest) = x.as_chunks::<8>();
+    for v in x8 {
+        for l in 0..8 {
+            lanes[l] += v[l];
+        }
     }
+    lanes.iter().sum::<f32>() + rest.iter().sum::<f32>()
 }
 
-/// Softmax of one row of scores, in place; a vectorisable exp, with a
-/// masked key's score (-1e9 below the row's maximum) giving exactly 0, as
-/// f32's exp does.
+/// Softmax of each `lk` row of a head's scores, in place. The exp runs
+/// over the whole block, so it vectorises however short the rows; a masked
+/// key's score (-1e9 below the row's maximum) gives exactly 0, as f32's exp
+/// does.
 #[inline(always)]
-fn softmax_row(row: &mut [f32]) {
-    let max = row.iter().copied().fold(f32::NEG_INFINITY, f32::max);
-    let mut sum = 0.0;
-    for s in row.iter_mut() {
-        let u = *s - max;
-        *s = if u < -87.0 { 0.0 } else { exp_nonpositive(u) };
-        sum += *s;
+fn softmax_rows(scores: &mut [f32], lk: usize) {
+    for row in scores.chunks_exact_mut(lk) {
+        let max = row.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+        for s in row.iter_mut() {
+            *s -= max;
+        }
     }
-    let inv = 1.0 / sum;
-    for s in row.iter_mut() {
-        *s *= inv;
+    for s in scores.iter_mut() {
+        *s = if *s < -87.0 { 0.0 } else { exp_nonpositive(*s) };
+    }
+    for row in scores.chunks_exact_mut(lk) {
+        let inv = 1.0 / sum(row);
+        for s in row.iter_mut() {
+            *s *= inv;
+        }
     }
 }
 
