@@ -1,31 +1,265 @@
-//! A linear layer on a batch of sequences as one matmul of all its rows.
+//! A linear layer on a batch of sequences as one matmul of all its rows,
+//! and on the CPU backend as one op with its own backward pass.
 //!
-//! Why: Burn folds the leading dimensions of a linear layer's input into
-//! the rows only where that brings the product closer to square and the
-//! rows are not already a multiple of its 32-row tile; otherwise it runs a
-//! batched matmul, one GEMM call per sequence. Time attention's sequences
-//! are a clip's 8 frames, so each projection of a TimeSformer or
+//! Why the fold: Burn folds the leading dimensions of a linear layer's
+//! input into the rows only where that brings the product closer to square
+//! and the rows are not already a multiple of its 32-row tile; otherwise it
+//! runs a batched matmul, one GEMM call per sequence. Time attention's
+//! sequences are a clip's 8 frames, so each projection of a TimeSformer or
 //! STR-CMFNet block ran as hundreds of 8 x 96 x 96 products (and their
 //! backward passes as many more), where one 1280 x 96 x 96 product does the
 //! same arithmetic at the kernel's speed. The fold is a view where the
 //! input's rows are contiguous and one copy where they are not.
+//!
+//! Why the op: on the CPU backend, `Y = X W + b` is one GEMM call onto rows
+//! prefilled with the bias (no separate pass adding it), and the backward
+//! pass `dX = dY W^T`, `dW = X^T dY`, `db = sum_rows dY` reads its operands
+//! where they lie, by strides. Its GEMM is `matrixmultiply`'s (already in
+//! the build, by ndarray), its rows split among the pool's threads: on the
+//! products of these layers, the weight gradients' long reductions above
+//! all, it ran 10-25 % faster than the `gemm` crate Burn's backend uses
+//! (README's performance section).
 
+use burn::backend::autodiff::checkpoint::base::Checkpointer;
+use burn::backend::autodiff::checkpoint::strategy::NoCheckpointing;
+use burn::backend::autodiff::grads::Gradients;
+use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
+use burn::backend::flex::FlexTensor;
+use burn::backend::{Autodiff, Flex};
 use burn::nn::Linear;
-use burn::tensor::Tensor;
+use burn::tensor::{DType, Tensor, TensorData};
+
+use rayon::prelude::*;
+
+use crate::cpu::dense;
 
 /// `layer.forward(x)` with `x` `[..., d_in]` folded to `[rows, d_in]` first:
 /// `[..., d_in] -> [..., d_out]`.
 pub fn linear<const D: usize>(layer: &Linear, x: Tensor<D>) -> Tensor<D> {
-    if D <= 2 {
+    if D <= 1 {
         return layer.forward(x);
     }
     let dims = x.dims();
     let d_in = dims[D - 1];
     let rows = dims[..D - 1].iter().product::<usize>();
-    let y = layer.forward(x.reshape([rows, d_in])); // [rows, d_out]
+    let y = linear_rows(layer, x.reshape([rows, d_in])); // [rows, d_out]
     let mut out = dims;
     out[D - 1] = y.dims()[1];
     y.reshape(out)
+}
+
+/// `[rows, d_in] -> [rows, d_out]`: this module's op on the CPU backend in
+/// f32 (with or without autodiff), else Burn's layer.
+fn linear_rows(layer: &Linear, x: Tensor<2>) -> Tensor<2> {
+    let w = layer.weight.val();
+    let b = layer.bias.as_ref().map(|b| b.val());
+    let f32s = x.dtype() == DType::F32
+        && w.dtype() == DType::F32
+        && b.as_ref().is_none_or(|b| b.dtype() == DType::F32);
+    if f32s {
+        if let Some(y) = tracked(&x, &w, b.as_ref()) {
+            return y;
+        }
+        if let (Ok(xp), Ok(wp)) = (
+            x.clone().try_into_primitive::<Flex>(),
+            w.clone().try_into_primitive::<Flex>(),
+        ) {
+            let bp = b.clone().map(|b| b.try_into_primitive::<Flex>());
+            match bp {
+                None => return Tensor::from_primitive::<Flex>(forward(&xp, &wp, None)),
+                Some(Ok(bp)) => {
+                    return Tensor::from_primitive::<Flex>(forward(&xp, &wp, Some(&bp)))
+                }
+                Some(Err(_)) => {}
+            }
+        }
+    }
+    layer.forward(x)
+}
+
+/// The op under `Autodiff<Flex>`; `None` on other backends.
+fn tracked(x: &Tensor<2>, w: &Tensor<2>, b: Option<&Tensor<1>>) -> Option<Tensor<2>> {
+    let xp = x.clone().try_into_primitive::<Autodiff<Flex>>().ok()?;
+    let wp = w.clone().try_into_primitive::<Autodiff<Flex>>().ok()?;
+    let bp = match b {
+        Some(b) => Some(b.clone().try_into_primitive::<Autodiff<Flex>>().ok()?),
+        None => None,
+    };
+    let y = forward(xp.primitive(), wp.primitive(), bp.as_ref().map(|b| b.primitive()));
+    let state = (xp.primitive().clone(), wp.primitive().clone());
+    let y = match bp {
+        Some(bp) => match LinearBackward
+            .prepare::<NoCheckpointing>([xp.node(), wp.node(), bp.node()])
+            .compute_bound()
+            .stateful()
+        {
+            OpsKind::Tracked(prep) => prep.finish(state, y),
+            OpsKind::UnTracked(prep) => prep.finish(y),
+        },
+        None => match LinearBackward
+            .prepare::<NoCheckpointing>([xp.node(), wp.node()])
+            .compute_bound()
+            .stateful()
+        {
+            OpsKind::Tracked(prep) => prep.finish(state, y),
+            OpsKind::UnTracked(prep) => prep.finish(y),
+        },
+    };
+    Some(Tensor::from_primitive::<Autodiff<Flex>>(y))
+}
+
+/// Parents: the input, the weight and (N = 3) the bias.
+#[derive(Debug)]
+struct LinearBackward;
+
+impl<const N: usize> Backward<Flex, N> for LinearBackward {
+    /// The input `[rows, d_in]` and the weight `[d_in, d_out]`, as they lie.
+    type State = (FlexTensor, FlexTensor);
+
+    fn backward(self, ops: Ops<Self::State, N>, grads: &mut Gradients, _: &mut Checkpointer) {
+        let grad = dense(&grads.consume::<Flex>(&ops.node)); // dY [rows, d_out]
+        let (x, w) = &ops.state;
+        let (xv, wv, dy) = (Matrix::of(x), Matrix::of(w), Matrix::of(&grad));
+        let [rows, d_in] = xv.dims;
+        let d_out = wv.dims[1];
+        let mut parents = ops.parents.into_iter();
+        if let Some(Some(node)) = parents.next() {
+            let mut dx = vec![0.0f32; rows * d_in];
+            gemm(&mut dx, dy, wv.t(), 0.0); // dY W^T
+            grads.register::<Flex>(node.id, tensor(dx, [rows, d_in]));
+        }
+        if let Some(Some(node)) = parents.next() {
+            let mut dw = vec![0.0f32; d_in * d_out];
+            gemm(&mut dw, xv.t(), dy, 0.0); // X^T dY
+            grads.register::<Flex>(node.id, tensor(dw, [d_in, d_out]));
+        }
+        if let Some(Some(node)) = parents.next() {
+            let mut db = vec![0.0f32; d_out];
+            for row in grad.storage::<f32>().chunks_exact(d_out.max(1)).take(rows) {
+                for (s, &g) in db.iter_mut().zip(row) {
+                    *s += g;
+                }
+            }
+            grads.register::<Flex>(node.id, tensor(db, [d_out]));
+        }
+    }
+}
+
+fn tensor<const D: usize>(values: Vec<f32>, dims: [usize; D]) -> FlexTensor {
+    FlexTensor::from_data(TensorData::new(values, dims))
+}
+
+/// `X W + b` `[rows, d_out]`: the bias prefilled, then one GEMM call.
+fn forward(x: &FlexTensor, w: &FlexTensor, b: Option<&FlexTensor>) -> FlexTensor {
+    let (xv, wv) = (Matrix::of(x), Matrix::of(w));
+    let (rows, d_out) = (xv.dims[0], wv.dims[1]);
+    let (mut y, beta) = match b {
+        Some(b) => {
+            let b = dense(b);
+            let bias = &b.storage::<f32>()[..d_out];
+            let mut y = Vec::with_capacity(rows * d_out);
+            for _ in 0..rows {
+                y.extend_from_slice(bias);
+            }
+            (y, 1.0)
+        }
+        None => (vec![0.0f32; rows * d_out], 0.0),
+    };
+    gemm(&mut y, xv, wv, beta);
+    tensor(y, [rows, d_out])
+}
+
+/// A 2-D f32 tensor as it lies: element `(r, c)` at `offset + r rs + c cs`
+/// of `data`.
+#[derive(Clone, Copy)]
+struct Matrix<'a> {
+    data: &'a [f32],
+    offset: usize,
+    dims: [usize; 2],
+    /// `[rs, cs]`, non-negative.
+    strides: [usize; 2],
+}
+
+impl<'a> Matrix<'a> {
+    /// `x` in place; tensors of negative strides are made dense by the
+    /// caller's [`dense`] (the op's inputs never have them: Burn's flips
+    /// are not used on these layers), so here they panic.
+    fn of(x: &'a FlexTensor) -> Self {
+        let layout = x.layout();
+        let (shape, strides) = (layout.shape(), layout.strides());
+        assert!(shape.num_dims() == 2 && strides.iter().all(|&s| s >= 0));
+        let dims = [shape[0], shape[1]];
+        let strides = [strides[0] as usize, strides[1] as usize];
+        let data = x.storage::<f32>();
+        let last = if dims[0] * dims[1] == 0 {
+            0
+        } else {
+            (dims[0] - 1) * strides[0] + (dims[1] - 1) * strides[1] + 1
+        };
+        assert!(layout.start_offset() + last <= data.len(), "a matrix outside its storage");
+        Matrix {
+            data,
+            offset: layout.start_offset(),
+            dims,
+            strides,
+        }
+    }
+
+    fn t(self) -> Self {
+        Matrix {
+            dims: [self.dims[1], self.dims[0]],
+            strides: [self.strides[1], self.strides[0]],
+            ..self
+        }
+    }
+}
+
+/// `c = a b + beta c` for row-major dense `c` `[m, n]`, by `matrixmultiply`,
+/// a block of rows a thread (the products here are large enough to share).
+fn gemm(c: &mut [f32], a: Matrix, b: Matrix, beta: f32) {
+    let ([m, k], n) = (a.dims, b.dims[1]);
+    assert!(b.dims[0] == k && c.len() == m * n, "matmul of mismatched shapes");
+    if m * n == 0 {
+        return;
+    }
+    // Blocks of whole 8-row kernel tiles, one a thread.
+    let threads = rayon::current_num_threads().max(1);
+    let rows = m.div_ceil(threads).next_multiple_of(8).min(m);
+    c.par_chunks_mut(rows * n).enumerate().for_each(|(i, c)| {
+        let a = Matrix {
+            offset: a.offset + i * rows * a.strides[0],
+            dims: [c.len() / n, k],
+            ..a
+        };
+        gemm_block(c, a, b, beta);
+    });
+}
+
+/// [`gemm`] on one thread.
+fn gemm_block(c: &mut [f32], a: Matrix, b: Matrix, beta: f32) {
+    let ([m, k], n) = (a.dims, b.dims[1]);
+    debug_assert!(c.len() == m * n);
+    // SAFETY: every element of `a` and `b` lies in its storage (checked by
+    // `Matrix::of`; a block's rows are a subset of its matrix's), `c` is
+    // `m x n` dense and borrowed mutably, so no operand aliases it.
+    unsafe {
+        matrixmultiply::sgemm(
+            m,
+            k,
+            n,
+            1.0,
+            a.data.as_ptr().add(a.offset),
+            a.strides[0] as isize,
+            a.strides[1] as isize,
+            b.data.as_ptr().add(b.offset),
+            b.strides[0] as isize,
+            b.strides[1] as isize,
+            beta,
+            c.as_mut_ptr(),
+            n as isize,
+            1,
+        );
+    }
 }
 
 #[cfg(test)]
@@ -35,39 +269,53 @@ mod tests {
     use burn::nn::LinearConfig;
     use burn::tensor::{Device, Distribution};
 
-    /// The fold gives Burn's linear layer, on a contiguous input and on a
-    /// strided view, with its gradients.
+    /// The op gives Burn's linear layer, on a contiguous input and on a
+    /// strided view, with and without a bias, in value and in its input,
+    /// weight and bias gradients, and without autodiff.
     #[test]
     fn equals_burns_linear_layer() {
-        let device = Device::flex().autodiff();
-        let layer = LinearConfig::new(6, 5).init(&device);
+        let flex = Device::flex();
+        let device = flex.clone().autodiff();
         let x = Tensor::<4>::random([3, 8, 2, 6], Distribution::Normal(0.0, 1.0), &device)
             .require_grad();
-        for view in [false, true] {
-            let input = || {
-                if view {
-                    x.clone().swap_dims(1, 2)
-                } else {
-                    x.clone()
-                }
-            };
-            let (ours, burns) = (linear(&layer, input()), layer.forward(input()));
-            assert_eq!(ours.dims(), burns.dims());
-            for (p, q) in values(ours.clone()).iter().zip(&values(burns.clone())) {
+        let close = |a: Vec<f32>, b: Vec<f32>| {
+            assert_eq!(a.len(), b.len());
+            for (p, q) in a.iter().zip(&b) {
                 assert!((p - q).abs() < 1e-5, "{p} vs {q}");
             }
-            let (ga, gb) = (
-                ours.powi_scalar(2).sum().backward(),
-                burns.powi_scalar(2).sum().backward(),
-            );
-            let diff = (x.grad(&ga).unwrap() - x.grad(&gb).unwrap())
-                .abs()
-                .max()
-                .into_scalar::<f32>();
-            assert!(diff < 1e-4, "input gradient: {diff}");
-            let w = |g| layer.weight.val().grad(g).unwrap();
-            let diff = (w(&ga) - w(&gb)).abs().max().into_scalar::<f32>();
-            assert!(diff < 1e-4, "weight gradient: {diff}");
+        };
+        for bias in [true, false] {
+            let layer = LinearConfig::new(6, 21).with_bias(bias).init(&device);
+            for view in [false, true] {
+                let input = || {
+                    if view {
+                        x.clone().swap_dims(1, 2)
+                    } else {
+                        x.clone()
+                    }
+                };
+                let (ours, burns) = (linear(&layer, input()), layer.forward(input()));
+                assert_eq!(ours.dims(), burns.dims());
+                close(values(ours.clone()), values(burns.clone()));
+                let plain_layer = LinearConfig::new(6, 21).with_bias(bias).init(&flex);
+                let plain = input().inner();
+                close(
+                    values(linear(&plain_layer, plain.clone())),
+                    values(plain_layer.forward(plain)),
+                );
+                let (ga, gb) = (
+                    ours.powi_scalar(2).sum().backward(),
+                    burns.powi_scalar(2).sum().backward(),
+                );
+                let grad = |t: &Tensor<4>, g| values(t.grad(g).expect("a gradient"));
+                close(grad(&x, &ga), grad(&x, &gb));
+                let w = |g| values(layer.weight.val().grad(g).expect("a weight gradient"));
+                close(w(&ga), w(&gb));
+                if let Some(b) = &layer.bias {
+                    let b = |g| values(b.val().grad(g).expect("a bias gradient"));
+                    close(b(&ga), b(&gb));
+                }
+            }
         }
     }
 }
