@@ -62,6 +62,7 @@ use vitac_data::StreamKind;
 use crate::io::{AttentionMap, InputError, Inputs, Outputs, TokenPlace};
 use crate::models::str_cmfnet::Modality;
 use crate::nn::attention::MultiHeadAttention;
+use crate::nn::layer_norm::layer_norm;
 use crate::nn::mlp::Mlp;
 use crate::nn::sequence::{last_step, positions, FrameCache, FrameCnn};
 use crate::zoo::{frozen_if, DataFacts, ModelSpec, Network, TrainDefaults};
@@ -513,10 +514,10 @@ impl SelfBlock {
 
     /// x `[B, L, d]`, mask `[B, L]` -> `[B, L, d]`.
     pub(crate) fn forward(&self, x: Tensor<3>, mask: Option<Tensor<2>>) -> Tensor<3> {
-        let h = self.norm1.forward(x.clone());
+        let h = layer_norm(&self.norm1, x.clone());
         let a = self.attention.forward_context_masked(h.clone(), h, mask);
         let x = x + self.dropout.forward(a);
-        let m = self.mlp.forward(self.norm2.forward(x.clone()));
+        let m = self.mlp.forward(layer_norm(&self.norm2, x.clone()));
         x + self.dropout.forward(m)
     }
 }
@@ -578,9 +579,9 @@ impl CrossLayer {
         let d = self.value.weight.dims()[1];
         let (h, hd) = (self.heads, d / self.heads);
         let split = |x: Tensor<3>, l: usize| x.reshape([b, l, h, hd]).swap_dims(1, 2);
-        let qh = split(fold_linear(&self.query, self.norm_q.forward(q)), lq);
-        let kh = split(fold_linear(&self.key, self.norm_k.forward(k)), lk);
-        let vh = split(fold_linear(&self.value, self.norm_v.forward(v)), lk);
+        let qh = split(fold_linear(&self.query, layer_norm(&self.norm_q, q)), lq);
+        let kh = split(fold_linear(&self.key, layer_norm(&self.norm_k, k)), lk);
+        let vh = split(fold_linear(&self.value, layer_norm(&self.norm_v, v)), lk);
         let mut scores = qh.matmul(kh.swap_dims(2, 3)).div_scalar((hd as f32).sqrt());
         if let Some(m) = key_mask {
             scores = scores + m.sub_scalar(1.0).mul_scalar(1e9).reshape([b, 1, 1, lk]);
@@ -609,7 +610,7 @@ impl CrossLayer {
             None => q,
         };
         let x = base + self.dropout.forward(attended);
-        let m = self.mlp.forward(self.norm_mlp.forward(x.clone()));
+        let m = self.mlp.forward(layer_norm(&self.norm_mlp, x.clone()));
         (x + self.dropout.forward(m), weights)
     }
 }

@@ -31,6 +31,7 @@ use vitac_data::task::TaskSpec;
 use crate::io::{AttentionMap, InputError, Inputs, Outputs, TokenPlace};
 use crate::models::gvt::{GvtConfig, TactileFormat};
 use crate::nn::attention::MultiHeadAttention;
+use crate::nn::layer_norm::layer_norm;
 use crate::nn::sequence::{last_step, positions, FrameCnn};
 use crate::zoo::{DataFacts, ModelSpec, Network, TrainDefaults};
 
@@ -192,13 +193,13 @@ impl MultLayer {
         key_mask: Option<Tensor<2>>,
         lag: Option<&[i64]>,
     ) -> (Tensor<3>, Tensor<4>) {
-        let q = self.norm.forward(x.clone());
-        let kv = kv.map_or_else(|| q.clone(), |kv| self.norm.forward(kv));
+        let q = layer_norm(&self.norm, x.clone());
+        let kv = kv.map_or_else(|| q.clone(), |kv| layer_norm(&self.norm, kv));
         let a = self.attention.forward_banded(q, kv, key_mask, lag);
         let x = x + self.dropout.forward(a.context);
         let h = self
             .fc2
-            .forward(relu(self.fc1.forward(self.norm_ff.forward(x.clone()))));
+            .forward(relu(self.fc1.forward(layer_norm(&self.norm_ff, x.clone()))));
         (x + self.dropout.forward(h), a.weights)
     }
 }

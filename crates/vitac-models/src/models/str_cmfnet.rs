@@ -82,6 +82,7 @@ use vitac_data::StreamKind;
 use crate::io::{AttentionMap, InputError, Inputs, Outputs, Readout, TokenPlace};
 use crate::nn::cross_modal::{CrossModalFusion, FusionWeights};
 use crate::nn::frm::FeatureRectification;
+use crate::nn::layer_norm::layer_norm;
 use crate::nn::patch::{merged, ChangeEmbedding, PatchEmbed, PatchMerge};
 use crate::nn::space_time::SpaceTimeBlock;
 use crate::zoo::{ModelSpec, Network};
@@ -1008,7 +1009,7 @@ impl StrCmfNet {
                     .reshape([b, frames, d, h * w])
                     .swap_dims(2, 3);
                 let tokens = match self.stage_norms.get(pooled.len()) {
-                    Some(norm) => norm.forward(tokens),
+                    Some(norm) => layer_norm(norm, tokens),
                     None => tokens,
                 };
                 let per_frame = tokens.mean_dim(2);

@@ -31,6 +31,7 @@ use crate::io::{AttentionMap, InputError, Inputs, Outputs, TokenPlace};
 use crate::models::str_cmfnet::{
     clip_shapes, clip_streams, summaries_and_force, ClipShape, StrCmfNetConfig,
 };
+use crate::nn::layer_norm::layer_norm;
 use crate::nn::patch::patch_linear;
 use crate::nn::space_time::SpaceTimeBlock;
 use crate::zoo::{ModelSpec, Network, TrainDefaults};
@@ -225,7 +226,7 @@ impl Stream {
             for block in &self.blocks {
                 (cls, x) = single_cls_block(block, cls, x);
             }
-            return self.norm.forward(cls);
+            return layer_norm(&self.norm, cls);
         }
         // Tokens as a 1 x n grid: the blocks only flatten space, so a CLS
         // token is one more spatial position.
@@ -279,7 +280,7 @@ impl Stream {
             Some(_) => tokens.narrow(2, 0, 1).reshape([b, t, d]).mean_dim(1), // [B, 1, d]
             None => tokens.reshape([b, t * n, d]).mean_dim(1),
         };
-        self.norm.forward(summary.reshape([b, d]))
+        layer_norm(&self.norm, summary.reshape([b, d]))
     }
 }
 
@@ -297,7 +298,7 @@ fn single_cls_block(
 ) -> (Tensor<2>, Tensor<5>) {
     let [b, t, d, _, n] = x.dims();
     let per_time = x.permute([0, 4, 1, 2, 3]).reshape([b * n, t, d]); // [Bn, T, d]
-    let normed = block.norm_time.forward(per_time.clone());
+    let normed = layer_norm(&block.norm_time, per_time.clone());
     let per_time = per_time + block.time.forward_context(normed.clone(), normed);
     let frames = per_time
         .reshape([b, n, t, d])
@@ -308,7 +309,7 @@ fn single_cls_block(
         .expand([b, t, 1, d])
         .reshape([b * t, 1, d]);
     let tokens = Tensor::cat(vec![replicated, frames], 1); // [BT, 1 + n, d]
-    let normed = block.norm_space.forward(tokens.clone());
+    let normed = layer_norm(&block.norm_space, tokens.clone());
     let tokens = tokens + block.space.forward_context(normed.clone(), normed);
     let cls = tokens
         .clone()
@@ -317,8 +318,8 @@ fn single_cls_block(
         .mean_dim(1)
         .reshape([b, d]);
     let patches = tokens.narrow(1, 1, n); // [BT, n, d]
-    let patches = patches.clone() + block.mlp.forward(block.norm_mlp.forward(patches));
-    let cls = cls.clone() + block.mlp.forward(block.norm_mlp.forward(cls));
+    let patches = patches.clone() + block.mlp.forward(layer_norm(&block.norm_mlp, patches));
+    let cls = cls.clone() + block.mlp.forward(layer_norm(&block.norm_mlp, cls));
     let x = patches
         .reshape([b, t, n, d])
         .swap_dims(2, 3)

@@ -41,6 +41,7 @@ use crate::io::{AttentionMap, InputError, Inputs, Outputs, TokenPlace};
 use crate::models::cnn_lstm::SamplesOf;
 use crate::models::gvt::{GvtConfig, SelfBlock, TactileFormat};
 use crate::models::str_cmfnet::{clip_shapes, summaries_and_force, ClipShape, StrCmfNetConfig};
+use crate::nn::layer_norm::layer_norm;
 use crate::nn::mlp::Mlp;
 use crate::nn::patch::patch_linear;
 use crate::zoo::{ModelSpec, Network, TrainDefaults};
@@ -376,11 +377,14 @@ impl FactorisedBlock {
         frames: Option<Tensor<2>>,
         maps: bool,
     ) -> (Tensor<4>, FactorisedMaps) {
-        let (context, maps) = self
-            .attention
-            .forward(self.norm1.forward(x.clone()), frames, maps);
+        let (context, maps) =
+            self.attention
+                .forward(layer_norm(&self.norm1, x.clone()), frames, maps);
         let x = x + context;
-        (x.clone() + self.mlp.forward(self.norm2.forward(x)), maps)
+        (
+            x.clone() + self.mlp.forward(layer_norm(&self.norm2, x)),
+            maps,
+        )
     }
 }
 
@@ -498,7 +502,7 @@ impl Stream {
             }
             (f * weights.reshape([b, t, 1])).sum_dim(1).reshape([b, d]) / real
         };
-        self.norm.forward(summary)
+        layer_norm(&self.norm, summary)
     }
 }
 

@@ -12,6 +12,7 @@ use burn::nn::{LayerNorm, LayerNormConfig, Linear, LinearConfig};
 use burn::tensor::{Device, Tensor};
 
 use super::attention::MultiHeadAttention;
+use super::layer_norm::layer_norm;
 use super::space_time::{frame_tokens, from_frame_tokens};
 
 #[derive(Module, Debug)]
@@ -61,8 +62,8 @@ impl CrossModalFusion {
         let [b, frames, _, h, w] = v.dims();
         let (tv, tt) = (frame_tokens(v), frame_tokens(t));
         let (nv, nt) = (
-            self.norm_v.forward(tv.clone()),
-            self.norm_t.forward(tt.clone()),
+            layer_norm(&self.norm_v, tv.clone()),
+            layer_norm(&self.norm_t, tt.clone()),
         );
         let t_from_v = self.t_from_v.as_ref().unwrap_or(&self.v_from_t);
         let (a_v, a_t, maps) = if weights {

@@ -241,7 +241,10 @@ struct Mat<'a> {
 
 impl<'a> Mat<'a> {
     fn new(data: &'a [f32], offset: usize, dims: [usize; 2], strides: [usize; 2]) -> Self {
-        assert!(offset + span(dims, strides) <= data.len(), "a matrix outside its storage");
+        assert!(
+            offset + span(dims, strides) <= data.len(),
+            "a matrix outside its storage"
+        );
         Mat {
             data,
             offset,
@@ -375,7 +378,10 @@ impl<'a> MatMut<'a> {
 fn matmul(dst: &mut MatMut, a: Mat, b: Mat, scale: f32) {
     let [m, k] = a.dims;
     let n = b.dims[1];
-    assert!(b.dims[0] == k && dst.dims == [m, n], "matmul of mismatched shapes");
+    assert!(
+        b.dims[0] == k && dst.dims == [m, n],
+        "matmul of mismatched shapes"
+    );
     if m == 0 || n == 0 {
         return;
     }
@@ -923,7 +929,11 @@ mod tests {
             } = c;
             // Made as [N, L, h, d] and split as the model splits heads, or dense.
             let make = |l: usize, width: usize, grad: bool| {
-                let dims = if split { [n, l, h, width] } else { [n, h, l, width] };
+                let dims = if split {
+                    [n, l, h, width]
+                } else {
+                    [n, h, l, width]
+                };
                 let x = Tensor::<4>::random(dims, Distribution::Normal(0.0, 1.5), &device);
                 if grad {
                     x.require_grad()

@@ -85,7 +85,11 @@ fn tracked(x: &Tensor<2>, w: &Tensor<2>, b: Option<&Tensor<1>>) -> Option<Tensor
         Some(b) => Some(b.clone().try_into_primitive::<Autodiff<Flex>>().ok()?),
         None => None,
     };
-    let y = forward(xp.primitive(), wp.primitive(), bp.as_ref().map(|b| b.primitive()));
+    let y = forward(
+        xp.primitive(),
+        wp.primitive(),
+        bp.as_ref().map(|b| b.primitive()),
+    );
     let state = (xp.primitive().clone(), wp.primitive().clone());
     let y = match bp {
         Some(bp) => match LinearBackward
@@ -196,7 +200,10 @@ impl<'a> Matrix<'a> {
         } else {
             (dims[0] - 1) * strides[0] + (dims[1] - 1) * strides[1] + 1
         };
-        assert!(layout.start_offset() + last <= data.len(), "a matrix outside its storage");
+        assert!(
+            layout.start_offset() + last <= data.len(),
+            "a matrix outside its storage"
+        );
         Matrix {
             data,
             offset: layout.start_offset(),
@@ -218,7 +225,10 @@ impl<'a> Matrix<'a> {
 /// a block of rows a thread (the products here are large enough to share).
 fn gemm(c: &mut [f32], a: Matrix, b: Matrix, beta: f32) {
     let ([m, k], n) = (a.dims, b.dims[1]);
-    assert!(b.dims[0] == k && c.len() == m * n, "matmul of mismatched shapes");
+    assert!(
+        b.dims[0] == k && c.len() == m * n,
+        "matmul of mismatched shapes"
+    );
     if m * n == 0 {
         return;
     }

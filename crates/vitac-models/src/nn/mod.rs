@@ -6,6 +6,7 @@ pub mod cross_modal;
 pub mod frm;
 pub mod fused_attention;
 pub mod gelu;
+pub mod layer_norm;
 pub mod linear;
 pub mod mlp;
 pub mod patch;

@@ -7,6 +7,7 @@ use burn::nn::{LayerNorm, LayerNormConfig};
 use burn::tensor::{Device, Tensor};
 
 use super::attention::MultiHeadAttention;
+use super::layer_norm::layer_norm;
 use super::mlp::Mlp;
 
 #[derive(Module, Debug)]
@@ -63,16 +64,16 @@ impl SpaceTimeBlock {
         };
         // Tokens per frame: [B*T, H*W, C].
         let tokens = x.reshape([b * t, c, h * w]).swap_dims(1, 2);
-        let (context, space) = attend(&self.space, self.norm_space.forward(tokens.clone()));
+        let (context, space) = attend(&self.space, layer_norm(&self.norm_space, tokens.clone()));
         let tokens = tokens + context;
         // Tokens per position over time: [B*H*W, T, C].
         let per_time = tokens
             .reshape([b, t, h * w, c])
             .swap_dims(1, 2)
             .reshape([b * h * w, t, c]);
-        let (context, time) = attend(&self.time, self.norm_time.forward(per_time.clone()));
+        let (context, time) = attend(&self.time, layer_norm(&self.norm_time, per_time.clone()));
         let per_time = per_time + context;
-        let per_time = per_time.clone() + self.mlp.forward(self.norm_mlp.forward(per_time));
+        let per_time = per_time.clone() + self.mlp.forward(layer_norm(&self.norm_mlp, per_time));
         // Back to [B, T, C, H, W].
         let y = per_time
             .reshape([b, h * w, t, c])
