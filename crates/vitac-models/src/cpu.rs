@@ -56,3 +56,88 @@ pub(crate) fn avx2_fma() -> bool {
         false
     }
 }
+
+/// A strided f32 matrix: element `(r, c)` at `offset + r rs + c cs` of
+/// `data`, every element inside `data` (checked on construction). The
+/// attention's heads and the linear layers' operands, read where they lie.
+#[derive(Clone, Copy)]
+pub(crate) struct Mat<'a> {
+    pub(crate) data: &'a [f32],
+    pub(crate) offset: usize,
+    pub(crate) dims: [usize; 2],
+    /// `[rs, cs]`.
+    pub(crate) strides: [usize; 2],
+}
+
+impl<'a> Mat<'a> {
+    pub(crate) fn new(
+        data: &'a [f32],
+        offset: usize,
+        dims: [usize; 2],
+        strides: [usize; 2],
+    ) -> Self {
+        assert!(
+            offset + span(dims, strides) <= data.len(),
+            "a matrix outside its storage"
+        );
+        Mat {
+            data,
+            offset,
+            dims,
+            strides,
+        }
+    }
+
+    /// Row-major and dense.
+    pub(crate) fn dense(data: &'a [f32], dims: [usize; 2]) -> Self {
+        Self::new(data, 0, dims, [dims[1], 1])
+    }
+
+    /// A 2-D tensor as it lies. Its strides must be non-negative (a flipped
+    /// view panics: the callers' inputs are never flipped).
+    pub(crate) fn of(x: &'a FlexTensor) -> Self {
+        let layout = x.layout();
+        let (shape, strides) = (layout.shape(), layout.strides());
+        assert!(shape.num_dims() == 2 && strides.iter().all(|&s| s >= 0));
+        let strides = [strides[0] as usize, strides[1] as usize];
+        Self::new(
+            x.storage::<f32>(),
+            layout.start_offset(),
+            [shape[0], shape[1]],
+            strides,
+        )
+    }
+
+    pub(crate) fn t(self) -> Self {
+        Mat {
+            dims: [self.dims[1], self.dims[0]],
+            strides: [self.strides[1], self.strides[0]],
+            ..self
+        }
+    }
+
+    /// Row `r` where its values are adjacent.
+    pub(crate) fn row(&self, r: usize) -> &'a [f32] {
+        debug_assert_eq!(self.strides[1], 1);
+        &self.data[self.offset + r * self.strides[0]..][..self.dims[1]]
+    }
+
+    /// Rows `r0..r0 + rows`.
+    pub(crate) fn rows(self, r0: usize, rows: usize) -> Self {
+        Self::new(
+            self.data,
+            self.offset + r0 * self.strides[0],
+            [rows, self.dims[1]],
+            self.strides,
+        )
+    }
+}
+
+/// Elements from a matrix's first to past its last.
+pub(crate) fn span(dims: [usize; 2], strides: [usize; 2]) -> usize {
+    if dims[0] == 0 || dims[1] == 0 {
+        0
+    } else {
+        (dims[0] - 1) * strides[0] + (dims[1] - 1) * strides[1] + 1
+    }
+}

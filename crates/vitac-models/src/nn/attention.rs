@@ -63,11 +63,11 @@ impl MultiHeadAttention {
     }
 
     /// The context of [`forward`](Self::forward) without the weights, by
-    /// [`fused_attention`](super::fused_attention::attention): at inference
-    /// the backend's fused attention kernel (on the CPU backend: softmax and
-    /// both products per head in one pass, no score tensor of the whole
-    /// batch), in training on the CPU backend one op with its own backward
-    /// pass per head, elsewhere the explicit path.
+    /// [`fused_attention`](super::fused_attention::attention): on the CPU
+    /// backend one op, per head scores, softmax and both products in one
+    /// task (no score tensor of the whole batch), with its own backward
+    /// pass in training; elsewhere the backend's attention at inference and
+    /// the explicit path in training.
     pub fn forward_context(&self, q: Tensor<3>, kv: Tensor<3>) -> Tensor<3> {
         self.forward_context_masked(q, kv, None)
     }

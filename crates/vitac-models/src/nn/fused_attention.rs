@@ -37,7 +37,7 @@ use burn::tensor::{DType, Tensor, TensorData};
 use rayon::prelude::*;
 
 use super::softmax::softmax;
-use crate::cpu::exp_nonpositive;
+use crate::cpu::{exp_nonpositive, span, Mat};
 
 /// `softmax(Q K^T / sqrt(d)) V` per head: query `[N, h, Lq, d]`, key
 /// `[N, h, Lk, d]`, value `[N, h, Lk, dv]` -> `[N, h, Lq, dv]`.
@@ -228,60 +228,6 @@ impl<'a> Heads<'a> {
     }
 }
 
-/// A strided f32 matrix: element `(r, c)` at `offset + r rs + c cs`, every
-/// element inside `data` (checked on construction).
-#[derive(Clone, Copy)]
-struct Mat<'a> {
-    data: &'a [f32],
-    offset: usize,
-    dims: [usize; 2],
-    /// `[rs, cs]`.
-    strides: [usize; 2],
-}
-
-impl<'a> Mat<'a> {
-    fn new(data: &'a [f32], offset: usize, dims: [usize; 2], strides: [usize; 2]) -> Self {
-        assert!(
-            offset + span(dims, strides) <= data.len(),
-            "a matrix outside its storage"
-        );
-        Mat {
-            data,
-            offset,
-            dims,
-            strides,
-        }
-    }
-
-    /// Row-major and dense.
-    fn dense(data: &'a [f32], dims: [usize; 2]) -> Self {
-        Self::new(data, 0, dims, [dims[1], 1])
-    }
-
-    fn t(self) -> Self {
-        Mat {
-            dims: [self.dims[1], self.dims[0]],
-            strides: [self.strides[1], self.strides[0]],
-            ..self
-        }
-    }
-
-    /// Row `r` where its values are adjacent.
-    fn row(&self, r: usize) -> &'a [f32] {
-        debug_assert_eq!(self.strides[1], 1);
-        &self.data[self.offset + r * self.strides[0]..][..self.dims[1]]
-    }
-}
-
-/// Elements from a matrix's first to past its last.
-fn span(dims: [usize; 2], strides: [usize; 2]) -> usize {
-    if dims[0] == 0 || dims[1] == 0 {
-        0
-    } else {
-        (dims[0] - 1) * strides[0] + (dims[1] - 1) * strides[1] + 1
-    }
-}
-
 /// The `[N, L, h, w]` values that parallel head tasks write, head `g`'s rows
 /// by one task each, returned as the `[N, h, L, w]` tensor.
 struct HeadsOut {
@@ -385,7 +331,7 @@ fn matmul(dst: &mut MatMut, a: Mat, b: Mat, scale: f32) {
     if m == 0 || n == 0 {
         return;
     }
-    // SAFETY: every element of a, b (checked by `Mat::new`) and dst (by its
+    // SAFETY: every element of a, b (checked by `Mat`'s constructors) and dst (by its
     // constructors) lies in its buffer; dst is not aliased by a or b (a
     // `MatMut` is made from a mutable borrow or from a head no one reads).
     unsafe {

@@ -31,7 +31,7 @@ use burn::tensor::{DType, Tensor, TensorData};
 
 use rayon::prelude::*;
 
-use crate::cpu::dense;
+use crate::cpu::{dense, Mat};
 
 /// `layer.forward(x)` with `x` `[..., d_in]` folded to `[rows, d_in]` first:
 /// `[..., d_in] -> [..., d_out]`.
@@ -123,7 +123,7 @@ impl<const N: usize> Backward<Flex, N> for LinearBackward {
     fn backward(self, ops: Ops<Self::State, N>, grads: &mut Gradients, _: &mut Checkpointer) {
         let grad = dense(&grads.consume::<Flex>(&ops.node)); // dY [rows, d_out]
         let (x, w) = &ops.state;
-        let (xv, wv, dy) = (Matrix::of(x), Matrix::of(w), Matrix::of(&grad));
+        let (xv, wv, dy) = (Mat::of(x), Mat::of(w), Mat::of(&grad));
         let [rows, d_in] = xv.dims;
         let d_out = wv.dims[1];
         let mut parents = ops.parents.into_iter();
@@ -155,7 +155,7 @@ fn tensor<const D: usize>(values: Vec<f32>, dims: [usize; D]) -> FlexTensor {
 
 /// `X W + b` `[rows, d_out]`: the bias prefilled, then one GEMM call.
 fn forward(x: &FlexTensor, w: &FlexTensor, b: Option<&FlexTensor>) -> FlexTensor {
-    let (xv, wv) = (Matrix::of(x), Matrix::of(w));
+    let (xv, wv) = (Mat::of(x), Mat::of(w));
     let (rows, d_out) = (xv.dims[0], wv.dims[1]);
     let (mut y, beta) = match b {
         Some(b) => {
@@ -173,57 +173,9 @@ fn forward(x: &FlexTensor, w: &FlexTensor, b: Option<&FlexTensor>) -> FlexTensor
     tensor(y, [rows, d_out])
 }
 
-/// A 2-D f32 tensor as it lies: element `(r, c)` at `offset + r rs + c cs`
-/// of `data`.
-#[derive(Clone, Copy)]
-struct Matrix<'a> {
-    data: &'a [f32],
-    offset: usize,
-    dims: [usize; 2],
-    /// `[rs, cs]`, non-negative.
-    strides: [usize; 2],
-}
-
-impl<'a> Matrix<'a> {
-    /// `x` in place; tensors of negative strides are made dense by the
-    /// caller's [`dense`] (the op's inputs never have them: Burn's flips
-    /// are not used on these layers), so here they panic.
-    fn of(x: &'a FlexTensor) -> Self {
-        let layout = x.layout();
-        let (shape, strides) = (layout.shape(), layout.strides());
-        assert!(shape.num_dims() == 2 && strides.iter().all(|&s| s >= 0));
-        let dims = [shape[0], shape[1]];
-        let strides = [strides[0] as usize, strides[1] as usize];
-        let data = x.storage::<f32>();
-        let last = if dims[0] * dims[1] == 0 {
-            0
-        } else {
-            (dims[0] - 1) * strides[0] + (dims[1] - 1) * strides[1] + 1
-        };
-        assert!(
-            layout.start_offset() + last <= data.len(),
-            "a matrix outside its storage"
-        );
-        Matrix {
-            data,
-            offset: layout.start_offset(),
-            dims,
-            strides,
-        }
-    }
-
-    fn t(self) -> Self {
-        Matrix {
-            dims: [self.dims[1], self.dims[0]],
-            strides: [self.strides[1], self.strides[0]],
-            ..self
-        }
-    }
-}
-
 /// `c = a b + beta c` for row-major dense `c` `[m, n]`, by `matrixmultiply`,
 /// a block of rows a thread (the products here are large enough to share).
-fn gemm(c: &mut [f32], a: Matrix, b: Matrix, beta: f32) {
+fn gemm(c: &mut [f32], a: Mat, b: Mat, beta: f32) {
     let ([m, k], n) = (a.dims, b.dims[1]);
     assert!(
         b.dims[0] == k && c.len() == m * n,
@@ -236,22 +188,17 @@ fn gemm(c: &mut [f32], a: Matrix, b: Matrix, beta: f32) {
     let threads = rayon::current_num_threads().max(1);
     let rows = m.div_ceil(threads).next_multiple_of(8).min(m);
     c.par_chunks_mut(rows * n).enumerate().for_each(|(i, c)| {
-        let a = Matrix {
-            offset: a.offset + i * rows * a.strides[0],
-            dims: [c.len() / n, k],
-            ..a
-        };
-        gemm_block(c, a, b, beta);
+        gemm_block(c, a.rows(i * rows, c.len() / n), b, beta);
     });
 }
 
 /// [`gemm`] on one thread.
-fn gemm_block(c: &mut [f32], a: Matrix, b: Matrix, beta: f32) {
+fn gemm_block(c: &mut [f32], a: Mat, b: Mat, beta: f32) {
     let ([m, k], n) = (a.dims, b.dims[1]);
     debug_assert!(c.len() == m * n);
     // SAFETY: every element of `a` and `b` lies in its storage (checked by
-    // `Matrix::of`; a block's rows are a subset of its matrix's), `c` is
-    // `m x n` dense and borrowed mutably, so no operand aliases it.
+    // `Mat`'s constructors), `c` is `m x n` dense and borrowed mutably, so
+    // no operand aliases it.
     unsafe {
         matrixmultiply::sgemm(
             m,
