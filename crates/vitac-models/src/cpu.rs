@@ -2,7 +2,11 @@
 //! `nn::fused_attention`, `optim`), which read and write Burn's CPU tensors
 //! directly.
 
+use burn::backend::autodiff::checkpoint::strategy::NoCheckpointing;
+use burn::backend::autodiff::ops::{Backward, NodeGuard, OpsKind};
 use burn::backend::flex::FlexTensor;
+use burn::backend::tensor::FloatTensor;
+use burn::backend::{Autodiff, Flex};
 
 /// `x` laid out densely in logical order from offset 0 (a copy only where
 /// it is a strided, broadcast or offset view), so its f32 storage is the
@@ -10,6 +14,35 @@ use burn::backend::flex::FlexTensor;
 pub(crate) fn dense(x: &FlexTensor) -> FlexTensor {
     let n = x.layout().num_elements();
     if x.is_contiguous() && x.layout().start_offset() == 0 && x.storage::<f32>().len() == n {
+        x.clone()
+    } else {
+        x.to_contiguous()
+    }
+}
+
+/// `out`, computed by `op` from the tensors of `nodes`, recorded on the
+/// autodiff graph: with `state` kept for its backward pass where a parent
+/// needs a gradient, as a constant otherwise.
+pub(crate) fn record<O: Backward<Flex, N>, const N: usize>(
+    op: O,
+    nodes: [NodeGuard; N],
+    state: O::State,
+    out: FlexTensor,
+) -> FloatTensor<Autodiff<Flex>> {
+    match op
+        .prepare::<NoCheckpointing>(nodes)
+        .compute_bound()
+        .stateful()
+    {
+        OpsKind::Tracked(prep) => prep.finish(state, out),
+        OpsKind::UnTracked(prep) => prep.finish(out),
+    }
+}
+
+/// `x` itself where its strides are all non-negative (what [`Mat::of`]
+/// reads in place), else a dense copy.
+pub(crate) fn non_negative(x: &FlexTensor) -> FlexTensor {
+    if x.layout().strides().iter().all(|&s| s >= 0) {
         x.clone()
     } else {
         x.to_contiguous()
@@ -93,8 +126,7 @@ impl<'a> Mat<'a> {
         Self::new(data, 0, dims, [dims[1], 1])
     }
 
-    /// A 2-D tensor as it lies. Its strides must be non-negative (a flipped
-    /// view panics: the callers' inputs are never flipped).
+    /// A 2-D tensor as it lies; its strides non-negative ([`non_negative`]).
     pub(crate) fn of(x: &'a FlexTensor) -> Self {
         let layout = x.layout();
         let (shape, strides) = (layout.shape(), layout.strides());

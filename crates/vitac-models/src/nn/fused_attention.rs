@@ -27,9 +27,8 @@
 //! backends and dtypes, the backend's attention or the explicit path.
 
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
-use burn::backend::autodiff::checkpoint::strategy::NoCheckpointing;
 use burn::backend::autodiff::grads::Gradients;
-use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
+use burn::backend::autodiff::ops::{Backward, Ops};
 use burn::backend::flex::FlexTensor;
 use burn::backend::tensor::FloatTensor;
 use burn::backend::{Autodiff, Flex};
@@ -37,7 +36,7 @@ use burn::tensor::{DType, Tensor, TensorData};
 use rayon::prelude::*;
 
 use super::softmax::softmax;
-use crate::cpu::{exp_nonpositive, span, Mat};
+use crate::cpu::{exp_nonpositive, record, span, Mat};
 
 /// `softmax(Q K^T / sqrt(d)) V` per head: query `[N, h, Lq, d]`, key
 /// `[N, h, Lk, d]`, value `[N, h, Lk, dv]` -> `[N, h, Lq, dv]`.
@@ -151,14 +150,8 @@ fn attention_tracked(
         readable(v.primitive()),
     );
     let (out, weights) = forward(Operands::of(&qr, &kr, &vr, mask.as_deref()), true);
-    match AttentionBackward
-        .prepare::<NoCheckpointing>([q.node(), k.node(), v.node()])
-        .compute_bound()
-        .stateful()
-    {
-        OpsKind::Tracked(prep) => prep.finish((qr, kr, vr, weights), out),
-        OpsKind::UnTracked(prep) => prep.finish(out),
-    }
+    let nodes = [q.node(), k.node(), v.node()];
+    record(AttentionBackward, nodes, (qr, kr, vr, weights), out)
 }
 
 /// `x` itself where [`Heads`] reads it in place (non-negative strides, rows

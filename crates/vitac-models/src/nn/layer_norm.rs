@@ -12,16 +12,15 @@
 //! inference the backend's fused kernel runs, as before.
 
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
-use burn::backend::autodiff::checkpoint::strategy::NoCheckpointing;
 use burn::backend::autodiff::grads::Gradients;
-use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
+use burn::backend::autodiff::ops::{Backward, Ops};
 use burn::backend::flex::FlexTensor;
 use burn::backend::{Autodiff, Flex};
 use burn::nn::LayerNorm;
 use burn::tensor::{DType, Tensor, TensorData};
 use rayon::prelude::*;
 
-use crate::cpu::dense;
+use crate::cpu::{dense, record};
 
 /// Rows a task normalises (a fixed size, so the parameter gradients' sums
 /// do not depend on the thread count).
@@ -35,8 +34,8 @@ pub fn layer_norm<const D: usize>(norm: &LayerNorm, x: Tensor<D>) -> Tensor<D> {
     let f32s = x.dtype() == DType::F32
         && gamma.dtype() == DType::F32
         && beta.as_ref().is_none_or(|b| b.dtype() == DType::F32);
-    if let (true, Some(epsilon)) = (f32s, epsilon(norm)) {
-        if let Some(y) = tracked(&x, &gamma, beta.as_ref(), epsilon as f32) {
+    if f32s {
+        if let Some(y) = tracked(&x, (&gamma, beta.as_ref()), norm) {
             return y;
         }
     }
@@ -52,13 +51,15 @@ fn epsilon(norm: &LayerNorm) -> Option<f64> {
     after.split([',', '}']).next()?.trim().parse().ok()
 }
 
+/// The op under `Autodiff<Flex>` where the layer's epsilon can be read;
+/// `None` otherwise.
 fn tracked<const D: usize>(
     x: &Tensor<D>,
-    gamma: &Tensor<1>,
-    beta: Option<&Tensor<1>>,
-    epsilon: f32,
+    (gamma, beta): (&Tensor<1>, Option<&Tensor<1>>),
+    norm: &LayerNorm,
 ) -> Option<Tensor<D>> {
     let xp = x.clone().try_into_primitive::<Autodiff<Flex>>().ok()?;
+    let epsilon = epsilon(norm)? as f32;
     let gp = gamma.clone().try_into_primitive::<Autodiff<Flex>>().ok()?;
     let bp = match beta {
         Some(b) => Some(b.clone().try_into_primitive::<Autodiff<Flex>>().ok()?),
@@ -74,22 +75,13 @@ fn tracked<const D: usize>(
         stats,
     };
     let y = match bp {
-        Some(bp) => match LayerNormBackward
-            .prepare::<NoCheckpointing>([xp.node(), gp.node(), bp.node()])
-            .compute_bound()
-            .stateful()
-        {
-            OpsKind::Tracked(prep) => prep.finish(state, y),
-            OpsKind::UnTracked(prep) => prep.finish(y),
-        },
-        None => match LayerNormBackward
-            .prepare::<NoCheckpointing>([xp.node(), gp.node()])
-            .compute_bound()
-            .stateful()
-        {
-            OpsKind::Tracked(prep) => prep.finish(state, y),
-            OpsKind::UnTracked(prep) => prep.finish(y),
-        },
+        Some(bp) => record(
+            LayerNormBackward,
+            [xp.node(), gp.node(), bp.node()],
+            state,
+            y,
+        ),
+        None => record(LayerNormBackward, [xp.node(), gp.node()], state, y),
     };
     Some(Tensor::from_primitive::<Autodiff<Flex>>(y))
 }

@@ -21,9 +21,8 @@
 //! (README's performance section).
 
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
-use burn::backend::autodiff::checkpoint::strategy::NoCheckpointing;
 use burn::backend::autodiff::grads::Gradients;
-use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
+use burn::backend::autodiff::ops::{Backward, Ops};
 use burn::backend::flex::FlexTensor;
 use burn::backend::{Autodiff, Flex};
 use burn::nn::Linear;
@@ -31,7 +30,7 @@ use burn::tensor::{DType, Tensor, TensorData};
 
 use rayon::prelude::*;
 
-use crate::cpu::{dense, Mat};
+use crate::cpu::{dense, non_negative, record, Mat};
 
 /// `layer.forward(x)` with `x` `[..., d_in]` folded to `[rows, d_in]` first:
 /// `[..., d_in] -> [..., d_out]`.
@@ -65,6 +64,7 @@ fn linear_rows(layer: &Linear, x: Tensor<2>) -> Tensor<2> {
             w.clone().try_into_primitive::<Flex>(),
         ) {
             let bp = b.clone().map(|b| b.try_into_primitive::<Flex>());
+            let (xp, wp) = (non_negative(&xp), non_negative(&wp));
             match bp {
                 None => return Tensor::from_primitive::<Flex>(forward(&xp, &wp, None)),
                 Some(Ok(bp)) => {
@@ -85,29 +85,11 @@ fn tracked(x: &Tensor<2>, w: &Tensor<2>, b: Option<&Tensor<1>>) -> Option<Tensor
         Some(b) => Some(b.clone().try_into_primitive::<Autodiff<Flex>>().ok()?),
         None => None,
     };
-    let y = forward(
-        xp.primitive(),
-        wp.primitive(),
-        bp.as_ref().map(|b| b.primitive()),
-    );
-    let state = (xp.primitive().clone(), wp.primitive().clone());
+    let state = (non_negative(xp.primitive()), non_negative(wp.primitive()));
+    let y = forward(&state.0, &state.1, bp.as_ref().map(|b| b.primitive()));
     let y = match bp {
-        Some(bp) => match LinearBackward
-            .prepare::<NoCheckpointing>([xp.node(), wp.node(), bp.node()])
-            .compute_bound()
-            .stateful()
-        {
-            OpsKind::Tracked(prep) => prep.finish(state, y),
-            OpsKind::UnTracked(prep) => prep.finish(y),
-        },
-        None => match LinearBackward
-            .prepare::<NoCheckpointing>([xp.node(), wp.node()])
-            .compute_bound()
-            .stateful()
-        {
-            OpsKind::Tracked(prep) => prep.finish(state, y),
-            OpsKind::UnTracked(prep) => prep.finish(y),
-        },
+        Some(bp) => record(LinearBackward, [xp.node(), wp.node(), bp.node()], state, y),
+        None => record(LinearBackward, [xp.node(), wp.node()], state, y),
     };
     Some(Tensor::from_primitive::<Autodiff<Flex>>(y))
 }
@@ -117,7 +99,8 @@ fn tracked(x: &Tensor<2>, w: &Tensor<2>, b: Option<&Tensor<1>>) -> Option<Tensor
 struct LinearBackward;
 
 impl<const N: usize> Backward<Flex, N> for LinearBackward {
-    /// The input `[rows, d_in]` and the weight `[d_in, d_out]`, as they lie.
+    /// The input `[rows, d_in]` and the weight `[d_in, d_out]`, as they lie
+    /// ([`non_negative`]).
     type State = (FlexTensor, FlexTensor);
 
     fn backward(self, ops: Ops<Self::State, N>, grads: &mut Gradients, _: &mut Checkpointer) {
