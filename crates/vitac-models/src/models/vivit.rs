@@ -825,8 +825,10 @@ mod tests {
         let device = Device::flex().autodiff();
         // Width 32, not micro's 16: at 16 two inits of seeds 0-23 stalled at
         // 16 and 22 of 32 (800 steps still left one at 21, and 2e-3 diverged
-        // on half), while at 32 all 24 fit every clip. Seeding alone does not
-        // pin the init: the tests share one generator and run in parallel.
+        // on half), while at 32 all 24 fit every clip (and seeds 0-19 again
+        // on this build). The seed pins the init only where no other test
+        // draws from Burn's generator meanwhile: under nextest (CI), one
+        // process per test; under `cargo test`, with one test thread.
         let c = VivitConfig {
             dim: 32,
             ..VivitConfig::micro()

@@ -37,6 +37,14 @@
 //!   the backward pass, so the budget bounds each product, not the step's
 //!   memory. On the CPU backend two matrix products per chunk beat its fused
 //!   online-softmax kernel at these sizes (`vitac bench attention`).
+//! - Where no maps are asked for, the pooled output is computed without
+//!   forming the N tokens: a token's projections are sums of a visual and a
+//!   tactile part, and pooling needs only the mean weight each token
+//!   receives ([`SelfAttention2d::pooled_over_slice_pairs`]; equal to the
+//!   explicit path in value and gradient, tested). The scores and their
+//!   softmax remain; the weighted sum and the value projection, most of the
+//!   paper preset's cost, are gone. [`VtfsaConfig::flops`] still counts the
+//!   network as the paper defines it.
 //! - The head's hidden layer has a ReLU by default; the public code has
 //!   none (FC(1024, 64) then FC(64, 2)): `head_activation`.
 //! - Encoders start from random weights (nothing can be downloaded here);
@@ -556,6 +564,77 @@ impl SelfAttention2d {
         let weights = keep_weights.then(|| Tensor::cat(maps, 1).reshape([b, 1, n, n]));
         (Tensor::cat(outs, 1), weights)
     }
+
+    /// The pooled output of [`forward`](Self::forward) over the slice
+    /// concatenation of visual tokens `[B, N_V, C_V]` and tactile tokens
+    /// `[B, N_T, C_T]`, without forming its N = N_V N_T tokens: `[B, C_F]`.
+    ///
+    /// Token (p, q) is [v_p; t_q], so each projection of it is the sum of a
+    /// visual and a tactile part, W [v_p; t_q] = W_V v_p + W_T t_q. Average
+    /// pooling after the attention needs, of the N x N weights, only the
+    /// mean weight m_(p,q) each token receives, and the pooled attended
+    /// value is sum_p m_p W_V v_p + sum_q m_q W_T t_q + bias with m_p, m_q
+    /// the marginal sums of m (eq. 8 summed over queries). What is left is
+    /// the scores and their softmax, N^2 C~; the N^2 C_F weighted sum and
+    /// the N C_F^2 value projection (at 7 x 7 maps 8.5 of the 8.8 GMAC the
+    /// explicit path spends) are gone. Token order does not matter to a
+    /// pooled result, so the pairs stay in (p, q) order here.
+    pub fn pooled_over_slice_pairs(&self, vis: Tensor<3>, tac: Tensor<3>) -> Tensor<2> {
+        let [b, nv, cv] = vis.dims();
+        let [_, nt, ct] = tac.dims();
+        let n = nv * nt;
+        let parts = |layer: &Linear| {
+            let w = layer.weight.val(); // [C_V + C_T, out]
+            let bias = layer.bias.as_ref().map(|bias| bias.val()); // [out]
+            (w.clone().narrow(0, 0, cv), w.narrow(0, cv, ct), bias)
+        };
+        let rows = |x: &Tensor<3>| {
+            let [b, n, c] = x.dims();
+            x.clone().reshape([b * n, c])
+        };
+        let pair_projection = |layer: &Linear| {
+            let (w_vis, w_tac, bias) = parts(layer);
+            let out = w_vis.dims()[1];
+            let vis_part = rows(&vis).matmul(w_vis); // [B N_V, out]
+            let vis_part = match bias {
+                Some(bias) => vis_part + bias.unsqueeze(),
+                None => vis_part,
+            };
+            let tac_part = rows(&tac).matmul(w_tac).reshape([b, 1, nt, out]);
+            (vis_part.reshape([b, nv, 1, out]) + tac_part).reshape([b, n, out]) // [B, N, out]
+        };
+        let q = pair_projection(&self.query); // [B, N, C~]
+        let keys = pair_projection(&self.key).swap_dims(1, 2); // [B, C~, N]
+        let chunk = self.chunk_rows(b, n);
+        let mut received: Option<Tensor<3>> = None; // [B, 1, N]
+        for start in (0..n).step_by(chunk) {
+            let len = chunk.min(n - start);
+            let scores = q.clone().narrow(1, start, len).matmul(keys.clone()); // [B, len, N]
+            let part = softmax(scores, 2).sum_dim(1); // [B, 1, N]
+            received = Some(match received {
+                Some(sum) => sum + part,
+                None => part,
+            });
+        }
+        let received = received
+            .expect("a slice concatenation has at least one token")
+            .div_scalar(n as f32)
+            .reshape([b, nv, nt]); // mean weight each pair receives
+        let to_vis = received.clone().sum_dim(2).reshape([b, 1, nv]); // [B, 1, N_V]
+        let to_tac = received.sum_dim(1); // [B, 1, N_T]
+        let (w_vis, w_tac, bias) = parts(&self.value);
+        let attended = to_vis.matmul(vis.clone()).reshape([b, cv]).matmul(w_vis)
+            + to_tac.matmul(tac.clone()).reshape([b, ct]).matmul(w_tac); // [B, C_F]
+        let attended = match bias {
+            Some(bias) => attended + bias.unsqueeze(),
+            None => attended,
+        };
+        let pooled = Tensor::cat(
+            vec![vis.mean_dim(1).reshape([b, cv]), tac.mean_dim(1).reshape([b, ct])],
+            1,
+        ); // [B, C_F]: the mean of the tokens [v_p; t_q]
+        attended * self.gamma.val().unsqueeze() + pooled
+    }
 }
 
 /// Slice concatenation (eq. 4-5): visual map `[B, C_V, H_V, W_V]` and
@@ -740,6 +819,9 @@ impl Vtfsa {
         let fused = match self.config.fusion {
             Fusion::Direct => Tensor::cat(vec![pool(tokens(vis)), pool(tokens(tac))], 1),
             Fusion::SliceOnly => pool(tokens(slice_concat(vis, tac))),
+            Fusion::SliceAttention if !keep => {
+                self.attention[0].pooled_over_slice_pairs(tokens(vis), tokens(tac))
+            }
             Fusion::SliceAttention => {
                 let (y, w) = self.attention[0].forward(tokens(slice_concat(vis, tac)), keep);
                 let pairs = TokenPlace::SlicePairs {
@@ -1076,6 +1158,51 @@ mod tests {
             let (y, none) = chunked.forward(x.clone(), false);
             assert!(none.is_none());
             assert!(max_diff(y, whole.clone()) < 1e-5, "budget {budget}");
+        }
+    }
+
+    /// The factorised pooled slice attention equals pooling the explicit
+    /// one, in value and in the gradients of the maps and of every weight,
+    /// with gamma away from 0, biases on, and in one chunk or several.
+    #[test]
+    fn pooled_slice_pairs_equal_the_explicit_attention_in_value_and_gradient() {
+        let device = Device::flex().autodiff();
+        let (cv, ct) = (6, 5);
+        let normal = Distribution::Normal(0.0, 1.0);
+        for budget_bytes in [1 << 20, 200] {
+            let mut attention = SelfAttention2d::new(cv + ct, 4, 1, &device);
+            attention.budget_bytes = budget_bytes;
+            attention.gamma = Param::from_tensor(Tensor::from_floats([0.7], &device));
+            let vis = Tensor::<4>::random([2, cv, 3, 2], normal, &device).require_grad();
+            let tac = Tensor::<4>::random([2, ct, 2, 3], normal, &device).require_grad();
+            let probe = Tensor::<2>::random([2, cv + ct], normal, &device);
+            let (y, _) = attention.forward(tokens(slice_concat(vis.clone(), tac.clone())), false);
+            let explicit = y.mean_dim(1).reshape([2, cv + ct]);
+            let factorised = attention.pooled_over_slice_pairs(tokens(vis.clone()), tokens(tac.clone()));
+            assert!(max_diff(explicit.clone(), factorised.clone()) < 1e-5);
+            let grads_of = |out: Tensor<2>| (out * probe.clone()).sum().backward();
+            let (ge, gf) = (grads_of(explicit), grads_of(factorised));
+            let close = |name: &str, a: Option<Tensor<4>>, b: Option<Tensor<4>>| {
+                let (a, b) = (a.expect(name), b.expect(name));
+                let scale = values(a.clone()).iter().fold(0f32, |m, v| m.max(v.abs()));
+                assert!(max_diff(a, b) <= 1e-5 * scale.max(1.0), "{name}");
+            };
+            close("vision", vis.grad(&ge), vis.grad(&gf));
+            close("tactile", tac.grad(&ge), tac.grad(&gf));
+            let lift = |t: Option<Tensor<2>>| t.map(|t| t.unsqueeze::<4>());
+            let lift1 = |t: Option<Tensor<1>>| t.map(|t| t.unsqueeze::<4>());
+            for (name, layer) in [
+                ("query", &attention.query),
+                ("key", &attention.key),
+                ("value", &attention.value),
+            ] {
+                let w = layer.weight.val();
+                close(name, lift(w.grad(&ge)), lift(w.grad(&gf)));
+                let bias = layer.bias.as_ref().expect("biased projections").val();
+                close(name, lift1(bias.grad(&ge)), lift1(bias.grad(&gf)));
+            }
+            let gamma = attention.gamma.val();
+            close("gamma", lift1(gamma.grad(&ge)), lift1(gamma.grad(&gf)));
         }
     }
 
