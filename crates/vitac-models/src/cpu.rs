@@ -7,6 +7,7 @@ use burn::backend::autodiff::ops::{Backward, NodeGuard, OpsKind};
 use burn::backend::flex::FlexTensor;
 use burn::backend::tensor::FloatTensor;
 use burn::backend::{Autodiff, Flex};
+use rayon::prelude::*;
 
 /// `x` laid out densely in logical order from offset 0 (a copy only where
 /// it is a strided, broadcast or offset view), so its f32 storage is the
@@ -154,6 +155,16 @@ impl<'a> Mat<'a> {
         &self.data[self.offset + r * self.strides[0]..][..self.dims[1]]
     }
 
+    /// Columns `c0..c0 + cols`.
+    pub(crate) fn cols(self, c0: usize, cols: usize) -> Self {
+        Self::new(
+            self.data,
+            self.offset + c0 * self.strides[1],
+            [self.dims[0], cols],
+            self.strides,
+        )
+    }
+
     /// Rows `r0..r0 + rows`.
     pub(crate) fn rows(self, r0: usize, rows: usize) -> Self {
         Self::new(
@@ -171,5 +182,51 @@ pub(crate) fn span(dims: [usize; 2], strides: [usize; 2]) -> usize {
         0
     } else {
         (dims[0] - 1) * strides[0] + (dims[1] - 1) * strides[1] + 1
+    }
+}
+
+/// `c = a b + beta c` for row-major dense `c` `[m, n]`, by `matrixmultiply`,
+/// a block of rows a thread (for products large enough to share).
+pub(crate) fn gemm(c: &mut [f32], a: Mat, b: Mat, beta: f32) {
+    let ([m, k], n) = (a.dims, b.dims[1]);
+    assert!(
+        b.dims[0] == k && c.len() == m * n,
+        "matmul of mismatched shapes"
+    );
+    if m * n == 0 {
+        return;
+    }
+    // Blocks of whole 8-row kernel tiles, one a thread.
+    let threads = rayon::current_num_threads().max(1);
+    let rows = m.div_ceil(threads).next_multiple_of(8).min(m);
+    c.par_chunks_mut(rows * n).enumerate().for_each(|(i, c)| {
+        gemm_block(c, a.rows(i * rows, c.len() / n), b, beta);
+    });
+}
+
+/// [`gemm`] on one thread.
+pub(crate) fn gemm_block(c: &mut [f32], a: Mat, b: Mat, beta: f32) {
+    let ([m, k], n) = (a.dims, b.dims[1]);
+    debug_assert!(c.len() == m * n);
+    // SAFETY: every element of `a` and `b` lies in its storage (checked by
+    // `Mat`'s constructors), `c` is `m x n` dense and borrowed mutably, so
+    // no operand aliases it.
+    unsafe {
+        matrixmultiply::sgemm(
+            m,
+            k,
+            n,
+            1.0,
+            a.data.as_ptr().add(a.offset),
+            a.strides[0] as isize,
+            a.strides[1] as isize,
+            b.data.as_ptr().add(b.offset),
+            b.strides[0] as isize,
+            b.strides[1] as isize,
+            beta,
+            c.as_mut_ptr(),
+            n as isize,
+            1,
+        );
     }
 }

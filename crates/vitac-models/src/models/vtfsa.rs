@@ -630,7 +630,10 @@ impl SelfAttention2d {
             None => attended,
         };
         let pooled = Tensor::cat(
-            vec![vis.mean_dim(1).reshape([b, cv]), tac.mean_dim(1).reshape([b, ct])],
+            vec![
+                vis.mean_dim(1).reshape([b, cv]),
+                tac.mean_dim(1).reshape([b, ct]),
+            ],
             1,
         ); // [B, C_F]: the mean of the tokens [v_p; t_q]
         attended * self.gamma.val().unsqueeze() + pooled
@@ -1178,7 +1181,8 @@ mod tests {
             let probe = Tensor::<2>::random([2, cv + ct], normal, &device);
             let (y, _) = attention.forward(tokens(slice_concat(vis.clone(), tac.clone())), false);
             let explicit = y.mean_dim(1).reshape([2, cv + ct]);
-            let factorised = attention.pooled_over_slice_pairs(tokens(vis.clone()), tokens(tac.clone()));
+            let factorised =
+                attention.pooled_over_slice_pairs(tokens(vis.clone()), tokens(tac.clone()));
             assert!(max_diff(explicit.clone(), factorised.clone()) < 1e-5);
             let grads_of = |out: Tensor<2>| (out * probe.clone()).sum().backward();
             let (ge, gf) = (grads_of(explicit), grads_of(factorised));

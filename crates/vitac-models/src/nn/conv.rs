@@ -8,19 +8,23 @@
 //! gradient as an output-sized kernel), which it runs as one small GEMM per
 //! input channel with as many rows as the kernel has positions (9 for 3x3).
 //! Together they were about a third of CNN+LSTM's profile (README's
-//! performance section). Here every pass is one matmul over
-//! the input's patches, laid out once, transposed, as
-//! `cols = [C kh kw, B Ho Wo]` (im2col; each kernel position of a channel is
-//! runs of input rows), with the weight `W` as `[O, C kh kw]` and the output
-//! gradient as `dY = [O, B Ho Wo]`:
+//! performance section). Here every pass is a matmul per image over its
+//! patches, laid out once, transposed, as `cols_b = [C kh kw, Ho Wo]`
+//! (im2col; each kernel position of a channel is runs of input rows), with
+//! the weight `W` as `[O, C kh kw]` and the image's output gradient as it
+//! lies in NCHW, `dY_b = [O, Ho Wo]`:
 //!
-//! - forward `Y = W cols`,
-//! - weight gradient `dW = dY cols^T`,
-//! - input gradient `dX = col2im(W^T dY)` (each patch value added back where
-//!   it was read),
+//! - forward `Y_b = W cols_b`, written in place in the `[B, O, Ho, Wo]` output,
+//! - weight gradient `dW = sum_b dY_b cols_b^T`,
+//! - input gradient `dX_b = col2im(W^T dY_b)` (each patch value added back
+//!   where it was read),
 //!
-//! in chunks of images that keep the columns within a fixed budget. A bias
-//! is added after the convolution, so its gradient is Burn's sum.
+//! by `matrixmultiply` on the operands' strides (no transposed copies, no
+//! gather of `dY` or scatter of `Y` between layouts), one image a thread
+//! where a chunk has as many images as threads, each product's rows split
+//! among them where it has fewer; in chunks of images that keep the columns
+//! within a fixed budget. A bias is added after the convolution, so its
+//! gradient is Burn's sum.
 //! Pointwise unstrided unpadded kernels keep Burn's forward, which is
 //! already one GEMM on the NCHW data. Other backends, dtypes, grouped
 //! convolutions and asymmetric padding get Burn's convolution.
@@ -30,7 +34,7 @@ use burn::backend::autodiff::checkpoint::strategy::NoCheckpointing;
 use burn::backend::autodiff::grads::Gradients;
 use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
 use burn::backend::flex::FlexTensor;
-use burn::backend::ops::{FloatTensorOps, ModuleOps};
+use burn::backend::ops::ModuleOps;
 use burn::backend::tensor::FloatTensor;
 use burn::backend::{Autodiff, Flex};
 use burn::nn::conv::Conv2d;
@@ -39,7 +43,7 @@ use burn::tensor::ops::ConvOptions;
 use burn::tensor::{DType, Tensor, TensorData};
 use rayon::prelude::*;
 
-use crate::cpu::dense;
+use crate::cpu::{dense, gemm, gemm_block, Mat};
 
 /// im2col values a chunk holds at most (32 MiB of f32).
 const COLS_BUDGET: usize = 8 << 20;
@@ -287,36 +291,39 @@ impl Geometry {
         cols
     }
 
-    /// Adds `dcols` `[C kh kw, images Ho Wo]` into `dx`, the `[images, C, H, W]`
-    /// gradient of the images from the chunk's first, one image channel a task.
-    fn col2im(&self, dcols: &[f32], images: usize, dx: &mut [f32]) {
+    /// Adds `dcols` `[C kh kw, Ho Wo]`, one image's patch gradients, into
+    /// `dx`, its `[C, H, W]` gradient; one channel a task where `parallel`.
+    fn col2im(&self, dcols: &[f32], dx: &mut [f32], parallel: bool) {
         let [kh, kw] = self.kernel;
         let (positions, plane_len) = (self.positions(), self.height * self.width);
-        let rows = images * positions;
-        dx.par_chunks_mut(plane_len)
-            .enumerate()
-            .for_each(|(bc, plane)| {
-                let (b, c) = (bc / self.channels, bc % self.channels);
-                for (i, j) in (0..kh).flat_map(|i| (0..kw).map(move |j| (i, j))) {
-                    let k = (c * kh + i) * kw + j;
-                    let src = &dcols[k * rows + b * positions..][..positions];
-                    self.col2im_plane(src, (i, j), plane);
-                }
-            });
+        let channel = |(c, plane): (usize, &mut [f32])| {
+            for (i, j) in (0..kh).flat_map(|i| (0..kw).map(move |j| (i, j))) {
+                let k = (c * kh + i) * kw + j;
+                self.col2im_plane(&dcols[k * positions..][..positions], (i, j), plane);
+            }
+        };
+        if parallel {
+            dx.par_chunks_mut(plane_len).enumerate().for_each(channel);
+        } else {
+            dx.chunks_mut(plane_len).enumerate().for_each(channel);
+        }
     }
 }
 
-fn matmul(lhs: FlexTensor, rhs: FlexTensor) -> FlexTensor {
-    <Flex as FloatTensorOps<Flex>>::float_matmul(lhs, rhs)
+/// Whether a chunk's images are shared among the pool's threads, one image's
+/// products a task on one thread; with fewer images than threads, the images
+/// go in turn and each product's rows are split among the threads instead.
+fn by_image(images: usize) -> bool {
+    images >= rayon::current_num_threads()
 }
 
 fn matrix(values: Vec<f32>, rows: usize, columns: usize) -> FlexTensor {
     FlexTensor::from_data(TensorData::new(values, [rows, columns]))
 }
 
-/// `Y [B, O, Ho, Wo] = W cols`, chunk by chunk; with `keep`, also the
-/// columns `[C kh kw, B Ho Wo]` where the whole batch is one chunk, for the
-/// weight gradient to reuse.
+/// `Y [B, O, Ho, Wo]`, image b's `[O, Ho Wo]` being `W cols_b`, chunk by
+/// chunk; with `keep`, also the columns `[C kh kw, B Ho Wo]` where the whole
+/// batch is one chunk, for the weight gradient to reuse.
 fn forward(
     x: FlexTensor,
     weight: FlexTensor,
@@ -330,40 +337,33 @@ fn forward(
         return (y, None);
     }
     let (x, w) = (dense(&x), dense(&weight));
-    let w = w.reshape([geo.out_channels, geo.patch_len()].into());
-    let (out_ch, positions) = (geo.out_channels, geo.positions());
-    let [ho, wo] = geo.out_hw;
+    let (out_ch, positions, patch_len) = (geo.out_channels, geo.positions(), geo.patch_len());
+    let w = Mat::dense(w.storage::<f32>(), [out_ch, patch_len]);
     let per_chunk = geo.images_per_chunk();
-    let whole = per_chunk >= geo.batch;
     let mut kept = None;
-    let mut out = (geo.batch > 1).then(|| vec![0.0f32; geo.batch * out_ch * positions]);
+    let mut out = vec![0.0f32; geo.batch * out_ch * positions];
     for first in (0..geo.batch).step_by(per_chunk) {
         let images = per_chunk.min(geo.batch - first);
         let rows = images * positions;
-        let cols = matrix(
-            geo.im2col(x.storage::<f32>(), first, images),
-            geo.patch_len(),
-            rows,
-        );
-        if keep && whole {
-            kept = Some(cols.clone());
+        let cols = geo.im2col(x.storage::<f32>(), first, images);
+        let image_cols =
+            |b: usize| Mat::dense(&cols, [patch_len, rows]).cols(b * positions, positions);
+        let ys = out[first * out_ch * positions..][..images * out_ch * positions]
+            .chunks_mut(out_ch * positions);
+        if by_image(images) {
+            ys.collect::<Vec<_>>()
+                .into_par_iter()
+                .enumerate()
+                .for_each(|(b, y)| gemm_block(y, w, image_cols(b), 0.0));
+        } else {
+            ys.enumerate()
+                .for_each(|(b, y)| gemm(y, w, image_cols(b), 0.0));
         }
-        let y = dense(&matmul(w.clone(), cols)); // [O, images Ho Wo]
-        let Some(out) = out.as_mut() else {
-            // One image: `W cols` is `[O, Ho Wo]`, the output's own layout.
-            return (y.reshape([1, out_ch, ho, wo].into()), kept);
-        };
-        let ys = y.storage::<f32>();
-        out[first * out_ch * positions..][..images * out_ch * positions]
-            .par_chunks_mut(out_ch * positions)
-            .enumerate()
-            .for_each(|(b, image)| {
-                for (o, plane) in image.chunks_exact_mut(positions).enumerate() {
-                    plane.copy_from_slice(&ys[o * rows + b * positions..][..positions]);
-                }
-            });
+        if keep && images == geo.batch {
+            kept = Some(matrix(cols, patch_len, rows));
+        }
     }
-    let out = out.unwrap_or_default();
+    let [ho, wo] = geo.out_hw;
     let y = FlexTensor::from_data(TensorData::new(out, [geo.batch, out_ch, ho, wo]));
     (y, kept)
 }
@@ -376,9 +376,10 @@ struct Wanted {
 }
 
 /// `(dX [B, C, H, W], dW [O, C, kh, kw])` from the output gradient `grad`
-/// `[B, O, Ho, Wo]`: per chunk, `dY` as `[O, images Ho Wo]`, `dW += dY cols^T`
-/// and `dX = col2im(W^T dY)`; `kept_cols` are the forward pass's columns of
-/// the whole batch, if it kept them.
+/// `[B, O, Ho, Wo]`, image b's `dY_b` being `[O, Ho Wo]` as it lies: per
+/// chunk, `dW += sum_b dY_b cols_b^T` and `dX_b = col2im(W^T dY_b)`;
+/// `kept_cols` are the forward pass's columns of the whole batch, if it
+/// kept them.
 fn backward(
     x: &FlexTensor,
     weight: &FlexTensor,
@@ -389,56 +390,63 @@ fn backward(
 ) -> (Option<FlexTensor>, Option<FlexTensor>) {
     let geo = Geometry::new(x, weight, options);
     let (out_ch, positions, patch_len) = (geo.out_channels, geo.positions(), geo.patch_len());
-    let (x, grad) = (dense(x), dense(grad));
-    let w = dense(weight).reshape([out_ch, patch_len].into());
-    let w_t = <Flex as FloatTensorOps<Flex>>::float_swap_dims(w, 0, 1); // [C kh kw, O]
+    let (x, grad, weight) = (dense(x), dense(grad), dense(weight));
+    let w = Mat::dense(weight.storage::<f32>(), [out_ch, patch_len]);
     let (xs, gs) = (x.storage::<f32>(), grad.storage::<f32>());
-    let plane_len = geo.height * geo.width;
-    let mut dx = wanted
-        .input
-        .then(|| vec![0.0f32; geo.batch * geo.channels * plane_len]);
-    let mut dw: Option<FlexTensor> = None;
+    let image_len = geo.channels * geo.height * geo.width;
+    let mut dx = wanted.input.then(|| vec![0.0f32; geo.batch * image_len]);
+    let mut dw = wanted.weight.then(|| vec![0.0f32; out_ch * patch_len]);
     let per_chunk = geo.images_per_chunk();
     for first in (0..geo.batch).step_by(per_chunk) {
         let images = per_chunk.min(geo.batch - first);
-        let rows = images * positions;
-        let image_grads = &gs[first * out_ch * positions..][..images * out_ch * positions];
-        let dy = if images == 1 {
-            image_grads.to_vec()
-        } else {
-            let mut dy = vec![0.0f32; out_ch * rows];
-            dy.par_chunks_mut(rows).enumerate().for_each(|(o, row)| {
-                for (b, dst) in row.chunks_exact_mut(positions).enumerate() {
-                    dst.copy_from_slice(&image_grads[(b * out_ch + o) * positions..][..positions]);
-                }
-            });
-            dy
+        let dy = |b: usize| {
+            Mat::dense(
+                &gs[(first + b) * out_ch * positions..][..out_ch * positions],
+                [out_ch, positions],
+            )
         };
-        let dy = matrix(dy, out_ch, rows);
-        if wanted.weight {
+        if let Some(dw) = dw.as_mut() {
             let cols = match (&kept_cols, first) {
                 (Some(cols), 0) => cols.clone(),
-                _ => matrix(geo.im2col(xs, first, images), patch_len, rows),
+                _ => matrix(geo.im2col(xs, first, images), patch_len, images * positions),
             };
-            let cols_t = <Flex as FloatTensorOps<Flex>>::float_swap_dims(cols, 0, 1);
-            let part = matmul(dy.clone(), cols_t); // [O, C kh kw]
-            dw = Some(match dw {
-                Some(t) => <Flex as FloatTensorOps<Flex>>::float_add(t, part),
-                None => part,
+            let cols = Mat::of(&cols);
+            let image_cols_t = |b: usize| cols.cols(b * positions, positions).t();
+            add_weight_gradient(dw, images, |acc, b, parallel| {
+                if parallel {
+                    gemm(acc, dy(b), image_cols_t(b), 1.0)
+                } else {
+                    gemm_block(acc, dy(b), image_cols_t(b), 1.0)
+                }
             });
         }
         if let Some(dx) = dx.as_mut() {
-            let dcols = dense(&matmul(w_t.clone(), dy)); // [C kh kw, images Ho Wo]
-            let chunk =
-                &mut dx[first * geo.channels * plane_len..][..images * geo.channels * plane_len];
-            geo.col2im(dcols.storage::<f32>(), images, chunk);
+            let chunk = &mut dx[first * image_len..][..images * image_len];
+            let image = |(b, dx): (usize, &mut [f32]), parallel: bool| {
+                let mut dcols = vec![0.0f32; patch_len * positions];
+                if parallel {
+                    gemm(&mut dcols, w.t(), dy(b), 0.0);
+                } else {
+                    gemm_block(&mut dcols, w.t(), dy(b), 0.0);
+                }
+                geo.col2im(&dcols, dx, parallel);
+            };
+            if by_image(images) {
+                chunk
+                    .par_chunks_mut(image_len)
+                    .enumerate()
+                    .for_each(|item| image(item, false));
+            } else {
+                chunk
+                    .chunks_mut(image_len)
+                    .enumerate()
+                    .for_each(|item| image(item, true));
+            }
         }
     }
     let [kh, kw] = geo.kernel;
-    let dw = wanted.weight.then(|| {
-        let dw = dw.unwrap_or_else(|| matrix(vec![0.0; out_ch * patch_len], out_ch, patch_len));
-        dense(&dw).reshape([out_ch, geo.channels, kh, kw].into())
-    });
+    let dw =
+        dw.map(|dw| FlexTensor::from_data(TensorData::new(dw, [out_ch, geo.channels, kh, kw])));
     let dx = dx.map(|v| {
         FlexTensor::from_data(TensorData::new(
             v,
@@ -446,6 +454,35 @@ fn backward(
         ))
     });
     (dx, dw)
+}
+
+/// Adds the weight gradients of `images` images into `dw` by
+/// `product(acc, b, parallel)` (`acc += dY_b cols_b^T`). Shared among the
+/// threads, the images go in fixed contiguous groups, one accumulator a
+/// group, summed in group order: the result does not depend on which
+/// thread ran what.
+fn add_weight_gradient(
+    dw: &mut [f32],
+    images: usize,
+    product: impl Fn(&mut [f32], usize, bool) + Sync,
+) {
+    if !by_image(images) {
+        (0..images).for_each(|b| product(dw, b, true));
+        return;
+    }
+    let per_group = images.div_ceil(rayon::current_num_threads());
+    let groups: Vec<Vec<f32>> = (0..images.div_ceil(per_group))
+        .into_par_iter()
+        .map(|g| {
+            let mut acc = vec![0.0f32; dw.len()];
+            (g * per_group..((g + 1) * per_group).min(images))
+                .for_each(|b| product(&mut acc, b, false));
+            acc
+        })
+        .collect();
+    for acc in groups {
+        dw.iter_mut().zip(&acc).for_each(|(d, a)| *d += a);
+    }
 }
 
 #[cfg(test)]
@@ -517,7 +554,20 @@ mod tests {
             // 200 x 210 positions x 72 columns: two images a chunk.
             case([8, 4], [3, 3], [1, 1], [1, 1], [3, 200, 210]),
         ];
-        for c in cases {
+        // On one thread every chunk goes one image a task; on two, chunks of
+        // two images too, their weight gradients in two groups; on four, more
+        // than a chunk's images, each product's rows are split: every path on
+        // any machine.
+        let pools = [1, 2, 4].map(|threads| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .expect("a thread pool")
+        });
+        for (pool, c) in pools.iter().flat_map(|p| cases.iter().map(move |c| (p, c))) {
+            pool.install(|| check(c, &device));
+        }
+        fn check(c: &Case, device: &Device) {
             let [cin, cout] = c.channels;
             let [b, h, w] = c.input;
             let conv = Conv2dConfig::new(c.channels, c.kernel)
@@ -530,13 +580,13 @@ mod tests {
                     c.padding[1],
                 ))
                 .with_bias(c.bias)
-                .init(&device);
+                .init(device);
             let shape = if c.view {
                 [b, cin, w, h]
             } else {
                 [b, cin, h, w]
             };
-            let mut x = Tensor::<4>::random(shape, Distribution::Normal(0.0, 1.0), &device);
+            let mut x = Tensor::<4>::random(shape, Distribution::Normal(0.0, 1.0), device);
             if c.input_grad {
                 x = x.require_grad();
             }
@@ -553,7 +603,7 @@ mod tests {
             let burns = conv.forward(input());
             assert_eq!(ours.dims(), burns.dims());
             assert_eq!(ours.dims()[1], cout);
-            let probe = Tensor::<4>::random(ours.dims(), Distribution::Normal(0.0, 1.0), &device);
+            let probe = Tensor::<4>::random(ours.dims(), Distribution::Normal(0.0, 1.0), device);
             let (a, bv) = (values(ours.clone()), values(burns.clone()));
             let scale = bv.iter().fold(0.0f32, |m, v| m.max(v.abs()));
             for (p, q) in a.iter().zip(&bv) {

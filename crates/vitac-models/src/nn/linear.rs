@@ -28,9 +28,7 @@ use burn::backend::{Autodiff, Flex};
 use burn::nn::Linear;
 use burn::tensor::{DType, Tensor, TensorData};
 
-use rayon::prelude::*;
-
-use crate::cpu::{dense, non_negative, record, Mat};
+use crate::cpu::{dense, gemm, non_negative, record, Mat};
 
 /// `layer.forward(x)` with `x` `[..., d_in]` folded to `[rows, d_in]` first:
 /// `[..., d_in] -> [..., d_out]`.
@@ -154,52 +152,6 @@ fn forward(x: &FlexTensor, w: &FlexTensor, b: Option<&FlexTensor>) -> FlexTensor
     };
     gemm(&mut y, xv, wv, beta);
     tensor(y, [rows, d_out])
-}
-
-/// `c = a b + beta c` for row-major dense `c` `[m, n]`, by `matrixmultiply`,
-/// a block of rows a thread (the products here are large enough to share).
-fn gemm(c: &mut [f32], a: Mat, b: Mat, beta: f32) {
-    let ([m, k], n) = (a.dims, b.dims[1]);
-    assert!(
-        b.dims[0] == k && c.len() == m * n,
-        "matmul of mismatched shapes"
-    );
-    if m * n == 0 {
-        return;
-    }
-    // Blocks of whole 8-row kernel tiles, one a thread.
-    let threads = rayon::current_num_threads().max(1);
-    let rows = m.div_ceil(threads).next_multiple_of(8).min(m);
-    c.par_chunks_mut(rows * n).enumerate().for_each(|(i, c)| {
-        gemm_block(c, a.rows(i * rows, c.len() / n), b, beta);
-    });
-}
-
-/// [`gemm`] on one thread.
-fn gemm_block(c: &mut [f32], a: Mat, b: Mat, beta: f32) {
-    let ([m, k], n) = (a.dims, b.dims[1]);
-    debug_assert!(c.len() == m * n);
-    // SAFETY: every element of `a` and `b` lies in its storage (checked by
-    // `Mat`'s constructors), `c` is `m x n` dense and borrowed mutably, so
-    // no operand aliases it.
-    unsafe {
-        matrixmultiply::sgemm(
-            m,
-            k,
-            n,
-            1.0,
-            a.data.as_ptr().add(a.offset),
-            a.strides[0] as isize,
-            a.strides[1] as isize,
-            b.data.as_ptr().add(b.offset),
-            b.strides[0] as isize,
-            b.strides[1] as isize,
-            beta,
-            c.as_mut_ptr(),
-            n as isize,
-            1,
-        );
-    }
 }
 
 #[cfg(test)]
