@@ -143,12 +143,16 @@ fn forward(
         .for_each(|(task, (y, stats))| {
             let x = &xs[task * ROWS_PER_TASK * d..];
             for ((yr, xr), st) in y.chunks_exact_mut(d).zip(x.chunks_exact(d)).zip(stats) {
-                let mean = xr.iter().sum::<f32>() / d as f32;
-                let var = xr.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / d as f32;
+                let mean = lane_sum(xr, xr, |v, _| v) / d as f32;
+                let var = lane_sum(xr, xr, |v, _| (v - mean) * (v - mean)) / d as f32;
                 let rstd = 1.0 / (var + epsilon).sqrt();
                 *st = (mean, rstd);
-                for (i, (o, &v)) in yr.iter_mut().zip(xr).enumerate() {
-                    *o = (v - mean) * rstd * g[i] + b.map_or(0.0, |b| b[i]);
+                let normed = yr.iter_mut().zip(xr).zip(g);
+                match b {
+                    Some(b) => normed
+                        .zip(b)
+                        .for_each(|(((o, &v), &gi), &bi)| *o = (v - mean) * rstd * gi + bi),
+                    None => normed.for_each(|((o, &v), &gi)| *o = (v - mean) * rstd * gi),
                 }
             }
         });
@@ -176,26 +180,23 @@ fn backward(
             let at = task * ROWS_PER_TASK * d;
             let (x, dy) = (&xs[at..], &dy[at..]);
             let (mut dgamma, mut dbeta) = (vec![0.0f32; d], vec![0.0f32; d]);
+            let mut gs_row = vec![0.0f32; d];
             let rows = dx
                 .chunks_exact_mut(d)
                 .zip(x.chunks_exact(d))
                 .zip(dy.chunks_exact(d));
             for (((dxr, xr), dyr), &(mean, rstd)) in rows.zip(stats) {
                 // g = dy gamma; x^ = (x - mean) rstd.
-                let (mut mean_g, mut mean_gx) = (0.0f32, 0.0f32);
-                for i in 0..d {
-                    let xhat = (xr[i] - mean) * rstd;
-                    let gi = dyr[i] * g[i];
-                    mean_g += gi;
-                    mean_gx += gi * xhat;
-                    dgamma[i] += dyr[i] * xhat;
-                    dbeta[i] += dyr[i];
+                for (((dg, db), &dy), &x) in dgamma.iter_mut().zip(&mut dbeta).zip(dyr).zip(xr) {
+                    *dg += dy * (x - mean) * rstd;
+                    *db += dy;
                 }
-                mean_g /= d as f32;
-                mean_gx /= d as f32;
-                for i in 0..d {
-                    let xhat = (xr[i] - mean) * rstd;
-                    dxr[i] = rstd * (dyr[i] * g[i] - mean_g - xhat * mean_gx);
+                let gs = dyr.iter().zip(g).map(|(dy, g)| dy * g);
+                gs_row.iter_mut().zip(gs).for_each(|(o, v)| *o = v);
+                let mean_g = lane_sum(&gs_row, &gs_row, |gi, _| gi) / d as f32;
+                let mean_gx = lane_sum(&gs_row, xr, |gi, x| gi * (x - mean) * rstd) / d as f32;
+                for ((o, &gi), &x) in dxr.iter_mut().zip(&gs_row).zip(xr) {
+                    *o = rstd * (gi - mean_g - (x - mean) * rstd * mean_gx);
                 }
             }
             (dgamma, dbeta)
@@ -209,6 +210,28 @@ fn backward(
         }
     }
     (dx, dgamma, dbeta)
+}
+
+/// The sum of `f(a_i, b_i)` in eight interleaved partial sums, one a vector
+/// lane (a single running sum is one dependent add a value, and the
+/// compiler may not reorder float sums itself).
+#[inline(always)]
+fn lane_sum(a: &[f32], b: &[f32], f: impl Fn(f32, f32) -> f32) -> f32 {
+    const LANES: usize = 8;
+    let mut acc = [0.0f32; LANES];
+    let (ac, bc) = (a.chunks_exact(LANES), b.chunks_exact(LANES));
+    let tail: f32 = ac
+        .remainder()
+        .iter()
+        .zip(bc.remainder())
+        .map(|(&x, &y)| f(x, y))
+        .sum();
+    for (ca, cb) in ac.zip(bc) {
+        for j in 0..LANES {
+            acc[j] += f(ca[j], cb[j]);
+        }
+    }
+    acc.iter().sum::<f32>() + tail
 }
 
 #[cfg(test)]
