@@ -230,3 +230,45 @@ pub(crate) fn gemm_block(c: &mut [f32], a: Mat, b: Mat, beta: f32) {
         );
     }
 }
+
+/// `c = a b + beta c` with the inner dimension split among the threads,
+/// each part's product summed into `c` in part order: for long reductions
+/// (weight gradients), where splitting the rows instead would have every
+/// thread pack all of `b`. On weight-gradient shapes (k = 6400-12800, m
+/// and n 64-1024, 2 threads) 3-38 % faster than [`gemm`] (README).
+pub(crate) fn gemm_split_k(c: &mut [f32], a: Mat, b: Mat, beta: f32) {
+    let ([m, k], n) = (a.dims, b.dims[1]);
+    assert!(
+        b.dims[0] == k && c.len() == m * n,
+        "matmul of mismatched shapes"
+    );
+    let threads = rayon::current_num_threads().max(1);
+    let step = k.div_ceil(threads).max(1);
+    if threads == 1 || k <= step {
+        return gemm_block(c, a, b, beta);
+    }
+    let part = |t: usize| {
+        let (k0, len) = (t * step, step.min(k - t * step));
+        (a.cols(k0, len), b.rows(k0, len))
+    };
+    let (_, rest) = rayon::join(
+        || {
+            let (a0, b0) = part(0);
+            gemm_block(c, a0, b0, beta)
+        },
+        || {
+            (1..k.div_ceil(step))
+                .into_par_iter()
+                .map(|t| {
+                    let (at, bt) = part(t);
+                    let mut p = vec![0.0f32; m * n];
+                    gemm_block(&mut p, at, bt, 0.0);
+                    p
+                })
+                .collect::<Vec<_>>()
+        },
+    );
+    for p in rest {
+        c.iter_mut().zip(&p).for_each(|(c, p)| *c += p);
+    }
+}

@@ -28,7 +28,7 @@ use burn::backend::{Autodiff, Flex};
 use burn::nn::Linear;
 use burn::tensor::{DType, Tensor, TensorData};
 
-use crate::cpu::{dense, gemm, non_negative, record, Mat};
+use crate::cpu::{dense, gemm, gemm_split_k, non_negative, record, Mat};
 
 /// `layer.forward(x)` with `x` `[..., d_in]` folded to `[rows, d_in]` first:
 /// `[..., d_in] -> [..., d_out]`.
@@ -115,7 +115,11 @@ impl<const N: usize> Backward<Flex, N> for LinearBackward {
         }
         if let Some(Some(node)) = parents.next() {
             let mut dw = vec![0.0f32; d_in * d_out];
-            gemm(&mut dw, xv.t(), dy, 0.0); // X^T dY
+            if rows >= 2 * d_in.max(d_out) {
+                gemm_split_k(&mut dw, xv.t(), dy, 0.0); // X^T dY
+            } else {
+                gemm(&mut dw, xv.t(), dy, 0.0);
+            }
             grads.register::<Flex>(node.id, tensor(dw, [d_in, d_out]));
         }
         if let Some(Some(node)) = parents.next() {
@@ -173,7 +177,8 @@ mod tests {
         let close = |a: Vec<f32>, b: Vec<f32>| {
             assert_eq!(a.len(), b.len());
             for (p, q) in a.iter().zip(&b) {
-                assert!((p - q).abs() < 1e-5, "{p} vs {q}");
+                // Relative: sums of 48 products reach 40 here.
+                assert!((p - q).abs() < 1e-5 * q.abs().max(1.0), "{p} vs {q}");
             }
         };
         for bias in [true, false] {
