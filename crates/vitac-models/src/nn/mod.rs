@@ -10,6 +10,7 @@ pub mod layer_norm;
 pub mod linear;
 pub mod mlp;
 pub mod patch;
+mod patchify;
 pub mod resnet;
 pub mod sequence;
 pub mod softmax;

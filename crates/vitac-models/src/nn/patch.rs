@@ -258,6 +258,15 @@ const FRAME_SCALE: f32 = 4.0;
 /// `[O, C, kh, kw]` is. Pixels beyond the last whole patch are dropped, as a
 /// convolution with stride = kernel drops them.
 pub fn patch_rows(x: Tensor<4>, kh: usize, kw: usize) -> (Tensor<2>, [usize; 2]) {
+    let [_, _, h, w] = x.dims();
+    match super::patchify::patch_rows_op(&x, kh, kw) {
+        Some(rows) => (rows, [h / kh, w / kw]),
+        None => patch_rows_by_reshape(x, kh, kw),
+    }
+}
+
+/// [`patch_rows`] as tensor ops (any backend).
+pub(crate) fn patch_rows_by_reshape(x: Tensor<4>, kh: usize, kw: usize) -> (Tensor<2>, [usize; 2]) {
     let [n, c, h, w] = x.dims();
     let (gh, gw) = (h / kh, w / kw);
     let x = if (gh * kh, gw * kw) == (h, w) {
