@@ -323,10 +323,11 @@ impl FactorisedAttention {
             split(linear(&self.k, x.clone())),
             split(linear(&self.v, x)),
         );
+        // Reshaped before the narrowing, so that the heads stay a view.
         let space = |y: &Tensor<5>| {
             y.clone()
-                .narrow(3, 0, half)
-                .reshape([b * t, n, half, dh])
+                .reshape([b * t, n, h, dh])
+                .narrow(2, 0, half)
                 .swap_dims(1, 2) // [BT, h/2, N, dh]
         };
         let time = |y: &Tensor<5>| {
