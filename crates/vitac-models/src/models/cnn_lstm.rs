@@ -411,6 +411,7 @@ mod tests {
     #[test]
     fn micro_model_overfits_32_clips() {
         let device = Device::flex().autodiff();
+        device.seed(0);
         let c = CnnLstmConfig::micro();
         let n = 32;
         let labels: Vec<i64> = (0..n as i64).map(|i| (i * 7 / 3) % 3).collect();

@@ -1194,6 +1194,7 @@ mod tests {
     #[test]
     fn padding_does_not_change_the_logits() {
         let device = Device::flex();
+        device.seed(0);
         for base in [
             GvtConfig::small(),
             GvtConfig {
@@ -1337,6 +1338,7 @@ mod tests {
         use burn::optim::{AdamConfig, GradientsParams};
         use burn::tensor::Int;
         let device = Device::flex().autodiff();
+        device.seed(0);
         let c = GvtConfig {
             dropout: 0.0,
             ..fitted(GvtConfig::small(), 12)

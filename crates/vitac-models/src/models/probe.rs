@@ -375,6 +375,7 @@ mod tests {
     #[test]
     fn a_padded_series_gives_the_logits_of_the_unpadded_one() {
         let device = Device::flex();
+        device.seed(0);
         let mut cfg = ProbeConfig::slip_window();
         cfg.fit_to_data(&DataFacts {
             shapes: [("taxel".to_string(), vec![32, 6])].into(),

@@ -1138,6 +1138,7 @@ mod tests {
     #[test]
     fn the_force_gain_scales_the_force_the_head_reads() {
         let device = Device::flex();
+        device.seed(0);
         let c = StrCmfNetConfig {
             force_gain: 3.0,
             ..StrCmfNetConfig::micro()

@@ -465,6 +465,7 @@ mod tests {
     fn every_blocks_time_attention_reaches_the_single_cls() {
         crate::models::fit_test::autodiff_exclusive(|| {
             let device = Device::flex().autodiff();
+            device.seed(0);
             let c = TimesformerConfig {
                 summary: Summary::SingleCls,
                 depth: 2,
@@ -540,6 +541,7 @@ mod tests {
     #[test]
     fn micro_model_overfits_32_clips() {
         let device = Device::flex().autodiff();
+        device.seed(0);
         let c = TimesformerConfig::micro();
         let n = 32;
         let labels: Vec<i64> = (0..n as i64).map(|i| (i * 7 / 3) % 3).collect();

@@ -742,6 +742,7 @@ mod tests {
     #[test]
     fn space_heads_stay_in_their_frame_and_time_heads_cross_frames() {
         let device = Device::flex();
+        device.seed(0);
         let mut a = FactorisedAttention::new(8, 2, &device);
         let x = Tensor::<4>::random([1, 2, 3, 8], Distribution::Normal(0.0, 1.0), &device);
         let y = x.clone().slice_assign(

@@ -1216,6 +1216,7 @@ mod tests {
     #[test]
     fn slice_only_and_vtfsa_at_gamma_zero_equal_direct_fusion() {
         let device = Device::flex();
+        device.seed(0);
         let direct_cfg = VtfsaConfig::micro().with_fusion(Fusion::Direct);
         let vtfsa = VtfsaConfig::micro().init(&device);
         let share = |fusion: Fusion, attention: Vec<SelfAttention2d>| Vtfsa {
@@ -1316,6 +1317,7 @@ mod tests {
         use burn::optim::{AdamConfig, GradientsParams};
         use burn::tensor::Int;
         let device = Device::flex().autodiff();
+        device.seed(0);
         let c = VtfsaConfig::micro();
         let mut m = c.init(&device);
         let n = 32;
@@ -1357,6 +1359,9 @@ mod tests {
     #[test]
     fn taxel_variant_sees_all_50_readings_and_ignores_padding() {
         let device = Device::flex();
+        // Pinned: about one initialisation in 750 has a ReLU cut every path
+        // from the first reading (seeds 0-39 all pass by 8e-5 or more).
+        device.seed(0);
         let mut c = VtfsaConfig {
             tactile: TactileInput::Taxels,
             ..VtfsaConfig::micro()

@@ -974,6 +974,7 @@ mod tests {
         use burn::optim::{AdamConfig, GradientsParams};
         use burn::tensor::{Int, TensorData};
         let device = Device::flex().autodiff();
+        device.seed(0);
         // Wider layers than `micro`: 32 arbitrary labels from random inputs
         // under any initialisation the shared generator gives.
         let c = fitted(VtnConfig {
