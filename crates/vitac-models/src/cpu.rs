@@ -185,7 +185,7 @@ pub(crate) fn span(dims: [usize; 2], strides: [usize; 2]) -> usize {
     }
 }
 
-/// `c = a b + beta c` for row-major dense `c` `[m, n]`, by `matrixmultiply`,
+/// `c = a b + beta c` for row-major dense `c` `[m, n]`, by [`gemm_block`],
 /// a block of rows a thread (for products large enough to share).
 pub(crate) fn gemm(c: &mut [f32], a: Mat, b: Mat, beta: f32) {
     let ([m, k], n) = (a.dims, b.dims[1]);
@@ -204,30 +204,108 @@ pub(crate) fn gemm(c: &mut [f32], a: Mat, b: Mat, beta: f32) {
     });
 }
 
-/// [`gemm`] on one thread.
+/// [`gemm`] on one thread, by the kernel [`gemm_kernel`] picks.
 pub(crate) fn gemm_block(c: &mut [f32], a: Mat, b: Mat, beta: f32) {
+    gemm_block_by(gemm_kernel(), c, a, b, beta)
+}
+
+/// [`gemm_block`] by `kernel`.
+fn gemm_block_by(kernel: GemmKernel, c: &mut [f32], a: Mat, b: Mat, beta: f32) {
     let ([m, k], n) = (a.dims, b.dims[1]);
     debug_assert!(c.len() == m * n);
+    if m * n == 0 {
+        return;
+    }
+    if k == 0 {
+        let scale = |x: &mut f32| *x = if beta == 0.0 { 0.0 } else { beta * *x };
+        return c.iter_mut().for_each(scale);
+    }
+    let (pa, pb) = (a.data[a.offset..].as_ptr(), b.data[b.offset..].as_ptr());
     // SAFETY: every element of `a` and `b` lies in its storage (checked by
     // `Mat`'s constructors), `c` is `m x n` dense and borrowed mutably, so
     // no operand aliases it.
     unsafe {
-        matrixmultiply::sgemm(
-            m,
-            k,
-            n,
-            1.0,
-            a.data.as_ptr().add(a.offset),
-            a.strides[0] as isize,
-            a.strides[1] as isize,
-            b.data.as_ptr().add(b.offset),
-            b.strides[0] as isize,
-            b.strides[1] as isize,
-            beta,
-            c.as_mut_ptr(),
-            n as isize,
-            1,
-        );
+        match kernel {
+            GemmKernel::Matrixmultiply => matrixmultiply::sgemm(
+                m,
+                k,
+                n,
+                1.0,
+                pa,
+                a.strides[0] as isize,
+                a.strides[1] as isize,
+                pb,
+                b.strides[0] as isize,
+                b.strides[1] as isize,
+                beta,
+                c.as_mut_ptr(),
+                n as isize,
+                1,
+            ),
+            // The gemm crate's `alpha` scales the destination, its `beta`
+            // the product.
+            GemmKernel::Gemm => gemm::gemm(
+                m,
+                n,
+                k,
+                c.as_mut_ptr(),
+                1,
+                n as isize,
+                beta != 0.0,
+                pa,
+                a.strides[1] as isize,
+                a.strides[0] as isize,
+                pb,
+                b.strides[1] as isize,
+                b.strides[0] as isize,
+                beta,
+                1.0,
+                false,
+                false,
+                false,
+                gemm::Parallelism::None,
+            ),
+        }
+    }
+}
+
+/// The single-threaded f32 GEMM kernels [`gemm_block`] can call.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum GemmKernel {
+    /// `matrixmultiply`'s (AVX2 + FMA at best).
+    Matrixmultiply,
+    /// The `gemm` crate's, which Burn's backend uses (AVX-512 kernels).
+    Gemm,
+}
+
+/// The environment variable that overrides [`gemm_kernel`]'s choice
+/// (`matrixmultiply` or `gemm`), for side-by-side timings in one build.
+pub(crate) const GEMM_KERNEL_VAR: &str = "VITAC_GEMM";
+
+/// The kernel for this process: `gemm`'s where the CPU has AVX-512, whose
+/// kernels are twice matrixmultiply's width, else matrixmultiply's, which
+/// was the faster of the two on the layers' products on an AVX2 machine
+/// (figures of both machines in the README's performance section). Chosen
+/// by the CPU, not by timing, so a run's results do not depend on the
+/// machine's load.
+pub(crate) fn gemm_kernel() -> GemmKernel {
+    static KERNEL: std::sync::OnceLock<GemmKernel> = std::sync::OnceLock::new();
+    *KERNEL.get_or_init(|| match std::env::var(GEMM_KERNEL_VAR).as_deref() {
+        Ok("matrixmultiply") => GemmKernel::Matrixmultiply,
+        Ok("gemm") => GemmKernel::Gemm,
+        _ if avx512f() => GemmKernel::Gemm,
+        _ => GemmKernel::Matrixmultiply,
+    })
+}
+
+fn avx512f() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx512f")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
     }
 }
 
@@ -270,5 +348,72 @@ pub(crate) fn gemm_split_k(c: &mut [f32], a: Mat, b: Mat, beta: f32) {
     );
     for p in rest {
         c.iter_mut().zip(&p).for_each(|(c, p)| *c += p);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `a b + beta c` by the definition, in f64.
+    fn reference(c: &[f32], a: Mat, b: Mat, beta: f32) -> Vec<f32> {
+        let ([m, k], n) = (a.dims, b.dims[1]);
+        let at =
+            |x: &Mat, r: usize, j: usize| x.data[x.offset + r * x.strides[0] + j * x.strides[1]];
+        (0..m * n)
+            .map(|i| {
+                let (r, j) = (i / n, i % n);
+                let dot: f64 = (0..k)
+                    .map(|l| at(&a, r, l) as f64 * at(&b, l, j) as f64)
+                    .sum();
+                (dot + beta as f64 * c[i] as f64) as f32
+            })
+            .collect()
+    }
+
+    /// Both kernels, on operands as the layers pass them (dense, a
+    /// transposed view, an offset view), with and without accumulating,
+    /// and with an empty inner dimension.
+    #[test]
+    fn both_kernels_equal_the_definition_on_strided_operands() {
+        let values = |len: usize, seed: usize| -> Vec<f32> {
+            (0..len)
+                .map(|i| (((i * 7919 + seed * 104729) % 211) as f32 - 105.0) / 50.0)
+                .collect()
+        };
+        let (m, k, n) = (37, 29, 45);
+        let dense_a = values(m * k, 1);
+        let a_t = values(k * m, 2); // a stored [k, m]
+        let padded_b = values(3 + (k - 1) * (n + 5) + n, 3); // rows of n + 5, from 3
+        let b_t = values(n * k, 5); // b stored [n, k]
+        for kernel in [GemmKernel::Matrixmultiply, GemmKernel::Gemm] {
+            for beta in [0.0, 1.0, 0.5] {
+                let cases = [
+                    (
+                        Mat::dense(&dense_a, [m, k]),
+                        Mat::new(&padded_b, 3, [k, n], [n + 5, 1]),
+                    ),
+                    (Mat::dense(&a_t, [k, m]).t(), Mat::dense(&b_t, [n, k]).t()),
+                    (
+                        Mat::dense(&dense_a, [m, k]).cols(0, 0),
+                        Mat::new(&padded_b, 3, [0, n], [n + 5, 1]),
+                    ),
+                ];
+                for (case, (a, b)) in cases.into_iter().enumerate() {
+                    let mut c = values(m * n, 4);
+                    let expected = reference(&c, a, b, beta);
+                    gemm_block_by(kernel, &mut c, a, b, beta);
+                    let worst = c
+                        .iter()
+                        .zip(&expected)
+                        .map(|(x, y)| (x - y).abs())
+                        .fold(0.0, f32::max);
+                    assert!(
+                        worst < 1e-4,
+                        "{kernel:?}, beta {beta}, case {case}: off by {worst}"
+                    );
+                }
+            }
+        }
     }
 }

@@ -19,7 +19,7 @@
 //! - input gradient `dX_b = col2im(W^T dY_b)` (each patch value added back
 //!   where it was read),
 //!
-//! by `matrixmultiply` on the operands' strides (no transposed copies, no
+//! by `cpu::gemm` on the operands' strides (no transposed copies, no
 //! gather of `dY` or scatter of `Y` between layouts), one image a thread
 //! where a chunk has as many images as threads, each product's rows split
 //! among them where it has fewer; in chunks of images that keep the columns

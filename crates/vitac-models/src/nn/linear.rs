@@ -14,11 +14,11 @@
 //! Why the op: on the CPU backend, `Y = X W + b` is one GEMM call onto rows
 //! prefilled with the bias (no separate pass adding it), and the backward
 //! pass `dX = dY W^T`, `dW = X^T dY`, `db = sum_rows dY` reads its operands
-//! where they lie, by strides. Its GEMM is `matrixmultiply`'s (already in
-//! the build, by ndarray), its rows split among the pool's threads (the
-//! weight gradient's long reduction split instead, `cpu::gemm_split_k`): on
-//! the products of these layers it ran 10-25 % faster than the `gemm`
-//! crate Burn's backend uses (README's performance section).
+//! where they lie, by strides. Its GEMM is `cpu::gemm`, its rows split
+//! among the pool's threads (the weight gradient's long reduction split
+//! instead, `cpu::gemm_split_k`), each part by the kernel `cpu::gemm_kernel`
+//! picks for the CPU: `matrixmultiply`'s on AVX2, the `gemm` crate's (Burn's
+//! own) on AVX-512 (README's performance section).
 
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::grads::Gradients;
