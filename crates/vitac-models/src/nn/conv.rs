@@ -231,8 +231,15 @@ impl Geometry {
                 // value, so the gather vectorises), then the last value alone.
                 let dst = &mut dst[inside.clone()];
                 let whole = ((src.len() - at) / sw).min(dst.len());
-                for (d, step) in dst.iter_mut().zip(src[at..].chunks_exact(sw)) {
-                    *d = step[0];
+                match sw {
+                    2 => gather_every::<2>(dst, &src[at..]),
+                    3 => gather_every::<3>(dst, &src[at..]),
+                    4 => gather_every::<4>(dst, &src[at..]),
+                    _ => {
+                        for (d, step) in dst.iter_mut().zip(src[at..].chunks_exact(sw)) {
+                            *d = step[0];
+                        }
+                    }
                 }
                 if whole < dst.len() {
                     dst[whole] = src[at + whole * sw];
@@ -264,8 +271,15 @@ impl Geometry {
             } else {
                 let src = &src[inside.clone()];
                 let whole = ((dst.len() - at) / sw).min(src.len());
-                for (step, s) in dst[at..].chunks_exact_mut(sw).zip(src) {
-                    step[0] += s;
+                match sw {
+                    2 => scatter_add_every::<2>(&mut dst[at..], src),
+                    3 => scatter_add_every::<3>(&mut dst[at..], src),
+                    4 => scatter_add_every::<4>(&mut dst[at..], src),
+                    _ => {
+                        for (step, s) in dst[at..].chunks_exact_mut(sw).zip(src) {
+                            step[0] += s;
+                        }
+                    }
                 }
                 if whole < src.len() {
                     dst[at + whole * sw] += src[whole];
@@ -485,6 +499,25 @@ fn add_weight_gradient(
     }
 }
 
+/// `dst[i] = src[S i]` over the whole strides of `src`: a stride known
+/// at compile time, so the loop compiles to shuffles instead of one
+/// multiply and one load a value.
+fn gather_every<const S: usize>(dst: &mut [f32], src: &[f32]) {
+    let (steps, _) = src.as_chunks::<S>();
+    for (d, step) in dst.iter_mut().zip(steps) {
+        *d = step[0];
+    }
+}
+
+/// `dst[S i] += src[i]` over the whole strides of `dst` (the transpose of
+/// [`gather_every`]).
+fn scatter_add_every<const S: usize>(dst: &mut [f32], src: &[f32]) {
+    let (steps, _) = dst.as_chunks_mut::<S>();
+    for (step, s) in steps.iter_mut().zip(src) {
+        step[0] += s;
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -551,6 +584,8 @@ mod tests {
             case([3, 8], [3, 3], [2, 2], [1, 1], [1, 12, 10]),
             // Padding wider than the kernel's reach on the left.
             case([2, 3], [2, 2], [3, 3], [3, 3], [2, 5, 4]),
+            // Stride 4 (the gathers are compiled for strides 2, 3 and 4).
+            case([2, 3], [5, 5], [4, 4], [2, 2], [2, 13, 11]),
             // 200 x 210 positions x 72 columns: two images a chunk.
             case([8, 4], [3, 3], [1, 1], [1, 1], [3, 200, 210]),
         ];
