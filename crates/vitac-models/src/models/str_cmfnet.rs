@@ -80,6 +80,7 @@ use vitac_data::task::{
 use vitac_data::StreamKind;
 
 use crate::io::{AttentionMap, InputError, Inputs, Outputs, Readout, TokenPlace};
+use crate::nn::batch_norm::batch_norm;
 use crate::nn::cross_modal::{CrossModalFusion, FusionWeights};
 use crate::nn::frm::FeatureRectification;
 use crate::nn::layer_norm::layer_norm;
@@ -1030,7 +1031,7 @@ impl StrCmfNet {
         // would erase the one input every label is relative to.
         let pooled = Tensor::cat(pooled, 1);
         let pooled = match &self.pooled_norm {
-            Some(norm) => norm.forward(pooled),
+            Some(norm) => batch_norm(norm, pooled),
             None => pooled,
         };
         let visual = self.dropout.forward(pooled);

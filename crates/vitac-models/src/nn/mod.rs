@@ -1,6 +1,7 @@
 //! Shared building blocks. Every forward documents its shapes.
 
 pub mod attention;
+pub mod batch_norm;
 pub mod conv;
 pub mod cross_modal;
 pub mod frm;

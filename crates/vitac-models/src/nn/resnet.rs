@@ -12,6 +12,7 @@
 use burn::module::Module;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 
+use crate::nn::batch_norm::batch_norm;
 use crate::nn::conv::conv2d;
 use burn::nn::pool::{MaxPool2d, MaxPool2dConfig};
 use burn::nn::{BatchNorm, BatchNormConfig, PaddingConfig2d};
@@ -160,10 +161,10 @@ impl BasicBlock {
 
     /// x `[B, cin, H, W]` -> `[B, cout, H / stride, W / stride]`.
     fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        let y = relu(self.bn1.forward(conv2d(&self.conv1, x.clone())));
-        let y = self.bn2.forward(conv2d(&self.conv2, y));
+        let y = relu(batch_norm(&self.bn1, conv2d(&self.conv1, x.clone())));
+        let y = batch_norm(&self.bn2, conv2d(&self.conv2, y));
         let shortcut = match &self.downsample {
-            Some(d) => d.bn.forward(conv2d(&d.conv, x)),
+            Some(d) => batch_norm(&d.bn, conv2d(&d.conv, x)),
             None => x,
         };
         relu(y + shortcut)
@@ -187,7 +188,7 @@ impl ResNet {
     /// images `[B, 3, H, W]` -> feature map `[B, C, H', W']` (see
     /// [`ResNetConfig::out_grid`]).
     pub fn forward(&self, images: Tensor<4>) -> Tensor<4> {
-        let x = relu(self.bn1.forward(conv2d(&self.conv1, images))); // [B, w, H/2, W/2]
+        let x = relu(batch_norm(&self.bn1, conv2d(&self.conv1, images))); // [B, w, H/2, W/2]
         let mut x = self.pool.forward(x); // [B, w, H/4, W/4]
         for stage in &self.stages {
             for block in &stage.blocks {
