@@ -4,9 +4,8 @@
 //! Why: Burn's backend composes `batch_norm_train` and its backward pass
 //! from tensor ops: channel-first copies (`swap_dims`) for the statistics,
 //! and centring, scaling and the gradient's corrections as broadcast ops,
-//! which the CPU backend runs one `[H W]` run of a channel at a time. On
-//! the ResNet encoders' small maps (7 x 7 to 56 x 56) that was the largest
-//! item of a VTN training step (README's performance section). Here each
+//! which the CPU backend runs one `[H W]` run of a channel at a time, a
+//! short run on the ResNet encoders' small maps (7 x 7 to 56 x 56). Here each
 //! channel's statistics are one task over its `B` runs, the output one pass,
 //! and the backward pass
 //! `dx = gamma rstd (dy - mean(dy) - x^ mean(dy x^))`,
