@@ -48,6 +48,7 @@
 //!   the stages decide which parts they move.
 
 use crate::nn::conv::conv2d;
+use crate::nn::max_pool::max_pool2d;
 use burn::module::Module;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::lstm::{Lstm, LstmConfig};
@@ -456,7 +457,7 @@ impl ConvBranch {
     fn maps(&self, x: Tensor<4>) -> Tensor<4> {
         let mut x = x;
         for conv in &self.convs {
-            x = self.pool.forward(relu(conv2d(conv, x))); // [B, c, H / 2, W / 2]
+            x = max_pool2d(&self.pool, relu(conv2d(conv, x))); // [B, c, H / 2, W / 2]
         }
         x
     }

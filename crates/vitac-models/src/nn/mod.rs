@@ -9,6 +9,7 @@ pub mod fused_attention;
 pub mod gelu;
 pub mod layer_norm;
 pub mod linear;
+pub mod max_pool;
 pub mod mlp;
 pub mod patch;
 mod patchify;

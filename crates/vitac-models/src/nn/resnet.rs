@@ -14,6 +14,7 @@ use burn::nn::conv::{Conv2d, Conv2dConfig};
 
 use crate::nn::batch_norm::batch_norm;
 use crate::nn::conv::conv2d;
+use crate::nn::max_pool::max_pool2d;
 use burn::nn::pool::{MaxPool2d, MaxPool2dConfig};
 use burn::nn::{BatchNorm, BatchNormConfig, PaddingConfig2d};
 use burn::tensor::activation::relu;
@@ -189,7 +190,7 @@ impl ResNet {
     /// [`ResNetConfig::out_grid`]).
     pub fn forward(&self, images: Tensor<4>) -> Tensor<4> {
         let x = relu(batch_norm(&self.bn1, conv2d(&self.conv1, images))); // [B, w, H/2, W/2]
-        let mut x = self.pool.forward(x); // [B, w, H/4, W/4]
+        let mut x = max_pool2d(&self.pool, x); // [B, w, H/4, W/4]
         for stage in &self.stages {
             for block in &stage.blocks {
                 x = block.forward(x); // [B, w 2^s, H/2^(s+2), W/2^(s+2)]
