@@ -15,7 +15,7 @@
 //! lies in NCHW, `dY_b = [O, Ho Wo]`:
 //!
 //! - forward `Y_b = W cols_b`, written in place in the `[B, O, Ho, Wo]` output,
-//! - weight gradient `dW = sum_b dY_b cols_b^T`,
+//! - weight gradient `dW^T = sum_b cols_b dY_b^T`, transposed once at the end,
 //! - input gradient `dX_b = col2im(W^T dY_b)` (each patch value added back
 //!   where it was read),
 //!
@@ -405,11 +405,18 @@ fn backward(
     let geo = Geometry::new(x, weight, options);
     let (out_ch, positions, patch_len) = (geo.out_channels, geo.positions(), geo.patch_len());
     let (x, grad, weight) = (dense(x), dense(grad), dense(weight));
-    let w = Mat::dense(weight.storage::<f32>(), [out_ch, patch_len]);
+    // `W^T` laid out densely, so the input gradient's product reads both
+    // operands row by row (the gemm crate then packs neither).
+    let w_t = transposed(weight.storage::<f32>(), [out_ch, patch_len]);
+    let w_t = Mat::dense(&w_t, [patch_len, out_ch]);
     let (xs, gs) = (x.storage::<f32>(), grad.storage::<f32>());
     let image_len = geo.channels * geo.height * geo.width;
     let mut dx = wanted.input.then(|| vec![0.0f32; geo.batch * image_len]);
-    let mut dw = wanted.weight.then(|| vec![0.0f32; out_ch * patch_len]);
+    // `dW^T [C kh kw, O] = sum_b cols_b dY_b^T`: laid out so, the long
+    // operand (the columns) is read row by row, and what the gemm crate
+    // gathers into its panels is only `dY_b`, `O / (C kh kw)` as much
+    // (1/9 to 1/4.5 in the ResNets) as `dW = dY_b cols_b^T` would gather.
+    let mut dw_t = wanted.weight.then(|| vec![0.0f32; patch_len * out_ch]);
     let per_chunk = geo.images_per_chunk();
     for first in (0..geo.batch).step_by(per_chunk) {
         let images = per_chunk.min(geo.batch - first);
@@ -419,18 +426,18 @@ fn backward(
                 [out_ch, positions],
             )
         };
-        if let Some(dw) = dw.as_mut() {
+        if let Some(dw_t) = dw_t.as_mut() {
             let cols = match (&kept_cols, first) {
                 (Some(cols), 0) => cols.clone(),
                 _ => matrix(geo.im2col(xs, first, images), patch_len, images * positions),
             };
             let cols = Mat::of(&cols);
-            let image_cols_t = |b: usize| cols.cols(b * positions, positions).t();
-            add_weight_gradient(dw, images, |acc, b, parallel| {
+            let image_cols = |b: usize| cols.cols(b * positions, positions);
+            add_weight_gradient(dw_t, images, |acc, b, parallel| {
                 if parallel {
-                    gemm(acc, dy(b), image_cols_t(b), 1.0)
+                    gemm(acc, image_cols(b), dy(b).t(), 1.0)
                 } else {
-                    gemm_block(acc, dy(b), image_cols_t(b), 1.0)
+                    gemm_block(acc, image_cols(b), dy(b).t(), 1.0)
                 }
             });
         }
@@ -439,9 +446,9 @@ fn backward(
             let image = |(b, dx): (usize, &mut [f32]), parallel: bool| {
                 let mut dcols = vec![0.0f32; patch_len * positions];
                 if parallel {
-                    gemm(&mut dcols, w.t(), dy(b), 0.0);
+                    gemm(&mut dcols, w_t, dy(b), 0.0);
                 } else {
-                    gemm_block(&mut dcols, w.t(), dy(b), 0.0);
+                    gemm_block(&mut dcols, w_t, dy(b), 0.0);
                 }
                 geo.col2im(&dcols, dx, parallel);
             };
@@ -459,8 +466,10 @@ fn backward(
         }
     }
     let [kh, kw] = geo.kernel;
-    let dw =
-        dw.map(|dw| FlexTensor::from_data(TensorData::new(dw, [out_ch, geo.channels, kh, kw])));
+    let dw = dw_t.map(|dw_t| {
+        let dw = transposed(&dw_t, [patch_len, out_ch]);
+        FlexTensor::from_data(TensorData::new(dw, [out_ch, geo.channels, kh, kw]))
+    });
     let dx = dx.map(|v| {
         FlexTensor::from_data(TensorData::new(
             v,
@@ -470,32 +479,45 @@ fn backward(
     (dx, dw)
 }
 
-/// Adds the weight gradients of `images` images into `dw` by
-/// `product(acc, b, parallel)` (`acc += dY_b cols_b^T`). Shared among the
+/// The dense row-major `[columns, rows]` transpose of the dense row-major
+/// `[rows, columns]` matrix `m`.
+fn transposed(m: &[f32], [rows, columns]: [usize; 2]) -> Vec<f32> {
+    debug_assert_eq!(m.len(), rows * columns);
+    let mut t = vec![0.0f32; m.len()];
+    for (r, row) in m.chunks_exact(columns.max(1)).enumerate() {
+        for (c, &v) in row.iter().enumerate() {
+            t[c * rows + r] = v;
+        }
+    }
+    t
+}
+
+/// Adds the weight gradients of `images` images into `dw_t` by
+/// `product(acc, b, parallel)` (`acc += cols_b dY_b^T`). Shared among the
 /// threads, the images go in fixed contiguous groups, one accumulator a
 /// group, summed in group order: the result does not depend on which
 /// thread ran what.
 fn add_weight_gradient(
-    dw: &mut [f32],
+    dw_t: &mut [f32],
     images: usize,
     product: impl Fn(&mut [f32], usize, bool) + Sync,
 ) {
     if !by_image(images) {
-        (0..images).for_each(|b| product(dw, b, true));
+        (0..images).for_each(|b| product(dw_t, b, true));
         return;
     }
     let per_group = images.div_ceil(rayon::current_num_threads());
     let groups: Vec<Vec<f32>> = (0..images.div_ceil(per_group))
         .into_par_iter()
         .map(|g| {
-            let mut acc = vec![0.0f32; dw.len()];
+            let mut acc = vec![0.0f32; dw_t.len()];
             (g * per_group..((g + 1) * per_group).min(images))
                 .for_each(|b| product(&mut acc, b, false));
             acc
         })
         .collect();
     for acc in groups {
-        dw.iter_mut().zip(&acc).for_each(|(d, a)| *d += a);
+        dw_t.iter_mut().zip(&acc).for_each(|(d, a)| *d += a);
     }
 }
 
