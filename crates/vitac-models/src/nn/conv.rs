@@ -483,10 +483,17 @@ fn backward(
 /// `[rows, columns]` matrix `m`.
 fn transposed(m: &[f32], [rows, columns]: [usize; 2]) -> Vec<f32> {
     debug_assert_eq!(m.len(), rows * columns);
+    // In 16 x 16 tiles, so the writes of a tile stay in 16 cache lines.
+    const TILE: usize = 16;
     let mut t = vec![0.0f32; m.len()];
-    for (r, row) in m.chunks_exact(columns.max(1)).enumerate() {
-        for (c, &v) in row.iter().enumerate() {
-            t[c * rows + r] = v;
+    for r0 in (0..rows).step_by(TILE) {
+        for c0 in (0..columns).step_by(TILE) {
+            for r in r0..(r0 + TILE).min(rows) {
+                let row = &m[r * columns..][c0..(c0 + TILE).min(columns)];
+                for (c, &v) in (c0..).zip(row) {
+                    t[c * rows + r] = v;
+                }
+            }
         }
     }
     t

@@ -91,6 +91,17 @@ impl Window {
         })
     }
 
+    /// The output columns whose tap `k` (kernel column) lies inside the
+    /// input, and the input column the first of them reads: `o sw + k dw
+    /// - left` in `[0, W)`.
+    fn outputs_inside(&self, k: usize) -> (std::ops::Range<usize>, usize) {
+        let (sw, reach, left) = (self.stride[1], k * self.dilation[1], self.before[1]);
+        let limit = |column: usize| column.saturating_sub(reach).div_ceil(sw).min(self.output[1]);
+        let (start, end) = (limit(left), limit(left + self.input[1]));
+        let end = end.max(start);
+        (start..end, (start * sw + reach).saturating_sub(left))
+    }
+
     /// The taps of output `o`'s window inside the input along `axis` (0
     /// rows, 1 columns): the first input index and how many, `dilation`
     /// apart (the padding's taps are dropped, so they count as minus
@@ -112,39 +123,143 @@ fn forward(x: &FlexTensor, window: Window) -> (FlexTensor, Vec<u32>) {
     let xs = x.storage::<f32>();
     let [h, w] = window.input;
     let [ho, wo] = window.output;
-    let [dy, dx] = window.dilation;
+    assert!(h * w <= u32::MAX as usize, "a plane of more than 2^32 values");
     let rows: Vec<(usize, usize)> = (0..ho).map(|o| window.taps(0, o)).collect();
-    let cols: Vec<(usize, usize)> = (0..wo).map(|o| window.taps(1, o)).collect();
+    // Per kernel column: the output columns whose tap lies inside the input,
+    // and the input column the first of them reads.
+    let columns: Vec<(std::ops::Range<usize>, usize)> = (0..window.kernel[1])
+        .map(|k| window.outputs_inside(k))
+        .filter(|(inside, _)| !inside.is_empty())
+        .collect();
     let mut y = vec![0.0f32; window.planes * ho * wo];
     let mut argmax = vec![0u32; y.len()];
     y.par_chunks_mut((ho * wo).max(1))
         .zip(argmax.par_chunks_mut((ho * wo).max(1)))
         .enumerate()
         .for_each(|(p, (out, at))| {
-            let plane = &xs[p * h * w..][..h * w];
-            let lines = out.chunks_exact_mut(wo).zip(at.chunks_exact_mut(wo));
-            for ((best, pos), &(y0, ny)) in lines.zip(&rows) {
-                best.fill(f32::NEG_INFINITY);
-                pos.fill(0);
-                for iy in (0..ny).map(|t| y0 + t * dy) {
-                    let row = &plane[iy * w..][..w];
-                    for ((b, q), &(x0, nx)) in best.iter_mut().zip(pos.iter_mut()).zip(&cols) {
-                        for ix in (0..nx).map(|t| x0 + t * dx) {
-                            let v = row[ix];
-                            // NaN propagates, as in Burn's pooling.
-                            if v > *b || v.is_nan() {
-                                (*b, *q) = (v, (iy * w + ix) as u32);
-                            }
-                        }
-                    }
-                }
-            }
+            let taps = Taps {
+                rows: &rows,
+                columns: &columns,
+                window: &window,
+            };
+            pool_plane(&xs[p * h * w..][..h * w], out, at, taps)
         });
     let [b, c, ..] = x.layout().shape().to_vec()[..] else {
         unreachable!("a 4-D input")
     };
     let y = FlexTensor::from_data(TensorData::new(y, [b, c, ho, wo]));
     (y, argmax)
+}
+
+/// Where a plane's windows read: per output row its input rows, per kernel
+/// column the outputs it reaches and the first input column.
+#[derive(Clone, Copy)]
+struct Taps<'a> {
+    rows: &'a [(usize, usize)],
+    columns: &'a [(std::ops::Range<usize>, usize)],
+    window: &'a Window,
+}
+
+/// One plane's maxima `out` `[Ho, Wo]` and their positions `at`, with the
+/// widest vector instructions this CPU has (the build targets baseline
+/// x86-64, whose selects are scalar stores).
+fn pool_plane(plane: &[f32], out: &mut [f32], at: &mut [u32], taps: Taps) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU has just been checked to support AVX-512F.
+            return unsafe { pool_plane_avx512(plane, out, at, taps) };
+        }
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has just been checked to support AVX2.
+            return unsafe { pool_plane_avx2(plane, out, at, taps) };
+        }
+    }
+    pool_plane_portable(plane, out, at, taps)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn pool_plane_avx512(plane: &[f32], out: &mut [f32], at: &mut [u32], taps: Taps) {
+    pool_plane_portable(plane, out, at, taps)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn pool_plane_avx2(plane: &[f32], out: &mut [f32], at: &mut [u32], taps: Taps) {
+    pool_plane_portable(plane, out, at, taps)
+}
+
+#[inline(always)]
+fn pool_plane_portable(plane: &[f32], out: &mut [f32], at: &mut [u32], taps: Taps) {
+    let [_, w] = taps.window.input;
+    let wo = taps.window.output[1];
+    let lines = out.chunks_exact_mut(wo).zip(at.chunks_exact_mut(wo));
+    for ((best, pos), &(y0, ny)) in lines.zip(taps.rows) {
+        best.fill(f32::NEG_INFINITY);
+        pos.fill(0);
+        // Taps in the window's row-major order, as Burn visits them, so
+        // ties go to the same (first) tap; a whole output row a tap, which
+        // vectorises.
+        for iy in (0..ny).map(|t| y0 + t * taps.window.dilation[0]) {
+            let row = &plane[iy * w..][..w];
+            for (inside, first) in taps.columns {
+                update(
+                    &mut best[inside.clone()],
+                    &mut pos[inside.clone()],
+                    &row[*first..],
+                    (iy * w + first) as u32,
+                    taps.window.stride[1],
+                );
+            }
+        }
+    }
+}
+
+/// One tap of consecutive outputs: output `o` reads `src[o stride]`, at
+/// plane position `first + o stride`, and takes it where it is larger (or
+/// NaN, which propagates, as in Burn's pooling). The stride is a constant
+/// for the common ones, so the reads compile to shuffles.
+#[inline(always)]
+fn update(best: &mut [f32], pos: &mut [u32], src: &[f32], first: u32, stride: usize) {
+    match stride {
+        1 => update_every::<1>(best, pos, src, first),
+        2 => update_every::<2>(best, pos, src, first),
+        3 => update_every::<3>(best, pos, src, first),
+        _ => {
+            for (o, (b, q)) in best.iter_mut().zip(pos.iter_mut()).enumerate() {
+                let at = o * stride;
+                take_larger(b, q, src[at], first.wrapping_add(at as u32));
+            }
+        }
+    }
+}
+
+#[inline(always)]
+fn update_every<const S: usize>(best: &mut [f32], pos: &mut [u32], src: &[f32], first: u32) {
+    let (steps, _) = src.as_chunks::<S>();
+    let whole = steps.len().min(best.len());
+    // Equal lengths and wrapping index arithmetic: no bounds or overflow
+    // check in the loop, which then vectorises.
+    let (b, q, steps) = (&mut best[..whole], &mut pos[..whole], &steps[..whole]);
+    for o in 0..whole {
+        let at = first.wrapping_add((o as u32).wrapping_mul(S as u32));
+        take_larger(&mut b[o], &mut q[o], steps[o][0], at);
+    }
+    // The last output may read the last value, past the last whole step.
+    if whole < best.len() {
+        let at = whole * S;
+        take_larger(&mut best[whole], &mut pos[whole], src[at], first + at as u32);
+    }
+}
+
+/// Selects, not a branch: on noisy maps which tap wins is a coin toss that
+/// a branch predictor loses.
+#[inline(always)]
+fn take_larger(best: &mut f32, pos: &mut u32, v: f32, at: u32) {
+    let larger = (v > *best) | v.is_nan();
+    *best = if larger { v } else { *best };
+    *pos = if larger { at } else { *pos };
 }
 
 #[derive(Debug, Clone)]
