@@ -28,6 +28,7 @@ use crate::io::{InputError, Inputs, Outputs, PlacedMaps, TokenPlace};
 use crate::models::gvt::{GvtConfig, TactileFormat};
 use crate::models::str_cmfnet::{Modality, StrCmfNetConfig};
 use crate::nn::sequence::{last_step, FrameCnn};
+use crate::nn::streams::per_stream;
 use crate::zoo::{ModelSpec, Network, TrainDefaults};
 
 /// Whose samples the baseline reads.
@@ -250,8 +251,7 @@ impl CnnLstm {
         mut cam: Option<&mut Vec<PlacedMaps>>,
     ) -> Result<(Tensor<3>, Option<Tensor<2>>), InputError> {
         let m = self.config.modality();
-        let mut parts = Vec::new();
-        let mut mask = None;
+        let mut streams = Vec::new();
         for (name, present) in [("vision", m.vision()), ("tactile", m.tactile())] {
             if !present {
                 continue;
@@ -263,9 +263,17 @@ impl CnnLstm {
                     .as_ref()
                     .ok_or_else(|| InputError::Missing(name.into()))?,
             };
-            let clip = x.clip(name)?;
+            streams.push((name, cnn, x.clip(name)?));
+        }
+        // The streams' CNNs side by side at inference (nothing recorded).
+        let untracked = streams.iter().all(|(_, _, clip)| !clip.is_autodiff());
+        let maps = per_stream(streams.clone(), untracked, |(_, cnn, clip)| {
+            cnn.maps(clip) // [B*L, 4c, h, w]
+        });
+        let mut parts = Vec::new();
+        let mut mask = None;
+        for ((name, _, clip), maps) in streams.into_iter().zip(maps) {
             let [b, l, ..] = clip.dims();
-            let maps = cnn.maps(clip); // [B*L, 4c, h, w]
             let maps = match cam.as_deref_mut() {
                 Some(cams) => {
                     let maps = maps.require_grad();

@@ -96,7 +96,12 @@ impl Window {
     /// - left` in `[0, W)`.
     fn outputs_inside(&self, k: usize) -> (std::ops::Range<usize>, usize) {
         let (sw, reach, left) = (self.stride[1], k * self.dilation[1], self.before[1]);
-        let limit = |column: usize| column.saturating_sub(reach).div_ceil(sw).min(self.output[1]);
+        let limit = |column: usize| {
+            column
+                .saturating_sub(reach)
+                .div_ceil(sw)
+                .min(self.output[1])
+        };
         let (start, end) = (limit(left), limit(left + self.input[1]));
         let end = end.max(start);
         (start..end, (start * sw + reach).saturating_sub(left))
@@ -123,7 +128,10 @@ fn forward(x: &FlexTensor, window: Window) -> (FlexTensor, Vec<u32>) {
     let xs = x.storage::<f32>();
     let [h, w] = window.input;
     let [ho, wo] = window.output;
-    assert!(h * w <= u32::MAX as usize, "a plane of more than 2^32 values");
+    assert!(
+        h * w <= u32::MAX as usize,
+        "a plane of more than 2^32 values"
+    );
     let rows: Vec<(usize, usize)> = (0..ho).map(|o| window.taps(0, o)).collect();
     // Per kernel column: the output columns whose tap lies inside the input,
     // and the input column the first of them reads.
@@ -249,7 +257,12 @@ fn update_every<const S: usize>(best: &mut [f32], pos: &mut [u32], src: &[f32], 
     // The last output may read the last value, past the last whole step.
     if whole < best.len() {
         let at = whole * S;
-        take_larger(&mut best[whole], &mut pos[whole], src[at], first + at as u32);
+        take_larger(
+            &mut best[whole],
+            &mut pos[whole],
+            src[at],
+            first + at as u32,
+        );
     }
 }
 

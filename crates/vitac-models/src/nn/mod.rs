@@ -17,3 +17,4 @@ pub mod resnet;
 pub mod sequence;
 pub mod softmax;
 pub mod space_time;
+pub mod streams;

@@ -1,0 +1,56 @@
+//! Independent per-modality branches of one forward pass, side by side.
+//!
+//! Why: at batch 1 a stream's encoder is a chain of small ops, each split
+//! among the threads and joined again, and most of a 2-thread pool's time
+//! went to those joins (README's performance section: CNN+LSTM at batch 1
+//! ran 1.35x faster on two threads than on one). Streams that do not read
+//! each other can instead run one a thread. Only where nothing is recorded
+//! for a backward pass (inference): a training step records its graph in
+//! one fixed order, so its gradients do not depend on thread timing.
+
+use rayon::prelude::*;
+
+/// `f` on each of `inputs`, in order: all at once on the thread pool where
+/// `concurrent`, one after another otherwise.
+pub fn per_stream<T, R, F>(inputs: Vec<T>, concurrent: bool, f: F) -> Vec<R>
+where
+    T: Send,
+    R: Send,
+    F: Fn(T) -> R + Sync + Send,
+{
+    if concurrent && inputs.len() > 1 {
+        inputs.into_par_iter().map(f).collect()
+    } else {
+        inputs.into_iter().map(f).collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Concurrent or not, the results come back in the inputs' order, and
+    /// the concurrent streams do run on more than one thread of a 2-thread
+    /// pool when each waits for the other.
+    #[test]
+    fn results_keep_the_inputs_order_and_streams_share_the_pool() {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .build()
+            .expect("a thread pool");
+        let barrier = std::sync::Barrier::new(2);
+        let (ordered, together) = pool.install(|| {
+            let ordered = per_stream((0..5).collect(), true, |i: usize| i * i);
+            // Two streams that each wait for the other finish only if they
+            // run at the same time.
+            let together = per_stream(vec![1, 2], true, |i: usize| {
+                barrier.wait();
+                i
+            });
+            (ordered, together)
+        });
+        assert_eq!(ordered, vec![0, 1, 4, 9, 16]);
+        assert_eq!(together, vec![1, 2]);
+        assert_eq!(per_stream(vec![3, 1], false, |i: usize| i + 1), vec![4, 2]);
+    }
+}
