@@ -57,6 +57,7 @@
 
 use crate::nn::linear::linear;
 use crate::nn::softmax::softmax;
+use crate::nn::streams::side_by_side;
 use burn::module::{Module, Param};
 use burn::nn::conv::{Conv1d, Conv1dConfig};
 use burn::nn::{Linear, LinearConfig, PaddingConfig1d};
@@ -766,12 +767,28 @@ impl Vtfsa {
     pub fn maps(&self, x: &Inputs) -> Result<(Tensor<4>, Tensor<4>), InputError> {
         let (subtract_vision, subtract_tactile) = self.config.inputs.subtracts();
         let vis = self.image(x.clip("vision")?, subtract_vision);
-        let tac = match (&self.tactile_encoder, &self.taxel_encoder) {
-            (Some(cnn), _) => cnn.forward(self.image(x.clip("tactile")?, subtract_tactile)),
-            (None, Some(taxels)) => taxels.forward(x.series("tactile")?, x.mask("tactile")),
+        // The two encoders side by side at inference (nothing recorded).
+        let untracked = !vis.is_autodiff();
+        let (vis, tac) = match (&self.tactile_encoder, &self.taxel_encoder) {
+            (Some(cnn), _) => {
+                let tac = self.image(x.clip("tactile")?, subtract_tactile);
+                side_by_side(
+                    untracked,
+                    || self.vision_encoder.forward(vis),
+                    || cnn.forward(tac),
+                )
+            }
+            (None, Some(taxels)) => {
+                let (series, mask) = (x.series("tactile")?, x.mask("tactile"));
+                side_by_side(
+                    untracked,
+                    || self.vision_encoder.forward(vis),
+                    || taxels.forward(series, mask),
+                )
+            }
             (None, None) => return Err(InputError::Missing("tactile".into())),
         };
-        Ok((self.vision_encoder.forward(vis), tac))
+        Ok((vis, tac))
     }
 
     /// Feature maps -> pooled fused features `[B, C_F]` and attention maps.

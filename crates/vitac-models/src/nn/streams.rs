@@ -25,6 +25,24 @@ where
     }
 }
 
+/// `(a(), b())`: at once on the thread pool where `concurrent`, one after
+/// the other otherwise (two streams of different types).
+pub fn side_by_side<A, B>(
+    concurrent: bool,
+    a: impl FnOnce() -> A + Send,
+    b: impl FnOnce() -> B + Send,
+) -> (A, B)
+where
+    A: Send,
+    B: Send,
+{
+    if concurrent {
+        rayon::join(a, b)
+    } else {
+        (a(), b())
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -52,5 +70,19 @@ mod tests {
         assert_eq!(ordered, vec![0, 1, 4, 9, 16]);
         assert_eq!(together, vec![1, 2]);
         assert_eq!(per_stream(vec![3, 1], false, |i: usize| i + 1), vec![4, 2]);
+        let pair = pool.install(|| {
+            side_by_side(
+                true,
+                || {
+                    barrier.wait();
+                    "a"
+                },
+                || {
+                    barrier.wait();
+                    2
+                },
+            )
+        });
+        assert_eq!(pair, ("a", 2));
     }
 }
