@@ -86,6 +86,7 @@ use crate::nn::frm::FeatureRectification;
 use crate::nn::layer_norm::layer_norm;
 use crate::nn::patch::{merged, ChangeEmbedding, PatchEmbed, PatchMerge};
 use crate::nn::space_time::SpaceTimeBlock;
+use crate::nn::streams::side_by_side;
 use crate::zoo::{ModelSpec, Network};
 
 /// The FRM ablation of the paper's Table 2.
@@ -933,14 +934,21 @@ impl StrCmfNet {
 
     fn forward_inner(&self, x: &Inputs, explain: bool) -> Outputs {
         let c = &self.config;
-        let mut v = match (&self.vision_embed, x.clip("vision")) {
-            (Some(e), Ok(img)) => Some(e.forward(img)),
-            _ => None,
-        };
-        let mut t = match (&self.tactile_embed, x.clip("tactile")) {
-            (Some(e), Ok(img)) => Some(e.forward(img)),
-            _ => None,
-        };
+        let (vis, tac) = (x.clip("vision"), x.clip("tactile"));
+        // The streams' own layers side by side at inference (nothing
+        // recorded, no maps kept); the rectification and the fusion join them.
+        let untracked = !explain && [&vis, &tac].into_iter().flatten().all(|c| !c.is_autodiff());
+        let (mut v, mut t) = side_by_side(
+            untracked,
+            || match (&self.vision_embed, vis) {
+                (Some(e), Ok(img)) => Some(e.forward(img)),
+                _ => None,
+            },
+            || match (&self.tactile_embed, tac) {
+                (Some(e), Ok(img)) => Some(e.forward(img)),
+                _ => None,
+            },
+        );
         let mut pooled: Vec<Tensor<2>> = Vec::new();
         let mut attention = Vec::new();
         let mut readouts = Vec::new();
@@ -960,16 +968,29 @@ impl StrCmfNet {
                     t = Some(b);
                 }
                 let name = format!("stage{}.block{block}", s + 1);
-                v = v.map(|vv| {
-                    let explain = explain.then_some(&mut attention);
-                    let at = (name.as_str(), step);
-                    Self::block_forward(&self.vision_blocks[block], ("vision", vv), at, explain)
-                });
-                t = t.map(|tt| {
-                    let explain = explain.then_some(&mut attention);
-                    let at = (name.as_str(), step);
-                    Self::block_forward(&self.tactile_blocks[block], ("tactile", tt), at, explain)
-                });
+                let at = (name.as_str(), step);
+                if explain {
+                    v = v.map(|vv| {
+                        let maps = Some(&mut attention);
+                        Self::block_forward(&self.vision_blocks[block], ("vision", vv), at, maps)
+                    });
+                    t = t.map(|tt| {
+                        let maps = Some(&mut attention);
+                        Self::block_forward(&self.tactile_blocks[block], ("tactile", tt), at, maps)
+                    });
+                } else {
+                    (v, t) = side_by_side(
+                        untracked,
+                        || {
+                            let blocks = &self.vision_blocks[block];
+                            v.map(|vv| Self::block_forward(blocks, ("vision", vv), at, None))
+                        },
+                        || {
+                            let blocks = &self.tactile_blocks[block];
+                            t.map(|tt| Self::block_forward(blocks, ("tactile", tt), at, None))
+                        },
+                    );
+                }
                 step += 2;
                 if let (Some(ca), Some(vv), Some(tt)) = (&self.cross[block], v.clone(), t.clone()) {
                     let fused = ca.forward(vv, tt, explain);
@@ -1020,8 +1041,11 @@ impl StrCmfNet {
                 });
             }
             if s < 3 {
-                v = v.map(|vv| self.vision_merges[s].forward(vv));
-                t = t.map(|tt| self.tactile_merges[s].forward(tt));
+                (v, t) = side_by_side(
+                    untracked,
+                    || v.map(|vv| self.vision_merges[s].forward(vv)),
+                    || t.map(|tt| self.tactile_merges[s].forward(tt)),
+                );
             }
         }
         let force = x.scalars("force").unwrap_or_else(|_| {
