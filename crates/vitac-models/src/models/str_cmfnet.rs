@@ -982,12 +982,16 @@ impl StrCmfNet {
                     (v, t) = side_by_side(
                         untracked,
                         || {
-                            let blocks = &self.vision_blocks[block];
-                            v.map(|vv| Self::block_forward(blocks, ("vision", vv), at, None))
+                            let blocks = &self.vision_blocks;
+                            v.map(|vv| {
+                                Self::block_forward(&blocks[block], ("vision", vv), at, None)
+                            })
                         },
                         || {
-                            let blocks = &self.tactile_blocks[block];
-                            t.map(|tt| Self::block_forward(blocks, ("tactile", tt), at, None))
+                            let blocks = &self.tactile_blocks;
+                            t.map(|tt| {
+                                Self::block_forward(&blocks[block], ("tactile", tt), at, None)
+                            })
                         },
                     );
                 }
