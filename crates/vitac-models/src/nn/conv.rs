@@ -209,7 +209,9 @@ impl Geometry {
 
     /// One row of the transposed im2col, kernel position `(i, j)` of one
     /// channel `plane` (`[H, W]`) over one image's output positions `out`
-    /// (`[Ho Wo]`, zeros where the kernel reads padding).
+    /// (`[Ho Wo]`), which arrives zeroed: where the kernel reads padding it
+    /// is left so (a fill of one or two values a row is a `memset` call,
+    /// which cost more than the row's gather on the per-frame CNNs' maps).
     fn im2col_plane(&self, plane: &[f32], (i, j): (usize, usize), out: &mut [f32]) {
         let (sw, wo) = (self.stride[1], self.out_hw[1]);
         let inside = self.columns_inside(j);
@@ -217,12 +219,9 @@ impl Geometry {
         let (reach, pw) = (j * self.dilation[1], self.padding[1]);
         for (y, dst) in out.chunks_exact_mut(wo).enumerate() {
             let Some(r) = self.input_row(y, i) else {
-                dst.fill(0.0);
                 continue;
             };
             let src = &plane[r * self.width..(r + 1) * self.width];
-            dst[..inside.start].fill(0.0);
-            dst[inside.end..].fill(0.0);
             let at = inside.start * sw + reach - pw;
             if sw == 1 {
                 dst[inside.clone()].copy_from_slice(&src[at..at + inside.len()]);
