@@ -200,90 +200,76 @@ impl Geometry {
         first..past.max(first)
     }
 
-    /// The input row kernel row `i` reads at output row `y`, if inside.
-    fn input_row(&self, y: usize, i: usize) -> Option<usize> {
-        (y * self.stride[0] + i * self.dilation[0])
-            .checked_sub(self.padding[0])
-            .filter(|&r| r < self.height)
-    }
-
     /// One row of the transposed im2col, kernel position `(i, j)` of one
     /// channel `plane` (`[H, W]`) over one image's output positions `out`
     /// (`[Ho Wo]`), which arrives zeroed: where the kernel reads padding it
     /// is left so (a fill of one or two values a row is a `memset` call,
     /// which cost more than the row's gather on the per-frame CNNs' maps).
     fn im2col_plane(&self, plane: &[f32], (i, j): (usize, usize), out: &mut [f32]) {
-        let (sw, wo) = (self.stride[1], self.out_hw[1]);
-        let inside = self.columns_inside(j);
-        // Inside, x sw + reach >= pw: the input column never underflows.
-        let (reach, pw) = (j * self.dilation[1], self.padding[1]);
-        for (y, dst) in out.chunks_exact_mut(wo).enumerate() {
-            let Some(r) = self.input_row(y, i) else {
-                continue;
-            };
-            let src = &plane[r * self.width..(r + 1) * self.width];
-            let at = inside.start * sw + reach - pw;
-            if sw == 1 {
-                dst[inside.clone()].copy_from_slice(&src[at..at + inside.len()]);
-            } else {
-                // Whole strides as fixed-size chunks (no bounds check per
-                // value, so the gather vectorises), then the last value alone.
-                let dst = &mut dst[inside.clone()];
-                let whole = ((src.len() - at) / sw).min(dst.len());
-                match sw {
-                    2 => gather_every::<2>(dst, &src[at..]),
-                    3 => gather_every::<3>(dst, &src[at..]),
-                    4 => gather_every::<4>(dst, &src[at..]),
-                    _ => {
-                        for (d, step) in dst.iter_mut().zip(src[at..].chunks_exact(sw)) {
-                            *d = step[0];
-                        }
-                    }
-                }
-                if whole < dst.len() {
-                    dst[whole] = src[at + whole * sw];
-                }
-            }
+        let (columns, rows) = (self.columns_inside(j), self.rows_inside(i));
+        if columns.is_empty() || rows.is_empty() {
+            return;
         }
+        // The input value of the first output inside; from there each
+        // output row steps `sh W` input values and each column `sw`.
+        let first_row = rows.start * self.stride[0] + i * self.dilation[0] - self.padding[0];
+        let first_column = columns.start * self.stride[1] + j * self.dilation[1] - self.padding[1];
+        let src = &plane[first_row * self.width + first_column..];
+        let dst = &mut out[rows.start * self.out_hw[1] + columns.start..];
+        let lines = Lines {
+            count: rows.len(),
+            len: columns.len(),
+            dst_step: self.out_hw[1],
+            src_step: self.stride[0] * self.width,
+        };
+        match self.stride[1] {
+            1 => lines.gather::<1>(dst, src),
+            2 => lines.gather::<2>(dst, src),
+            3 => lines.gather::<3>(dst, src),
+            4 => lines.gather::<4>(dst, src),
+            sw => lines.gather_by(dst, src, sw),
+        }
+    }
+
+    /// The output rows `y` whose input row `y sh + i dh - ph` lies inside
+    /// the image, for kernel row `i`.
+    fn rows_inside(&self, i: usize) -> std::ops::Range<usize> {
+        let (sh, reach) = (self.stride[0], i * self.dilation[0]);
+        let first = self.padding[0]
+            .saturating_sub(reach)
+            .div_ceil(sh)
+            .min(self.out_hw[0]);
+        let past = (self.padding[0] + self.height)
+            .saturating_sub(reach)
+            .div_ceil(sh)
+            .min(self.out_hw[0]);
+        first..past.max(first)
     }
 
     /// The transpose of [`im2col_plane`](Self::im2col_plane): adds one row
     /// of patch gradients `cols` (`[Ho Wo]`) where kernel position `(i, j)`
     /// read the channel's `plane`.
     fn col2im_plane(&self, cols: &[f32], (i, j): (usize, usize), plane: &mut [f32]) {
-        let (sw, wo) = (self.stride[1], self.out_hw[1]);
-        let inside = self.columns_inside(j);
-        let (reach, pw) = (j * self.dilation[1], self.padding[1]);
-        for (y, src) in cols.chunks_exact(wo).enumerate() {
-            let Some(r) = self.input_row(y, i) else {
-                continue;
-            };
-            let dst = &mut plane[r * self.width..(r + 1) * self.width];
-            let at = inside.start * sw + reach - pw;
-            if sw == 1 {
-                for (d, s) in dst[at..at + inside.len()]
-                    .iter_mut()
-                    .zip(&src[inside.clone()])
-                {
-                    *d += s;
-                }
-            } else {
-                let src = &src[inside.clone()];
-                let whole = ((dst.len() - at) / sw).min(src.len());
-                match sw {
-                    2 => scatter_add_every::<2>(&mut dst[at..], src),
-                    3 => scatter_add_every::<3>(&mut dst[at..], src),
-                    4 => scatter_add_every::<4>(&mut dst[at..], src),
-                    _ => {
-                        for (step, s) in dst[at..].chunks_exact_mut(sw).zip(src) {
-                            step[0] += s;
-                        }
-                    }
-                }
-                if whole < src.len() {
-                    dst[at + whole * sw] += src[whole];
-                }
-            }
+        let (columns, rows) = (self.columns_inside(j), self.rows_inside(i));
+        if columns.is_empty() || rows.is_empty() {
+            return;
+        }
+        let first_row = rows.start * self.stride[0] + i * self.dilation[0] - self.padding[0];
+        let first_column = columns.start * self.stride[1] + j * self.dilation[1] - self.padding[1];
+        let dst = &mut plane[first_row * self.width + first_column..];
+        let src = &cols[rows.start * self.out_hw[1] + columns.start..];
+        let lines = Lines {
+            count: rows.len(),
+            len: columns.len(),
+            dst_step: self.out_hw[1],
+            src_step: self.stride[0] * self.width,
+        };
+        match self.stride[1] {
+            1 => lines.scatter_add::<1>(dst, src),
+            2 => lines.scatter_add::<2>(dst, src),
+            3 => lines.scatter_add::<3>(dst, src),
+            4 => lines.scatter_add::<4>(dst, src),
+            sw => lines.scatter_add_by(dst, src, sw),
         }
     }
 
@@ -404,10 +390,9 @@ fn backward(
     let geo = Geometry::new(x, weight, options);
     let (out_ch, positions, patch_len) = (geo.out_channels, geo.positions(), geo.patch_len());
     let (x, grad, weight) = (dense(x), dense(grad), dense(weight));
-    // `W^T` laid out densely, so the input gradient's product reads both
-    // operands row by row (the gemm crate then packs neither).
-    let w_t = transposed(weight.storage::<f32>(), [out_ch, patch_len]);
-    let w_t = Mat::dense(&w_t, [patch_len, out_ch]);
+    // `W^T` as a view: the gemm crate packs its panels, a small matrix
+    // (a dense copy cost more than that packing in VTFSA's profile).
+    let w_t = Mat::dense(weight.storage::<f32>(), [out_ch, patch_len]).t();
     let (xs, gs) = (x.storage::<f32>(), grad.storage::<f32>());
     let image_len = geo.channels * geo.height * geo.width;
     let mut dx = wanted.input.then(|| vec![0.0f32; geo.batch * image_len]);
@@ -527,22 +512,85 @@ fn add_weight_gradient(
     }
 }
 
-/// `dst[i] = src[S i]` over the whole strides of `src`: a stride known
-/// at compile time, so the loop compiles to shuffles instead of one
-/// multiply and one load a value.
-fn gather_every<const S: usize>(dst: &mut [f32], src: &[f32]) {
-    let (steps, _) = src.as_chunks::<S>();
-    for (d, step) in dst.iter_mut().zip(steps) {
-        *d = step[0];
-    }
+/// `count` runs of `len` values, run `r` read from `src[r src_step ..]`
+/// every `S`-th value and written to `dst[r dst_step ..]`: one kernel
+/// position's im2col over an image's rows, with no per-row bookkeeping
+/// beyond the two offsets (on the frame CNNs' maps, rows of 8 to 50
+/// outputs, that bookkeeping had cost more than the values' copying).
+#[derive(Clone, Copy)]
+struct Lines {
+    count: usize,
+    len: usize,
+    dst_step: usize,
+    src_step: usize,
 }
 
-/// `dst[S i] += src[i]` over the whole strides of `dst` (the transpose of
-/// [`gather_every`]).
-fn scatter_add_every<const S: usize>(dst: &mut [f32], src: &[f32]) {
-    let (steps, _) = dst.as_chunks_mut::<S>();
-    for (step, s) in steps.iter_mut().zip(src) {
-        step[0] += s;
+impl Lines {
+    #[inline(always)]
+    fn gather<const S: usize>(self, dst: &mut [f32], src: &[f32]) {
+        // Every run reads `(len - 1) S + 1` values; in whole strides of S
+        // where they lie inside `src`, the last value alone otherwise.
+        let reach = (self.len - 1) * S + 1;
+        for r in 0..self.count {
+            let (d, s) = (
+                &mut dst[r * self.dst_step..][..self.len],
+                &src[r * self.src_step..][..reach],
+            );
+            if S == 1 {
+                d.copy_from_slice(s);
+                continue;
+            }
+            let (steps, last) = s.as_chunks::<S>();
+            for (v, step) in d.iter_mut().zip(steps) {
+                *v = step[0];
+            }
+            if let Some(&l) = last.first() {
+                d[self.len - 1] = l;
+            }
+        }
+    }
+
+    /// The transpose of [`gather`](Self::gather): run `r` of `cols`
+    /// (`cols[r dst_step ..]`) added into `plane[r src_step ..]` every
+    /// `S`-th value.
+    #[inline(always)]
+    fn scatter_add<const S: usize>(self, plane: &mut [f32], cols: &[f32]) {
+        let reach = (self.len - 1) * S + 1;
+        for r in 0..self.count {
+            let c = &cols[r * self.dst_step..][..self.len];
+            let p = &mut plane[r * self.src_step..][..reach];
+            if S == 1 {
+                p.iter_mut().zip(c).for_each(|(p, c)| *p += c);
+                continue;
+            }
+            let (steps, last) = p.as_chunks_mut::<S>();
+            for (step, v) in steps.iter_mut().zip(c) {
+                step[0] += v;
+            }
+            if let Some(l) = last.first_mut() {
+                *l += c[self.len - 1];
+            }
+        }
+    }
+
+    fn scatter_add_by(self, plane: &mut [f32], cols: &[f32], stride: usize) {
+        for r in 0..self.count {
+            let c = &cols[r * self.dst_step..][..self.len];
+            let p = &mut plane[r * self.src_step..];
+            for (k, v) in c.iter().enumerate() {
+                p[k * stride] += v;
+            }
+        }
+    }
+
+    fn gather_by(self, dst: &mut [f32], src: &[f32], stride: usize) {
+        for r in 0..self.count {
+            let d = &mut dst[r * self.dst_step..][..self.len];
+            let s = &src[r * self.src_step..];
+            for (k, v) in d.iter_mut().enumerate() {
+                *v = s[k * stride];
+            }
+        }
     }
 }
 
@@ -612,8 +660,10 @@ mod tests {
             case([3, 8], [3, 3], [2, 2], [1, 1], [1, 12, 10]),
             // Padding wider than the kernel's reach on the left.
             case([2, 3], [2, 2], [3, 3], [3, 3], [2, 5, 4]),
-            // Stride 4 (the gathers are compiled for strides 2, 3 and 4).
+            // Stride 4 (the gathers are compiled for strides 1 to 4), and
+            // stride 5 (the general gather).
             case([2, 3], [5, 5], [4, 4], [2, 2], [2, 13, 11]),
+            case([2, 3], [3, 3], [5, 5], [1, 1], [2, 17, 16]),
             // 200 x 210 positions x 72 columns: two images a chunk.
             case([8, 4], [3, 3], [1, 1], [1, 1], [3, 200, 210]),
         ];
