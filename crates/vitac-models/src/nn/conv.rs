@@ -184,20 +184,47 @@ impl Geometry {
         (COLS_BUDGET / (self.positions() * self.patch_len()).max(1)).clamp(1, self.batch.max(1))
     }
 
-    /// The output columns `x` whose input column `x sw + j dw - pw` lies
-    /// inside the image, for kernel column `j`.
-    fn columns_inside(&self, j: usize) -> std::ops::Range<usize> {
-        let (sw, reach) = (self.stride[1], j * self.dilation[1]);
-        // x sw + reach >= pw  and  x sw + reach < pw + width.
-        let first = self.padding[1]
-            .saturating_sub(reach)
-            .div_ceil(sw)
-            .min(self.out_hw[1]);
-        let past = (self.padding[1] + self.width)
-            .saturating_sub(reach)
-            .div_ceil(sw)
-            .min(self.out_hw[1]);
+    /// The outputs `o` along `axis` (0 rows, 1 columns) whose input
+    /// index `o s + k d - p` lies inside the image, for kernel index `k`.
+    fn outputs_inside(&self, axis: usize, k: usize) -> std::ops::Range<usize> {
+        let (s, reach, p) = (
+            self.stride[axis],
+            k * self.dilation[axis],
+            self.padding[axis],
+        );
+        let size = [self.height, self.width][axis];
+        // o s + reach >= p  and  o s + reach < p + size.
+        let limit = |bound: usize| {
+            bound
+                .saturating_sub(reach)
+                .div_ceil(s)
+                .min(self.out_hw[axis])
+        };
+        let (first, past) = (limit(p), limit(p + size));
         first..past.max(first)
+    }
+
+    /// Where kernel position `(i, j)` reads: its runs over an image's
+    /// output rows, the plane offset of its first input value and the
+    /// columns' offset of its first output inside; `None` where it reads
+    /// only padding.
+    fn lines(&self, (i, j): (usize, usize)) -> Option<(Lines, usize, usize)> {
+        let (rows, columns) = (self.outputs_inside(0, i), self.outputs_inside(1, j));
+        if columns.is_empty() || rows.is_empty() {
+            return None;
+        }
+        // The input value of the first output inside; from there each
+        // output row steps `sh W` input values and each column `sw`.
+        let first_row = rows.start * self.stride[0] + i * self.dilation[0] - self.padding[0];
+        let first_column = columns.start * self.stride[1] + j * self.dilation[1] - self.padding[1];
+        let lines = Lines {
+            count: rows.len(),
+            len: columns.len(),
+            dst_step: self.out_hw[1],
+            src_step: self.stride[0] * self.width,
+        };
+        let cols_at = rows.start * self.out_hw[1] + columns.start;
+        Some((lines, first_row * self.width + first_column, cols_at))
     }
 
     /// One row of the transposed im2col, kernel position `(i, j)` of one
@@ -205,23 +232,11 @@ impl Geometry {
     /// (`[Ho Wo]`), which arrives zeroed: where the kernel reads padding it
     /// is left so (a fill of one or two values a row is a `memset` call,
     /// which cost more than the row's gather on the per-frame CNNs' maps).
-    fn im2col_plane(&self, plane: &[f32], (i, j): (usize, usize), out: &mut [f32]) {
-        let (columns, rows) = (self.columns_inside(j), self.rows_inside(i));
-        if columns.is_empty() || rows.is_empty() {
+    fn im2col_plane(&self, plane: &[f32], tap: (usize, usize), out: &mut [f32]) {
+        let Some((lines, plane_at, cols_at)) = self.lines(tap) else {
             return;
-        }
-        // The input value of the first output inside; from there each
-        // output row steps `sh W` input values and each column `sw`.
-        let first_row = rows.start * self.stride[0] + i * self.dilation[0] - self.padding[0];
-        let first_column = columns.start * self.stride[1] + j * self.dilation[1] - self.padding[1];
-        let src = &plane[first_row * self.width + first_column..];
-        let dst = &mut out[rows.start * self.out_hw[1] + columns.start..];
-        let lines = Lines {
-            count: rows.len(),
-            len: columns.len(),
-            dst_step: self.out_hw[1],
-            src_step: self.stride[0] * self.width,
         };
+        let (dst, src) = (&mut out[cols_at..], &plane[plane_at..]);
         match self.stride[1] {
             1 => lines.gather::<1>(dst, src),
             2 => lines.gather::<2>(dst, src),
@@ -231,39 +246,14 @@ impl Geometry {
         }
     }
 
-    /// The output rows `y` whose input row `y sh + i dh - ph` lies inside
-    /// the image, for kernel row `i`.
-    fn rows_inside(&self, i: usize) -> std::ops::Range<usize> {
-        let (sh, reach) = (self.stride[0], i * self.dilation[0]);
-        let first = self.padding[0]
-            .saturating_sub(reach)
-            .div_ceil(sh)
-            .min(self.out_hw[0]);
-        let past = (self.padding[0] + self.height)
-            .saturating_sub(reach)
-            .div_ceil(sh)
-            .min(self.out_hw[0]);
-        first..past.max(first)
-    }
-
     /// The transpose of [`im2col_plane`](Self::im2col_plane): adds one row
     /// of patch gradients `cols` (`[Ho Wo]`) where kernel position `(i, j)`
     /// read the channel's `plane`.
-    fn col2im_plane(&self, cols: &[f32], (i, j): (usize, usize), plane: &mut [f32]) {
-        let (columns, rows) = (self.columns_inside(j), self.rows_inside(i));
-        if columns.is_empty() || rows.is_empty() {
+    fn col2im_plane(&self, cols: &[f32], tap: (usize, usize), plane: &mut [f32]) {
+        let Some((lines, plane_at, cols_at)) = self.lines(tap) else {
             return;
-        }
-        let first_row = rows.start * self.stride[0] + i * self.dilation[0] - self.padding[0];
-        let first_column = columns.start * self.stride[1] + j * self.dilation[1] - self.padding[1];
-        let dst = &mut plane[first_row * self.width + first_column..];
-        let src = &cols[rows.start * self.out_hw[1] + columns.start..];
-        let lines = Lines {
-            count: rows.len(),
-            len: columns.len(),
-            dst_step: self.out_hw[1],
-            src_step: self.stride[0] * self.width,
         };
+        let (dst, src) = (&mut plane[plane_at..], &cols[cols_at..]);
         match self.stride[1] {
             1 => lines.scatter_add::<1>(dst, src),
             2 => lines.scatter_add::<2>(dst, src),
