@@ -319,7 +319,8 @@ mod tests {
     /// Equal to Burn's pooling in value and in the input gradient, with and
     /// without autodiff: the ResNet stem's 3 x 3 / 2 with padding 1, VTN's
     /// 2 x 2 / 2 on an odd size (the last row and column dropped), an
-    /// asymmetric padding, a dilated window, and a strided input view.
+    /// asymmetric padding, a dilated window, a column stride of 4, and a
+    /// strided input view.
     #[test]
     fn equals_burns_pooling_in_value_and_gradient() {
         let device = Device::flex().autodiff();
@@ -333,6 +334,8 @@ mod tests {
                 .with_strides([1, 2])
                 .with_padding(PaddingConfig2d::Explicit(2, 0, 1, 1)),
             MaxPool2dConfig::new([2, 2]).with_dilation([2, 1]),
+            // A column stride past the constant ones (the general update).
+            MaxPool2dConfig::new([2, 3]).with_strides([1, 4]),
         ];
         for (i, config) in pools.iter().enumerate() {
             let pool = config.init();

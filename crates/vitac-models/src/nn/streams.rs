@@ -46,43 +46,41 @@ where
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::sync::atomic::{AtomicUsize, Ordering};
+
+    /// Arrives at `meeting` and waits for a second arrival: whether it came
+    /// (a guard of 10 s instead of a wait forever, so that streams run one
+    /// after the other fail the test rather than hang it).
+    fn meet(meeting: &AtomicUsize) -> bool {
+        meeting.fetch_add(1, Ordering::SeqCst);
+        let guard = std::time::Instant::now() + std::time::Duration::from_secs(10);
+        while meeting.load(Ordering::SeqCst) < 2 {
+            if std::time::Instant::now() > guard {
+                return false;
+            }
+            std::thread::yield_now();
+        }
+        true
+    }
 
     /// Concurrent or not, the results come back in the inputs' order, and
-    /// the concurrent streams do run on more than one thread of a 2-thread
-    /// pool when each waits for the other.
+    /// concurrent streams do run at the same time on a 2-thread pool: two
+    /// streams that each wait for the other both see it arrive.
     #[test]
     fn results_keep_the_inputs_order_and_streams_share_the_pool() {
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(2)
             .build()
             .expect("a thread pool");
-        let barrier = std::sync::Barrier::new(2);
-        let (ordered, together) = pool.install(|| {
-            let ordered = per_stream((0..5).collect(), true, |i: usize| i * i);
-            // Two streams that each wait for the other finish only if they
-            // run at the same time.
-            let together = per_stream(vec![1, 2], true, |i: usize| {
-                barrier.wait();
-                i
-            });
-            (ordered, together)
-        });
+        let ordered = pool.install(|| per_stream((0..5).collect(), true, |i: usize| i * i));
         assert_eq!(ordered, vec![0, 1, 4, 9, 16]);
-        assert_eq!(together, vec![1, 2]);
         assert_eq!(per_stream(vec![3, 1], false, |i: usize| i + 1), vec![4, 2]);
-        let pair = pool.install(|| {
-            side_by_side(
-                true,
-                || {
-                    barrier.wait();
-                    "a"
-                },
-                || {
-                    barrier.wait();
-                    2
-                },
-            )
-        });
-        assert_eq!(pair, ("a", 2));
+        let meeting = AtomicUsize::new(0);
+        let together =
+            pool.install(|| per_stream(vec![1, 2], true, |i: usize| (i, meet(&meeting))));
+        assert_eq!(together, vec![(1, true), (2, true)]);
+        let meeting = AtomicUsize::new(0);
+        let pair = pool.install(|| side_by_side(true, || meet(&meeting), || meet(&meeting)));
+        assert_eq!(pair, (true, true));
     }
 }
