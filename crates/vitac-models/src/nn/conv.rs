@@ -43,6 +43,9 @@ use burn::tensor::ops::ConvOptions;
 use burn::tensor::{DType, Tensor, TensorData};
 use rayon::prelude::*;
 
+mod direct;
+
+use super::gelu::{gelu, shift_gelu_in_place};
 use crate::cpu::{dense, gemm, gemm_block, Mat};
 
 /// im2col values a chunk holds at most (32 MiB of f32).
@@ -50,6 +53,19 @@ const COLS_BUDGET: usize = 8 << 20;
 
 /// `conv.forward(x)`: `[B, C, H, W] -> [B, O, Ho, Wo]`.
 pub fn conv2d(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
+    conv2d_then(conv, x, false)
+}
+
+/// `gelu(conv.forward(x))`; at inference the bias and the GELU are applied
+/// to each image's output rows right after its matmul, while they are in
+/// cache, instead of as two more passes over the whole output. In training
+/// it is exactly the two ops (the gradients are theirs).
+pub fn conv2d_gelu(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
+    conv2d_then(conv, x, true)
+}
+
+fn conv2d_then(conv: &Conv2d, x: Tensor<4>, then_gelu: bool) -> Tensor<4> {
+    let unfused = |y: Tensor<4>| if then_gelu { gelu(y) } else { y };
     let padding = match conv.padding {
         PaddingConfig2d::Explicit(top, left, bottom, right) if top == bottom && left == right => {
             Some([top, left])
@@ -58,28 +74,72 @@ pub fn conv2d(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
         _ => None,
     };
     let (Some(padding), 1, DType::F32) = (padding, conv.groups, x.dtype()) else {
-        return conv.forward(x);
+        return unfused(conv.forward(x));
     };
     let options = ConvOptions::new(conv.stride, padding, conv.dilation, 1);
-    let y = if let (Ok(input), Ok(weight)) = (
-        x.clone().try_into_primitive::<Autodiff<Flex>>(),
-        conv.weight.val().try_into_primitive::<Autodiff<Flex>>(),
-    ) {
-        Tensor::from_primitive::<Autodiff<Flex>>(conv2d_tracked(input, weight, options))
-    } else if let (Ok(input), Ok(weight)) = (
+    if let (Ok(input), Ok(weight)) = (
         x.clone().try_into_primitive::<Flex>(),
         conv.weight.val().try_into_primitive::<Flex>(),
     ) {
-        Tensor::from_primitive::<Flex>(forward(input, weight, options, false).0)
-    } else {
-        return conv.forward(x);
+        let bias = conv
+            .bias
+            .as_ref()
+            .and_then(|b| b.val().try_into_primitive::<Flex>().ok())
+            .map(|b| dense(&b));
+        let epilogue = Epilogue {
+            bias: bias.as_ref().map(|b| b.storage::<f32>()),
+            gelu: then_gelu,
+        };
+        return Tensor::from_primitive::<Flex>(forward(input, weight, options, false, epilogue).0);
+    }
+    let (Ok(input), Ok(weight)) = (
+        x.clone().try_into_primitive::<Autodiff<Flex>>(),
+        conv.weight.val().try_into_primitive::<Autodiff<Flex>>(),
+    ) else {
+        return unfused(conv.forward(x));
     };
-    match &conv.bias {
+    let y = Tensor::from_primitive::<Autodiff<Flex>>(conv2d_tracked(input, weight, options));
+    unfused(match &conv.bias {
         Some(bias) => {
             let out = bias.val().dims()[0];
             y + bias.val().reshape([1, out, 1, 1])
         }
         None => y,
+    })
+}
+
+/// What the inference forward applies to each image's `[O, Ho Wo]` output
+/// before it leaves the thread that computed it.
+#[derive(Clone, Copy, Default)]
+struct Epilogue<'a> {
+    /// `[O]`, added to each output channel.
+    bias: Option<&'a [f32]>,
+    gelu: bool,
+}
+
+impl Epilogue<'_> {
+    const NONE: Epilogue<'static> = Epilogue {
+        bias: None,
+        gelu: false,
+    };
+
+    /// On `y`, `[O, positions]`.
+    fn apply(&self, y: &mut [f32], positions: usize) {
+        if self.bias.is_some() || self.gelu {
+            for (o, row) in y.chunks_exact_mut(positions).enumerate() {
+                self.apply_channel(row, o);
+            }
+        }
+    }
+
+    /// On `row`, output channel `o`'s values.
+    fn apply_channel(&self, row: &mut [f32], o: usize) {
+        let shift = self.bias.map_or(0.0, |b| b[o]);
+        if self.gelu {
+            shift_gelu_in_place(row, shift);
+        } else if self.bias.is_some() {
+            row.iter_mut().for_each(|v| *v += shift);
+        }
     }
 }
 
@@ -122,10 +182,16 @@ fn conv2d_tracked(
     {
         OpsKind::Tracked(prep) => {
             // Kept for the weight's gradient, which training always wants.
-            let (y, cols) = forward(xp.clone(), wp.clone(), options.clone(), true);
+            let (y, cols) = forward(
+                xp.clone(),
+                wp.clone(),
+                options.clone(),
+                true,
+                Epilogue::NONE,
+            );
             prep.finish((xp, wp, options, cols), y)
         }
-        OpsKind::UnTracked(prep) => prep.finish(forward(xp, wp, options, false).0),
+        OpsKind::UnTracked(prep) => prep.finish(forward(xp, wp, options, false, Epilogue::NONE).0),
     }
 }
 
@@ -263,21 +329,33 @@ impl Geometry {
         }
     }
 
-    /// `cols` `[C kh kw, images Ho Wo]` of the images from `first`, one
-    /// kernel position of one channel a task.
-    fn im2col(&self, xs: &[f32], first: usize, images: usize) -> Vec<f32> {
+    /// [`im2col`](Self::im2col) into new columns, in parallel.
+    fn columns(&self, xs: &[f32], first: usize, images: usize) -> Vec<f32> {
+        let mut cols = vec![0.0f32; self.patch_len() * images * self.positions()];
+        self.im2col(xs, first, images, &mut cols, true);
+        cols
+    }
+
+    /// Writes `cols` `[C kh kw, images Ho Wo]`, zeroed, for the images
+    /// from `first`; one kernel position of one channel a task where
+    /// `parallel`.
+    fn im2col(&self, xs: &[f32], first: usize, images: usize, cols: &mut [f32], parallel: bool) {
         let [kh, kw] = self.kernel;
         let (positions, plane_len) = (self.positions(), self.height * self.width);
         let rows = images * positions;
-        let mut cols = vec![0.0f32; self.patch_len() * rows];
-        cols.par_chunks_mut(rows).enumerate().for_each(|(k, out)| {
+        debug_assert_eq!(cols.len(), self.patch_len() * rows);
+        let row = |(k, out): (usize, &mut [f32])| {
             let (c, i, j) = (k / (kh * kw), (k / kw) % kh, k % kw);
             for (b, dst) in out.chunks_exact_mut(positions).enumerate() {
                 let at = ((first + b) * self.channels + c) * plane_len;
                 self.im2col_plane(&xs[at..at + plane_len], (i, j), dst);
             }
-        });
-        cols
+        };
+        if parallel {
+            cols.par_chunks_mut(rows).enumerate().for_each(row);
+        } else {
+            cols.chunks_mut(rows).enumerate().for_each(row);
+        }
     }
 
     /// Adds `dcols` `[C kh kw, Ho Wo]`, one image's patch gradients, into
@@ -310,31 +388,49 @@ fn matrix(values: Vec<f32>, rows: usize, columns: usize) -> FlexTensor {
     FlexTensor::from_data(TensorData::new(values, [rows, columns]))
 }
 
-/// `Y [B, O, Ho, Wo]`, image b's `[O, Ho Wo]` being `W cols_b`, chunk by
-/// chunk; with `keep`, also the columns `[C kh kw, B Ho Wo]` where the whole
-/// batch is one chunk, for the weight gradient to reuse.
+/// `Y [B, O, Ho, Wo]`, image b's `[O, Ho Wo]` being `W cols_b`, then
+/// `epilogue`; with `keep`, also the columns `[C kh kw, B Ho Wo]` where
+/// the whole batch is one chunk, for the weight gradient to reuse.
 fn forward(
     x: FlexTensor,
     weight: FlexTensor,
     options: ConvOptions<2>,
     keep: bool,
+    epilogue: Epilogue,
 ) -> (FlexTensor, Option<FlexTensor>) {
     let geo = Geometry::new(&x, &weight, &options);
     let pointwise = geo.kernel == [1, 1] && geo.stride == [1, 1] && geo.padding == [0, 0];
-    if pointwise || geo.batch * geo.positions() * geo.out_channels * geo.patch_len() == 0 {
+    let [ho, wo] = geo.out_hw;
+    let (out_ch, positions, patch_len) = (geo.out_channels, geo.positions(), geo.patch_len());
+    let as_output = |out| FlexTensor::from_data(TensorData::new(out, [geo.batch, out_ch, ho, wo]));
+    if pointwise || geo.batch * positions * out_ch * patch_len == 0 {
         let y = <Flex as ModuleOps<Flex>>::conv2d(x, weight, None, options);
-        return (y, None);
+        if epilogue.bias.is_none() && !epilogue.gelu {
+            return (y, None);
+        }
+        let mut out = dense(&y).storage::<f32>().to_vec();
+        out.par_chunks_mut((out_ch * positions).max(1))
+            .for_each(|y| epilogue.apply(y, positions));
+        return (as_output(out), None);
     }
     let (x, w) = (dense(&x), dense(&weight));
-    let (out_ch, positions, patch_len) = (geo.out_channels, geo.positions(), geo.patch_len());
-    let w = Mat::dense(w.storage::<f32>(), [out_ch, patch_len]);
+    let (xs, w) = (x.storage::<f32>(), w.storage::<f32>());
+    let mut out = vec![0.0f32; geo.batch * out_ch * positions];
+    if !keep && by_image(geo.batch) && direct::applies(&geo) {
+        direct::forward(&geo, xs, w, &mut out, epilogue);
+        return (as_output(out), None);
+    }
+    let w = Mat::dense(w, [out_ch, patch_len]);
+    if !keep && by_image(geo.batch) && patch_len * positions <= IMAGE_COLS_BUDGET {
+        forward_by_image(&geo, xs, w, &mut out, epilogue);
+        return (as_output(out), None);
+    }
     let per_chunk = geo.images_per_chunk();
     let mut kept = None;
-    let mut out = vec![0.0f32; geo.batch * out_ch * positions];
     for first in (0..geo.batch).step_by(per_chunk) {
         let images = per_chunk.min(geo.batch - first);
         let rows = images * positions;
-        let cols = geo.im2col(x.storage::<f32>(), first, images);
+        let cols = geo.columns(xs, first, images);
         let image_cols =
             |b: usize| Mat::dense(&cols, [patch_len, rows]).cols(b * positions, positions);
         let ys = out[first * out_ch * positions..][..images * out_ch * positions]
@@ -343,18 +439,53 @@ fn forward(
             ys.collect::<Vec<_>>()
                 .into_par_iter()
                 .enumerate()
-                .for_each(|(b, y)| gemm_block(y, w, image_cols(b), 0.0));
+                .for_each(|(b, y)| {
+                    gemm_block(y, w, image_cols(b), 0.0);
+                    epilogue.apply(y, positions);
+                });
         } else {
-            ys.enumerate()
-                .for_each(|(b, y)| gemm(y, w, image_cols(b), 0.0));
+            ys.enumerate().for_each(|(b, y)| {
+                gemm(y, w, image_cols(b), 0.0);
+                y.par_chunks_mut(positions)
+                    .enumerate()
+                    .for_each(|(o, row)| epilogue.apply_channel(row, o));
+            });
         }
         if keep && images == geo.batch {
             kept = Some(matrix(cols, patch_len, rows));
         }
     }
-    let [ho, wo] = geo.out_hw;
-    let y = FlexTensor::from_data(TensorData::new(out, [geo.batch, out_ch, ho, wo]));
-    (y, kept)
+    (as_output(out), kept)
+}
+
+/// Values of one image's columns that [`forward_by_image`] keeps in a
+/// thread's buffer (4 MiB of f32; the frame CNNs' layers need 0.1-0.3 MiB).
+const IMAGE_COLS_BUDGET: usize = 1 << 20;
+
+thread_local! {
+    /// A thread's columns of one image, reused from image to image so they
+    /// stay in its cache.
+    static IMAGE_COLS: std::cell::RefCell<Vec<f32>> = const { std::cell::RefCell::new(Vec::new()) };
+}
+
+/// The inference forward, one image a task from im2col to epilogue on one
+/// thread: its columns are written, multiplied and dropped while they are
+/// in that core's cache, instead of all images' columns being laid out
+/// first (in CNN+LSTM's frame CNNs at batch 1, 8 frames of 0.2-0.6 MiB
+/// each, more than a core's L2).
+fn forward_by_image(geo: &Geometry, xs: &[f32], w: Mat, out: &mut [f32], epilogue: Epilogue) {
+    let (positions, patch_len) = (geo.positions(), geo.patch_len());
+    out.par_chunks_mut(geo.out_channels * positions)
+        .enumerate()
+        .for_each(|(b, y)| {
+            IMAGE_COLS.with_borrow_mut(|cols| {
+                cols.clear();
+                cols.resize(patch_len * positions, 0.0);
+                geo.im2col(xs, b, 1, cols, false);
+                gemm_block(y, w, Mat::dense(cols, [patch_len, positions]), 0.0);
+            });
+            epilogue.apply(y, positions);
+        });
 }
 
 /// Which gradients the backward pass computes.
@@ -403,7 +534,11 @@ fn backward(
         if let Some(dw_t) = dw_t.as_mut() {
             let cols = match (&kept_cols, first) {
                 (Some(cols), 0) => cols.clone(),
-                _ => matrix(geo.im2col(xs, first, images), patch_len, images * positions),
+                _ => matrix(
+                    geo.columns(xs, first, images),
+                    patch_len,
+                    images * positions,
+                ),
             };
             let cols = Mat::of(&cols);
             let image_cols = |b: usize| cols.cols(b * positions, positions);
@@ -741,22 +876,43 @@ mod tests {
         }
     }
 
-    /// Without autodiff (inference) the op gives Burn's convolution too, for
-    /// one image (the output written in place) and for a batch.
+    /// Without autodiff (inference) the op gives Burn's convolution too,
+    /// and `conv2d_gelu` Burn's GELU of it, on every inference path: the
+    /// direct kernels (strides 2 and 3, a batch of at least a thread's
+    /// images), im2col one image a task (stride (2, 1)) and the chunked
+    /// products (one image, or fewer images than threads).
     #[test]
     fn inference_equals_burns_convolution() {
         let device = Device::flex();
-        let conv = Conv2dConfig::new([3, 4], [3, 3])
-            .with_stride([2, 1])
-            .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
-            .init(&device);
-        for batch in [1, 3] {
-            let x = Tensor::<4>::random([batch, 3, 9, 6], Distribution::Normal(0.0, 1.0), &device);
-            assert!(x.clone().try_into_primitive::<Flex>().is_ok());
-            let (ours, burns) = (conv2d(&conv, x.clone()), conv.forward(x));
-            assert_eq!(ours.dims(), burns.dims());
-            for (p, q) in values(ours).iter().zip(&values(burns)) {
-                assert!((p - q).abs() < 1e-5, "{p} vs {q}");
+        device.seed(2);
+        let pools = [1, 4].map(|threads| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .expect("a thread pool")
+        });
+        for (in_ch, out_ch, stride) in [(3, 4, [2, 1]), (3, 16, [2, 2]), (5, 9, [3, 3])] {
+            let conv = Conv2dConfig::new([in_ch, out_ch], [3, 3])
+                .with_stride(stride)
+                .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
+                .init(&device);
+            for (pool, batch) in pools.iter().flat_map(|p| [1, 3].map(|b| (p, b))) {
+                let shape = [batch, in_ch, 19, 14];
+                let x = Tensor::<4>::random(shape, Distribution::Normal(0.0, 1.0), &device);
+                assert!(x.clone().try_into_primitive::<Flex>().is_ok());
+                let burns = conv.forward(x.clone());
+                let (plain, activated) =
+                    pool.install(|| (conv2d(&conv, x.clone()), conv2d_gelu(&conv, x)));
+                assert_eq!(plain.dims(), burns.dims());
+                assert_eq!(activated.dims(), burns.dims());
+                let reference = values(burn::tensor::activation::gelu(burns.clone()));
+                let what = format!("stride {stride:?}, batch {batch}");
+                for (p, q) in values(plain).iter().zip(&values(burns)) {
+                    assert!((p - q).abs() < 1e-5, "{what}: {p} vs {q}");
+                }
+                for (p, q) in values(activated).iter().zip(&reference) {
+                    assert!((p - q).abs() < 2e-5, "{what}, GELU: {p} vs {q}");
+                }
             }
         }
     }

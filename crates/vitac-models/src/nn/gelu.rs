@@ -89,6 +89,13 @@ fn gelu_grad_flex(x: &FlexTensor, grad: &FlexTensor) -> FlexTensor {
     tensor_like(&x, out)
 }
 
+/// `values = gelu(values + shift)` in place: a convolution's bias and
+/// activation applied to its output rows while they are still in cache
+/// (`nn::conv::conv2d_gelu`); the same arithmetic as [`gelu`].
+pub(crate) fn shift_gelu_in_place(values: &mut [f32], shift: f32) {
+    kernels::shift_gelu(values, shift)
+}
+
 fn tensor_like(x: &FlexTensor, values: Vec<f32>) -> FlexTensor {
     FlexTensor::from_data(TensorData::new(values, x.layout().shape().clone()))
 }
@@ -132,6 +139,24 @@ mod kernels {
         gelu_portable(x, out)
     }
 
+    /// `x = gelu(x + shift)`.
+    pub fn shift_gelu(x: &mut [f32], shift: f32) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                // SAFETY: the CPU has just been checked to support AVX-512F.
+                return unsafe { shift_gelu_avx512(x, shift) };
+            }
+            if std::arch::is_x86_feature_detected!("avx2")
+                && std::arch::is_x86_feature_detected!("fma")
+            {
+                // SAFETY: the CPU has just been checked to support AVX2 and FMA.
+                return unsafe { shift_gelu_avx2(x, shift) };
+            }
+        }
+        shift_gelu_portable(x, shift)
+    }
+
     /// `out = grad * gelu'(x)`.
     pub fn gelu_grad(x: &[f32], grad: &[f32], out: &mut [f32]) {
         #[cfg(target_arch = "x86_64")]
@@ -164,6 +189,18 @@ mod kernels {
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx512f")]
+    unsafe fn shift_gelu_avx512(x: &mut [f32], shift: f32) {
+        shift_gelu_portable(x, shift)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn shift_gelu_avx2(x: &mut [f32], shift: f32) {
+        shift_gelu_portable(x, shift)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
     unsafe fn gelu_grad_avx512(x: &[f32], grad: &[f32], out: &mut [f32]) {
         gelu_grad_portable(x, grad, out)
     }
@@ -179,6 +216,14 @@ mod kernels {
         for (o, &v) in out.iter_mut().zip(x) {
             let (cdf, _) = cdf_and_density(v);
             *o = v * cdf;
+        }
+    }
+
+    #[inline(always)]
+    fn shift_gelu_portable(x: &mut [f32], shift: f32) {
+        for v in x {
+            let u = *v + shift;
+            *v = u * cdf_and_density(u).0;
         }
     }
 

@@ -148,13 +148,12 @@ impl PatchEmbed {
                 .mul_scalar(self.change_gain)
                 .reshape([b * t, c, h, w]);
             if let Some(stem) = &self.change_stem {
-                use super::gelu::gelu;
                 let input = match &self.delta_magnitude_proj {
                     Some(_) => Tensor::cat(vec![delta.clone(), self.magnitude(delta.clone())], 1),
                     None => delta.clone(),
                 };
-                use super::conv::conv2d;
-                let pixels = gelu(conv2d(&stem.out, gelu(conv2d(&stem.hidden, input))));
+                use super::conv::conv2d_gelu;
+                let pixels = conv2d_gelu(&stem.out, conv2d_gelu(&stem.hidden, input));
                 stem_out = Some(patch_linear(vec![pixels], &[&stem.proj]));
             }
             if let Some(magnitude_proj) = &self.delta_magnitude_proj {

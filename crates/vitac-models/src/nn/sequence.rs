@@ -7,11 +7,14 @@ use std::collections::HashMap;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 
-use super::gelu::gelu;
+use burn::backend::flex::FlexTensor;
+use burn::backend::Flex;
 use burn::module::Module;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::PaddingConfig2d;
-use burn::tensor::{Device, Int, Tensor, TensorData};
+use burn::tensor::{DType, Device, Int, Tensor, TensorData};
+
+use crate::cpu::dense;
 
 /// Per-frame CNN: three 3x3 stride-2 convolutions (c, 2c, 4c) with GELU,
 /// then a global average: `[N, 3, H, W]` -> `[N, 4c]`.
@@ -43,18 +46,9 @@ impl FrameCnn {
     pub fn maps(&self, clip: Tensor<5>) -> Tensor<4> {
         let [b, l, ch, h, w] = clip.dims();
         let frames = clip.reshape([b * l, ch, h * w]);
-        // Standardise each frame's channels: no sensor's background or gain assumed.
-        let mean = frames.clone().mean_dim(2); // [BL, 3, 1]
-        let centred = frames - mean;
-        let std = centred
-            .clone()
-            .powi_scalar(2)
-            .mean_dim(2)
-            .sqrt()
-            .add_scalar(1e-3);
-        let mut x = (centred / std).reshape([b * l, ch, h, w]);
+        let mut x = standardise(frames).reshape([b * l, ch, h, w]);
         for conv in &self.convs {
-            x = gelu(super::conv::conv2d(conv, x));
+            x = super::conv::conv2d_gelu(conv, x);
         }
         x
     }
@@ -66,6 +60,60 @@ impl FrameCnn {
             .mean_dim(2)
             .reshape([b, l, d])
     }
+}
+
+/// Each frame's channels standardised, `(x - mean) / (std + 1e-3)` over
+/// the pixels of `planes` `[N, C, P]`: no sensor's background or gain
+/// assumed. At inference one pass a plane for each moment and one for the
+/// values (Burn's ops made seven passes over the clip); in training the ops
+/// themselves, whose gradients Burn has.
+pub fn standardise(planes: Tensor<3>) -> Tensor<3> {
+    if planes.dtype() == DType::F32 {
+        if let Ok(plain) = planes.clone().try_into_primitive::<Flex>() {
+            return Tensor::from_primitive::<Flex>(standardise_flex(&plain));
+        }
+    }
+    let mean = planes.clone().mean_dim(2); // [N, C, 1]
+    let centred = planes - mean;
+    let std = centred
+        .clone()
+        .powi_scalar(2)
+        .mean_dim(2)
+        .sqrt()
+        .add_scalar(STD_FLOOR);
+    centred / std
+}
+
+/// Added to each plane's standard deviation: a flat plane stays finite.
+const STD_FLOOR: f32 = 1e-3;
+
+fn standardise_flex(planes: &FlexTensor) -> FlexTensor {
+    let planes = dense(planes);
+    let shape = planes.layout().shape().clone();
+    let pixels = shape[2];
+    let mut out = planes.storage::<f32>().to_vec();
+    if pixels > 0 {
+        for plane in out.chunks_exact_mut(pixels) {
+            let mean = lane_sum(plane, |v| v) / pixels as f32;
+            let var = lane_sum(plane, |v| (v - mean) * (v - mean)) / pixels as f32;
+            let scale = 1.0 / (var.sqrt() + STD_FLOOR);
+            plane.iter_mut().for_each(|v| *v = (*v - mean) * scale);
+        }
+    }
+    FlexTensor::from_data(TensorData::new(out, shape))
+}
+
+/// `sum f(v)` over `values` in 16 running sums (a strict left-to-right f32
+/// sum does not vectorise: one add's latency a value).
+fn lane_sum(values: &[f32], f: impl Fn(f32) -> f32) -> f32 {
+    let (chunks, rest) = values.as_chunks::<16>();
+    let mut lanes = [0.0f32; 16];
+    for chunk in chunks {
+        for (lane, &v) in lanes.iter_mut().zip(chunk) {
+            *lane += f(v);
+        }
+    }
+    lanes.iter().sum::<f32>() + rest.iter().map(|&v| f(v)).sum::<f32>()
 }
 
 /// The features of a frozen [`FrameCnn`] by sample key (`Inputs::keys`):
@@ -202,5 +250,40 @@ pub fn last_step(x: Tensor<3>, mask: Option<Tensor<2>>) -> Tensor<2> {
             let pick = (m * (next.neg().add_scalar(1.0))).reshape([b, l, 1]);
             (x * pick).sum_dim(1).reshape([b, d])
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::models::fit_test::values;
+    use burn::tensor::Distribution;
+
+    /// The inference pass equals the ops of the training path: planes of
+    /// another scale and offset each, one constant (std 0: the floor).
+    #[test]
+    fn standardise_equals_the_ops() {
+        let device = Device::flex();
+        device.seed(3);
+        let x = Tensor::<3>::random([4, 3, 1000], Distribution::Normal(0.0, 1.0), &device);
+        let scale = Tensor::<3>::from_floats([[[0.5], [3.0], [0.0]]], &device);
+        let x = x * scale + 2.0;
+        let ours = values(standardise(x.clone()));
+        let ad = device.autodiff();
+        let tracked = Tensor::<3>::from_data(x.into_data(), &ad);
+        assert!(tracked.clone().try_into_primitive::<Flex>().is_err());
+        let ops = values(standardise(tracked));
+        for (i, (p, q)) in ours.iter().zip(&ops).enumerate() {
+            assert!((p - q).abs() < 1e-4, "at {i}: {p} vs {q}");
+        }
+        // A standardised plane has mean 0 and std 1 (1 / (1 + 1e-3 / std) with the floor).
+        let plane = &ours[..1000];
+        let mean = plane.iter().sum::<f32>() / 1000.0;
+        let var = plane.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / 1000.0;
+        assert!(
+            mean.abs() < 1e-5 && (var.sqrt() - 1.0).abs() < 3e-3,
+            "{mean} {var}"
+        );
+        assert!(ours[2000..3000].iter().all(|&v| v == 0.0));
     }
 }

@@ -1,0 +1,582 @@
+//! Direct convolution of strided kernels at inference, without im2col.
+//!
+//! Why: a stride-2 layer's im2col gathers every other input value into
+//! 2.25 times the input's size (3x3 kernels), which the matmul then packs
+//! again; on CNN+LSTM's frame CNNs at batch 1 the gather alone was a fifth
+//! of the profile (README's performance section). Here each channel of an
+//! image is split once into its `sh x sw` stride phases, zero padding
+//! included: phase `(ry, rx)` holds the padded input's values at rows
+//! `sh i + ry` and columns `sw j + rx`, as a `[Hh, Wh]` plane. Kernel tap
+//! `(ky, kx)` of output `(y, x)` then reads phase `(ky mod sh, kx mod sw)` at
+//! `(y + ky / sh, x + kx / sw)`, so over the flat index `q = y Wh + x` of
+//! a virtual `[Ho, Wh]` output (`Wh` is `Wo` or a column more) every tap
+//! is one contiguous run. A block of outputs is a register tile of `OT`
+//! output channels by `NV` vectors of positions, accumulated over all
+//! `C kh kw` taps with one load a vector and one broadcast weight a
+//! channel; the virtual columns past `Wo` are dropped when the rows are
+//! copied out, and the epilogue (bias, GELU) runs on them in cache.
+//!
+//! The tile is 8 channels by 2 vectors of 16 where the CPU has AVX-512 (16
+//! of its 32 registers: 24 spilled), 4 channels by 3 vectors of 8 with AVX2 (12 of 16);
+//! without either the im2col path runs instead ([`applies`]).
+
+use std::cell::RefCell;
+
+use rayon::prelude::*;
+
+use super::{Epilogue, Geometry};
+
+/// Whether the direct path is the faster one for `geo` on this CPU: both
+/// strides 2 or more (where im2col gathers), no dilation, and kernels of
+/// at most 1024 taps a channel group (a block's runs stay in L1/L2).
+pub(super) fn applies(geo: &Geometry) -> bool {
+    geo.dilation == [1, 1]
+        && geo.stride.iter().all(|&s| s >= 2)
+        && geo.patch_len() <= 1024
+        && Isa::detect().is_some()
+}
+
+/// The instruction set the kernels are compiled for.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Isa {
+    Avx512,
+    Avx2,
+}
+
+impl Isa {
+    fn detect() -> Option<Isa> {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                return Some(Isa::Avx512);
+            }
+            if crate::cpu::avx2_fma() {
+                return Some(Isa::Avx2);
+            }
+        }
+        None
+    }
+
+    /// Output channels of a register tile.
+    fn channels(self) -> usize {
+        match self {
+            Isa::Avx512 => 8,
+            Isa::Avx2 => 4,
+        }
+    }
+
+    /// Outputs a register tile's block spans: 2 vectors of 16, or 3 of 8.
+    fn block(self) -> usize {
+        match self {
+            Isa::Avx512 => 32,
+            Isa::Avx2 => 24,
+        }
+    }
+}
+
+/// How one image's phase planes and virtual output are laid out.
+#[derive(Clone, Copy, Debug)]
+struct Layout {
+    /// Rows and columns of a phase plane, `ceil((H + 2 ph) / sh)` and
+    /// `ceil((W + 2 pw) / sw)`.
+    hh: usize,
+    wh: usize,
+    /// Virtual outputs of a channel, `Ho Wh` rounded up to whole blocks.
+    padded_len: usize,
+    /// Values of the phase buffer, with room for the last block's reads.
+    phases_len: usize,
+}
+
+impl Layout {
+    fn new(geo: &Geometry, block: usize) -> Self {
+        let [sh, sw] = geo.stride;
+        let hh = (geo.height + 2 * geo.padding[0]).div_ceil(sh);
+        let wh = (geo.width + 2 * geo.padding[1]).div_ceil(sw);
+        let padded_len = (geo.out_hw[0] * wh).next_multiple_of(block);
+        let reach = (geo.kernel[0] - 1) / sh * wh + (geo.kernel[1] - 1) / sw;
+        Layout {
+            hh,
+            wh,
+            padded_len,
+            phases_len: geo.channels * sh * sw * hh * wh + reach + padded_len,
+        }
+    }
+
+    /// Offset in the phase buffer of tap `k` (`c kh kw + ky kw + kx`, the
+    /// weight's order) at virtual output 0.
+    fn taps(&self, geo: &Geometry) -> Vec<usize> {
+        let ([kh, kw], [sh, sw]) = (geo.kernel, geo.stride);
+        let plane = self.hh * self.wh;
+        (0..geo.patch_len())
+            .map(|k| {
+                let (c, ky, kx) = (k / (kh * kw), (k / kw) % kh, k % kw);
+                let phase = (c * sh + ky % sh) * sw + kx % sw;
+                phase * plane + ky / sh * self.wh + kx / sw
+            })
+            .collect()
+    }
+
+    /// Splits `image` (`[C, H, W]`) into `phases`, zeroed, its stride
+    /// phases (compiled for `isa`, whose wider permutes deinterleave).
+    fn split(&self, isa: Isa, geo: &Geometry, image: &[f32], phases: &mut [f32]) {
+        match isa {
+            // SAFETY: `Isa::detect` found the instruction set on this CPU.
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx512 => unsafe { self.split_avx512(geo, image, phases) },
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx2 => unsafe { self.split_avx2(geo, image, phases) },
+            #[cfg(not(target_arch = "x86_64"))]
+            _ => self.split_any(geo, image, phases),
+        }
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    unsafe fn split_avx512(&self, geo: &Geometry, image: &[f32], phases: &mut [f32]) {
+        self.split_any(geo, image, phases)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn split_avx2(&self, geo: &Geometry, image: &[f32], phases: &mut [f32]) {
+        self.split_any(geo, image, phases)
+    }
+
+    #[inline(always)]
+    fn split_any(&self, geo: &Geometry, image: &[f32], phases: &mut [f32]) {
+        match geo.stride[1] {
+            2 => self.split_by::<2>(geo, image, phases),
+            3 => self.split_by::<3>(geo, image, phases),
+            4 => self.split_by::<4>(geo, image, phases),
+            _ => self.split_by::<0>(geo, image, phases),
+        }
+    }
+
+    /// [`split`](Self::split) with column stride `SW` (0: `geo`'s, at run time).
+    #[inline(always)]
+    fn split_by<const SW: usize>(&self, geo: &Geometry, image: &[f32], phases: &mut [f32]) {
+        let sh = geo.stride[0];
+        let sw = if SW == 0 { geo.stride[1] } else { SW };
+        let [ph, pw] = geo.padding;
+        let (h, w) = (geo.height, geo.width);
+        let plane = self.hh * self.wh;
+        for (c, channel) in image.chunks_exact(h * w).enumerate() {
+            for (r, row) in channel.chunks_exact(w).enumerate() {
+                let padded_row = r + ph;
+                let (ry, i) = (padded_row % sh, padded_row / sh);
+                for rx in 0..sw {
+                    let at = ((c * sh + ry) * sw + rx) * plane + i * self.wh;
+                    // Padded columns `sw j + rx` of the input: from the first at or after `pw`.
+                    let first_j = pw.saturating_sub(rx).div_ceil(sw);
+                    let first_col = first_j * sw + rx - pw;
+                    if first_col >= w {
+                        continue;
+                    }
+                    let values = &row[first_col..];
+                    let count = values.len().div_ceil(sw);
+                    let dst = &mut phases[at + first_j..][..count];
+                    if SW == 0 {
+                        for (d, &v) in dst.iter_mut().zip(values.iter().step_by(sw)) {
+                            *d = v;
+                        }
+                        continue;
+                    }
+                    let (steps, last) = values.as_chunks::<SW>();
+                    for (d, step) in dst.iter_mut().zip(steps) {
+                        *d = step[0];
+                    }
+                    if let Some(&l) = last.first() {
+                        dst[count - 1] = l;
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// The weight `[O, K]` as tiles of `ot` channels, each `[K, ot]` (a tap's
+/// weights of the tile side by side, read in order by the kernel); the
+/// channels past the last whole tile one by one, each `[K]`.
+fn pack_weight(w: &[f32], out_ch: usize, taps: usize, ot: usize) -> Vec<f32> {
+    let whole = out_ch / ot * ot;
+    let mut packed = Vec::with_capacity(out_ch * taps);
+    for tile in (0..whole).step_by(ot) {
+        for k in 0..taps {
+            packed.extend((tile..tile + ot).map(|o| w[o * taps + k]));
+        }
+    }
+    packed.extend_from_slice(&w[whole * taps..]);
+    packed
+}
+
+thread_local! {
+    /// A thread's phase planes and virtual output of one image.
+    static SCRATCH: RefCell<(Vec<f32>, Vec<f32>)> = const { RefCell::new((Vec::new(), Vec::new())) };
+}
+
+/// `Y [B, O, Ho, Wo]` of images `xs` `[B, C, H, W]` and weight `w`
+/// `[O, C kh kw]`, then `epilogue`; one image a task. The caller checks
+/// [`applies`] (only the kernel's instruction set is required here).
+pub(super) fn forward(geo: &Geometry, xs: &[f32], w: &[f32], out: &mut [f32], epilogue: Epilogue) {
+    let Some(isa) = Isa::detect() else {
+        unreachable!("the direct convolution needs AVX2 or AVX-512 (checked by `applies`)");
+    };
+    forward_on(isa, geo, xs, w, out, epilogue)
+}
+
+fn forward_on(
+    isa: Isa,
+    geo: &Geometry,
+    xs: &[f32],
+    w: &[f32],
+    out: &mut [f32],
+    epilogue: Epilogue,
+) {
+    let layout = Layout::new(geo, isa.block());
+    let taps = layout.taps(geo);
+    let packed = pack_weight(w, geo.out_channels, taps.len(), isa.channels());
+    let (image_len, positions) = (geo.channels * geo.height * geo.width, geo.positions());
+    out.par_chunks_mut(geo.out_channels * positions)
+        .enumerate()
+        .for_each(|(b, y)| {
+            SCRATCH.with_borrow_mut(|(phases, virt)| {
+                phases.clear();
+                phases.resize(layout.phases_len, 0.0);
+                layout.split(isa, geo, &xs[b * image_len..][..image_len], phases);
+                // Every value is written by the kernel: no zeroing.
+                let virt_len = geo.out_channels * layout.padded_len;
+                if virt.len() < virt_len {
+                    virt.resize(virt_len, 0.0);
+                }
+                let virt = &mut virt[..virt_len];
+                let image = Image {
+                    phases,
+                    taps: &taps,
+                    packed: &packed,
+                    padded_len: layout.padded_len,
+                };
+                image.run(isa, virt);
+                // On whole channels (vectorised), the dropped columns too,
+                // rather than on rows of 10-50 outputs.
+                epilogue.apply(virt, layout.padded_len);
+                let [ho, wo] = geo.out_hw;
+                for (dst, src) in y
+                    .chunks_exact_mut(positions)
+                    .zip(virt.chunks_exact(layout.padded_len))
+                {
+                    for (row, src) in dst.chunks_exact_mut(wo).zip(src.chunks(layout.wh)).take(ho) {
+                        row.copy_from_slice(&src[..wo]);
+                    }
+                }
+            });
+        });
+}
+
+/// One image's operands for the kernel.
+struct Image<'a> {
+    phases: &'a [f32],
+    /// `[K]` offsets of the taps in `phases`.
+    taps: &'a [usize],
+    packed: &'a [f32],
+    padded_len: usize,
+}
+
+impl Image<'_> {
+    /// Every output channel's virtual outputs into `virt` (`[O, padded_len]`).
+    fn run(&self, isa: Isa, virt: &mut [f32]) {
+        // Every block's reads lie inside `phases` (what the kernels' raw
+        // loads rely on), and every channel's outputs inside `virt`.
+        let reach = self.taps.iter().max().map_or(0, |&t| t + self.padded_len);
+        assert!(reach <= self.phases.len() && virt.len().is_multiple_of(self.padded_len));
+        match isa {
+            // SAFETY: `Isa::detect` found the instruction set on this CPU;
+            // the reads were bounded above.
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx512 => unsafe { self.run_avx512(virt) },
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx2 => unsafe { self.run_avx2(virt) },
+            #[cfg(not(target_arch = "x86_64"))]
+            _ => unreachable!("no direct kernels for this architecture"),
+        }
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    unsafe fn run_avx512(&self, virt: &mut [f32]) {
+        // SAFETY: as `run`'s.
+        unsafe { self.tiles::<std::arch::x86_64::__m512, 8, 2>(virt) }
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn run_avx2(&self, virt: &mut [f32]) {
+        // SAFETY: as `run`'s.
+        unsafe { self.tiles::<std::arch::x86_64::__m256, 4, 3>(virt) }
+    }
+
+    /// Whole tiles of `OT` channels, then the rest one channel at a time.
+    ///
+    /// # Safety
+    /// The CPU runs `V`'s instructions, and `run`'s bounds hold.
+    #[inline(always)]
+    unsafe fn tiles<V: Lanes, const OT: usize, const NV: usize>(&self, virt: &mut [f32]) {
+        let k = self.taps.len();
+        let whole = virt.len() / self.padded_len / OT;
+        let (tiles, rest) = virt.split_at_mut(whole * OT * self.padded_len);
+        for (t, tile) in tiles.chunks_exact_mut(OT * self.padded_len).enumerate() {
+            let weights = &self.packed[t * OT * k..][..OT * k];
+            // SAFETY: the caller's.
+            unsafe { self.tile::<V, OT, NV>(weights, tile) };
+        }
+        let base = whole * OT * k;
+        for (r, row) in rest.chunks_exact_mut(self.padded_len).enumerate() {
+            // SAFETY: the caller's.
+            unsafe { self.tile::<V, 1, NV>(&self.packed[base + r * k..][..k], row) };
+        }
+    }
+
+    /// `OT` channels' virtual outputs `[OT, padded_len]` with weights
+    /// `[K, OT]`, block by block of `NV` vectors: `OT x NV` accumulators in
+    /// registers, each tap one load a vector and one broadcast a channel.
+    ///
+    /// # Safety
+    /// As [`tiles`](Self::tiles); `padded_len` is whole blocks.
+    #[inline(always)]
+    unsafe fn tile<V: Lanes, const OT: usize, const NV: usize>(
+        &self,
+        weights: &[f32],
+        out: &mut [f32],
+    ) {
+        let block = V::WIDTH * NV;
+        debug_assert!(
+            self.padded_len.is_multiple_of(block) && weights.len() == OT * self.taps.len()
+        );
+        debug_assert!(out.len() == OT * self.padded_len);
+        let (src, dst) = (self.phases.as_ptr(), out.as_mut_ptr());
+        for q in (0..self.padded_len).step_by(block) {
+            // SAFETY: every read is below a tap's offset plus `padded_len`
+            // (checked in `run`), every write below `OT padded_len`; the
+            // caller vouches for the CPU. Pointer offsets, not index sums,
+            // so that no overflow check sits in the loop.
+            unsafe {
+                let (src, dst) = (src.add(q), dst.add(q));
+                let mut acc = [[V::zero(); NV]; OT];
+                for (&tap, wk) in self.taps.iter().zip(weights.chunks_exact(OT)) {
+                    let at = src.add(tap);
+                    let mut v = [V::zero(); NV];
+                    for (n, v) in v.iter_mut().enumerate() {
+                        *v = V::load(at.add(n * V::WIDTH));
+                    }
+                    for (acc_o, &w) in acc.iter_mut().zip(wk) {
+                        let w = V::splat(w);
+                        for (a, &v) in acc_o.iter_mut().zip(&v) {
+                            *a = a.mul_add(w, v);
+                        }
+                    }
+                }
+                for (o, acc_o) in acc.iter().enumerate() {
+                    let row = dst.add(o * self.padded_len);
+                    for (n, a) in acc_o.iter().enumerate() {
+                        a.store(row.add(n * V::WIDTH));
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// A SIMD register of f32 lanes, for the kernel's few operations.
+///
+/// # Safety
+/// Each method needs the CPU to run its instruction set; pointers are
+/// valid for `WIDTH` values.
+trait Lanes: Copy {
+    const WIDTH: usize;
+    unsafe fn zero() -> Self;
+    unsafe fn load(p: *const f32) -> Self;
+    unsafe fn splat(v: f32) -> Self;
+    /// `self + a b`, fused.
+    unsafe fn mul_add(self, a: Self, b: Self) -> Self;
+    unsafe fn store(self, p: *mut f32);
+}
+
+#[cfg(target_arch = "x86_64")]
+mod x86 {
+    use std::arch::x86_64::*;
+
+    impl super::Lanes for __m512 {
+        const WIDTH: usize = 16;
+        #[inline(always)]
+        unsafe fn zero() -> Self {
+            unsafe { _mm512_setzero_ps() }
+        }
+        #[inline(always)]
+        unsafe fn load(p: *const f32) -> Self {
+            unsafe { _mm512_loadu_ps(p) }
+        }
+        #[inline(always)]
+        unsafe fn splat(v: f32) -> Self {
+            unsafe { _mm512_set1_ps(v) }
+        }
+        #[inline(always)]
+        unsafe fn mul_add(self, a: Self, b: Self) -> Self {
+            unsafe { _mm512_fmadd_ps(a, b, self) }
+        }
+        #[inline(always)]
+        unsafe fn store(self, p: *mut f32) {
+            unsafe { _mm512_storeu_ps(p, self) }
+        }
+    }
+
+    impl super::Lanes for __m256 {
+        const WIDTH: usize = 8;
+        #[inline(always)]
+        unsafe fn zero() -> Self {
+            unsafe { _mm256_setzero_ps() }
+        }
+        #[inline(always)]
+        unsafe fn load(p: *const f32) -> Self {
+            unsafe { _mm256_loadu_ps(p) }
+        }
+        #[inline(always)]
+        unsafe fn splat(v: f32) -> Self {
+            unsafe { _mm256_set1_ps(v) }
+        }
+        #[inline(always)]
+        unsafe fn mul_add(self, a: Self, b: Self) -> Self {
+            unsafe { _mm256_fmadd_ps(a, b, self) }
+        }
+        #[inline(always)]
+        unsafe fn store(self, p: *mut f32) {
+            unsafe { _mm256_storeu_ps(p, self) }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A direct reference: `Y[o, y, x] = sum W[o, c, ky, kx] X[c, sy + ky - p, sx + kx - p]`.
+    fn reference(geo: &Geometry, xs: &[f32], w: &[f32]) -> Vec<f32> {
+        let ([kh, kw], [ho, wo]) = (geo.kernel, geo.out_hw);
+        let (c_in, h, wd) = (geo.channels, geo.height as isize, geo.width as isize);
+        let mut out = vec![0.0f32; geo.batch * geo.out_channels * ho * wo];
+        for b in 0..geo.batch {
+            for o in 0..geo.out_channels {
+                for y in 0..ho {
+                    for x in 0..wo {
+                        let mut sum = 0.0f64;
+                        for c in 0..c_in {
+                            for ky in 0..kh {
+                                for kx in 0..kw {
+                                    let iy =
+                                        (y * geo.stride[0] + ky) as isize - geo.padding[0] as isize;
+                                    let ix =
+                                        (x * geo.stride[1] + kx) as isize - geo.padding[1] as isize;
+                                    if iy < 0 || ix < 0 || iy >= h || ix >= wd {
+                                        continue;
+                                    }
+                                    let xv = xs[((b * c_in + c) * h as usize + iy as usize)
+                                        * wd as usize
+                                        + ix as usize];
+                                    let wv = w[((o * c_in + c) * kh + ky) * kw + kx];
+                                    sum += xv as f64 * wv as f64;
+                                }
+                            }
+                        }
+                        out[((b * geo.out_channels + o) * ho + y) * wo + x] = sum as f32;
+                    }
+                }
+            }
+        }
+        out
+    }
+
+    /// Every instruction set this CPU has gives the reference's outputs,
+    /// for the frame CNNs' 3x3 stride 2, a 7x7 stride-2 stem, unequal
+    /// strides (2, 3), stride 5, no padding and padding wider than the
+    /// image, odd sizes, and output channels that are not whole tiles (the
+    /// one-channel remainder).
+    #[test]
+    fn equals_a_direct_reference() {
+        let mut isas = Vec::new();
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                isas.push(Isa::Avx512);
+            }
+            if crate::cpu::avx2_fma() {
+                isas.push(Isa::Avx2);
+            }
+        }
+        struct Case {
+            channels: [usize; 2],
+            kernel: [usize; 2],
+            stride: [usize; 2],
+            padding: [usize; 2],
+            /// `[B, H, W]`.
+            input: [usize; 3],
+        }
+        let case = |channels, kernel, stride, padding, input| Case {
+            channels,
+            kernel,
+            stride,
+            padding,
+            input,
+        };
+        let cases = [
+            case([3, 16], [3, 3], [2, 2], [1, 1], [2, 15, 20]),
+            case([16, 8], [3, 3], [2, 2], [1, 1], [3, 8, 10]),
+            case([3, 5], [7, 7], [2, 2], [3, 3], [2, 21, 17]),
+            case([2, 11], [3, 5], [2, 3], [1, 2], [2, 13, 19]),
+            case([4, 9], [3, 3], [2, 2], [0, 0], [2, 9, 7]),
+            case([2, 3], [2, 2], [3, 3], [3, 3], [2, 5, 4]),
+            // Stride 5: the run-time stride's split.
+            case([2, 4], [5, 5], [5, 5], [2, 2], [2, 17, 23]),
+            // Padding beyond a phase's first input column (none of it lands in some phases).
+            case([1, 2], [3, 3], [4, 4], [5, 5], [1, 3, 2]),
+        ];
+        for isa in isas {
+            for &Case {
+                channels: [channels, out_channels],
+                kernel,
+                stride,
+                padding,
+                input: [batch, height, width],
+            } in &cases
+            {
+                let out = |size: usize, k: usize, p: usize, s: usize| (size + 2 * p - k) / s + 1;
+                let geo = Geometry {
+                    batch,
+                    channels,
+                    out_channels,
+                    height,
+                    width,
+                    kernel,
+                    out_hw: [
+                        out(height, kernel[0], padding[0], stride[0]),
+                        out(width, kernel[1], padding[1], stride[1]),
+                    ],
+                    stride,
+                    padding,
+                    dilation: [1, 1],
+                };
+                let value = |i: usize| ((i * 7919 % 1000) as f32 / 500.0) - 1.0;
+                let xs: Vec<f32> = (0..batch * channels * height * width).map(value).collect();
+                let w: Vec<f32> = (0..out_channels * geo.patch_len())
+                    .map(|i| value(i * 31 + 3))
+                    .collect();
+                let mut ours = vec![f32::NAN; batch * out_channels * geo.positions()];
+                forward_on(isa, &geo, &xs, &w, &mut ours, Epilogue::NONE);
+                let expected = reference(&geo, &xs, &w);
+                for (i, (p, q)) in ours.iter().zip(&expected).enumerate() {
+                    assert!(
+                        (p - q).abs() < 1e-4 * (1.0 + q.abs()),
+                        "{isa:?} {geo:?} at {i}: {p} vs {q}"
+                    );
+                }
+            }
+        }
+    }
+}
