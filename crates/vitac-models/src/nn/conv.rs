@@ -64,19 +64,78 @@ pub fn conv2d_gelu(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
     conv2d_then(conv, x, true)
 }
 
-fn conv2d_then(conv: &Conv2d, x: Tensor<4>, then_gelu: bool) -> Tensor<4> {
-    let unfused = |y: Tensor<4>| if then_gelu { gelu(y) } else { y };
+/// `gelu(conv_n(... gelu(conv_1(x))))`. At inference, where every layer
+/// takes the direct path ([`direct::applies`]) and the batch has an image
+/// for each thread, each image goes through all the layers on one thread,
+/// its maps staying in that core's cache between them; otherwise layer by
+/// layer, by [`conv2d_gelu`].
+pub fn conv2d_gelu_chain(convs: &[Conv2d], x: Tensor<4>) -> Tensor<4> {
+    if let Some(y) = chain_at_inference(convs, &x) {
+        return y;
+    }
+    convs.iter().fold(x, |x, conv| conv2d_gelu(conv, x))
+}
+
+fn chain_at_inference(convs: &[Conv2d], x: &Tensor<4>) -> Option<Tensor<4>> {
+    if x.dtype() != DType::F32 || convs.is_empty() {
+        return None;
+    }
+    let input = dense(&x.clone().try_into_primitive::<Flex>().ok()?);
+    let mut dims: [usize; 4] = input.layout().shape().dims();
+    if !by_image(dims[0]) {
+        return None;
+    }
+    // Each layer's geometry on the previous one's output, its weight and bias.
+    let mut operands = Vec::new();
+    for conv in convs {
+        let options = options_of(conv)?;
+        let weight = dense(&conv.weight.val().try_into_primitive::<Flex>().ok()?);
+        let bias = match &conv.bias {
+            Some(b) => Some(dense(&b.val().try_into_primitive::<Flex>().ok()?)),
+            None => None,
+        };
+        let geo = Geometry::of(dims, weight.layout().shape().dims(), &options);
+        if !direct::applies(&geo) {
+            return None;
+        }
+        dims = [dims[0], geo.out_channels, geo.out_hw[0], geo.out_hw[1]];
+        operands.push((geo, weight, bias));
+    }
+    let layers: Vec<direct::Layer> = operands
+        .iter()
+        .map(|(geo, weight, bias)| direct::Layer {
+            geo: *geo,
+            weight: weight.storage::<f32>(),
+            epilogue: Epilogue {
+                bias: bias.as_ref().map(|b| b.storage::<f32>()),
+                gelu: true,
+            },
+        })
+        .collect();
+    let mut out = vec![0.0f32; dims.iter().product()];
+    direct::chain(&layers, input.storage::<f32>(), &mut out);
+    let y = FlexTensor::from_data(TensorData::new(out, dims));
+    Some(Tensor::from_primitive::<Flex>(y))
+}
+
+/// The options of `conv` where this module computes it (symmetric
+/// padding, no groups); `None` sends it to Burn's convolution.
+fn options_of(conv: &Conv2d) -> Option<ConvOptions<2>> {
     let padding = match conv.padding {
         PaddingConfig2d::Explicit(top, left, bottom, right) if top == bottom && left == right => {
-            Some([top, left])
+            [top, left]
         }
-        PaddingConfig2d::Valid => Some([0, 0]),
-        _ => None,
+        PaddingConfig2d::Valid => [0, 0],
+        _ => return None,
     };
-    let (Some(padding), 1, DType::F32) = (padding, conv.groups, x.dtype()) else {
+    (conv.groups == 1).then(|| ConvOptions::new(conv.stride, padding, conv.dilation, 1))
+}
+
+fn conv2d_then(conv: &Conv2d, x: Tensor<4>, then_gelu: bool) -> Tensor<4> {
+    let unfused = |y: Tensor<4>| if then_gelu { gelu(y) } else { y };
+    let (Some(options), DType::F32) = (options_of(conv), x.dtype()) else {
         return unfused(conv.forward(x));
     };
-    let options = ConvOptions::new(conv.stride, padding, conv.dilation, 1);
     if let (Ok(input), Ok(weight)) = (
         x.clone().try_into_primitive::<Flex>(),
         conv.weight.val().try_into_primitive::<Flex>(),
@@ -213,7 +272,12 @@ struct Geometry {
 impl Geometry {
     /// `x` `[B, C, H, W]`, `weight` `[O, C, kh, kw]`.
     fn new(x: &FlexTensor, weight: &FlexTensor, options: &ConvOptions<2>) -> Self {
-        let (xd, wd) = (x.layout().shape(), weight.layout().shape());
+        let dims = |t: &FlexTensor| t.layout().shape().dims();
+        Self::of(dims(x), dims(weight), options)
+    }
+
+    /// Of input dims `[B, C, H, W]` and weight dims `[O, C, kh, kw]`.
+    fn of(xd: [usize; 4], wd: [usize; 4], options: &ConvOptions<2>) -> Self {
         let [ph, pw] = [options.padding[0].0, options.padding[1].0];
         let out = |size: usize, k: usize, axis: usize| {
             let reach = options.dilation[axis] * k.saturating_sub(1) + 1;
@@ -913,6 +977,43 @@ mod tests {
                 for (p, q) in values(activated).iter().zip(&reference) {
                     assert!((p - q).abs() < 2e-5, "{what}, GELU: {p} vs {q}");
                 }
+            }
+        }
+    }
+
+    /// A chain of convolutions with GELU equals Burn's layer by layer: the
+    /// frame CNN's three stride-2 layers (one image a task through all of
+    /// them), and a chain with a stride-1 layer (layer by layer).
+    #[test]
+    fn chain_equals_burns_layers() {
+        let device = Device::flex();
+        device.seed(5);
+        let conv = |i: usize, o: usize, s: usize| {
+            Conv2dConfig::new([i, o], [3, 3])
+                .with_stride([s, s])
+                .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
+                .init(&device)
+        };
+        let frame_cnn = vec![conv(3, 8, 2), conv(8, 16, 2), conv(16, 32, 2)];
+        let mixed = vec![conv(3, 8, 2), conv(8, 8, 1)];
+        let pools = [1, 2].map(|threads| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .expect("a thread pool")
+        });
+        for (convs, pool) in [&frame_cnn, &mixed]
+            .into_iter()
+            .flat_map(|c| pools.iter().map(move |p| (c, p)))
+        {
+            let x = Tensor::<4>::random([3, 3, 30, 41], Distribution::Normal(0.0, 1.0), &device);
+            let ours = pool.install(|| conv2d_gelu_chain(convs, x.clone()));
+            let burns = convs
+                .iter()
+                .fold(x, |x, c| burn::tensor::activation::gelu(c.forward(x)));
+            assert_eq!(ours.dims(), burns.dims());
+            for (p, q) in values(ours).iter().zip(&values(burns)) {
+                assert!((p - q).abs() < 3e-5, "{p} vs {q}");
             }
         }
     }

@@ -46,11 +46,8 @@ impl FrameCnn {
     pub fn maps(&self, clip: Tensor<5>) -> Tensor<4> {
         let [b, l, ch, h, w] = clip.dims();
         let frames = clip.reshape([b * l, ch, h * w]);
-        let mut x = standardise(frames).reshape([b * l, ch, h, w]);
-        for conv in &self.convs {
-            x = super::conv::conv2d_gelu(conv, x);
-        }
-        x
+        let x = standardise(frames).reshape([b * l, ch, h, w]);
+        super::conv::conv2d_gelu_chain(&self.convs, x)
     }
 
     /// [`maps`](Self::maps) of `b` clips of `l` frames -> `[B, L, 4c]`.
@@ -91,13 +88,14 @@ fn standardise_flex(planes: &FlexTensor) -> FlexTensor {
     let planes = dense(planes);
     let shape = planes.layout().shape().clone();
     let pixels = shape[2];
-    let mut out = planes.storage::<f32>().to_vec();
+    let values = planes.storage::<f32>();
+    let mut out = Vec::with_capacity(values.len());
     if pixels > 0 {
-        for plane in out.chunks_exact_mut(pixels) {
+        for plane in values.chunks_exact(pixels) {
             let mean = lane_sum(plane, |v| v) / pixels as f32;
             let var = lane_sum(plane, |v| (v - mean) * (v - mean)) / pixels as f32;
             let scale = 1.0 / (var.sqrt() + STD_FLOOR);
-            plane.iter_mut().for_each(|v| *v = (*v - mean) * scale);
+            out.extend(plane.iter().map(|v| (v - mean) * scale));
         }
     }
     FlexTensor::from_data(TensorData::new(out, shape))

@@ -116,9 +116,9 @@ impl Layout {
             .collect()
     }
 
-    /// Splits `image` (`[C, H, W]`) into `phases`, zeroed, its stride
-    /// phases (compiled for `isa`, whose wider permutes deinterleave).
-    fn split(&self, isa: Isa, geo: &Geometry, image: &[f32], phases: &mut [f32]) {
+    /// Writes `image` into `phases`, zeroed, as its stride phases
+    /// (compiled for `isa`, whose wider permutes deinterleave).
+    fn split(&self, isa: Isa, geo: &Geometry, image: Planes, phases: &mut [f32]) {
         match isa {
             // SAFETY: `Isa::detect` found the instruction set on this CPU.
             #[cfg(target_arch = "x86_64")]
@@ -132,18 +132,18 @@ impl Layout {
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx512f")]
-    unsafe fn split_avx512(&self, geo: &Geometry, image: &[f32], phases: &mut [f32]) {
+    unsafe fn split_avx512(&self, geo: &Geometry, image: Planes, phases: &mut [f32]) {
         self.split_any(geo, image, phases)
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
-    unsafe fn split_avx2(&self, geo: &Geometry, image: &[f32], phases: &mut [f32]) {
+    unsafe fn split_avx2(&self, geo: &Geometry, image: Planes, phases: &mut [f32]) {
         self.split_any(geo, image, phases)
     }
 
     #[inline(always)]
-    fn split_any(&self, geo: &Geometry, image: &[f32], phases: &mut [f32]) {
+    fn split_any(&self, geo: &Geometry, image: Planes, phases: &mut [f32]) {
         match geo.stride[1] {
             2 => self.split_by::<2>(geo, image, phases),
             3 => self.split_by::<3>(geo, image, phases),
@@ -154,27 +154,34 @@ impl Layout {
 
     /// [`split`](Self::split) with column stride `SW` (0: `geo`'s, at run time).
     #[inline(always)]
-    fn split_by<const SW: usize>(&self, geo: &Geometry, image: &[f32], phases: &mut [f32]) {
+    fn split_by<const SW: usize>(&self, geo: &Geometry, image: Planes, phases: &mut [f32]) {
         let sh = geo.stride[0];
         let sw = if SW == 0 { geo.stride[1] } else { SW };
         let [ph, pw] = geo.padding;
         let (h, w) = (geo.height, geo.width);
         let plane = self.hh * self.wh;
-        for (c, channel) in image.chunks_exact(h * w).enumerate() {
-            for (r, row) in channel.chunks_exact(w).enumerate() {
-                let padded_row = r + ph;
-                let (ry, i) = (padded_row % sh, padded_row / sh);
-                for rx in 0..sw {
-                    let at = ((c * sh + ry) * sw + rx) * plane + i * self.wh;
-                    // Padded columns `sw j + rx` of the input: from the first at or after `pw`.
-                    let first_j = pw.saturating_sub(rx).div_ceil(sw);
-                    let first_col = first_j * sw + rx - pw;
-                    if first_col >= w {
+        // Of each column phase `rx`, the padded columns `sw j + rx` that
+        // hold input: from `first_j`, input column `first_col`, `count` of them.
+        let runs: Vec<(usize, usize, usize)> = (0..sw)
+            .map(|rx| {
+                let first_j = pw.saturating_sub(rx).div_ceil(sw);
+                let first_col = first_j * sw + rx - pw;
+                (first_j, first_col, w.saturating_sub(first_col).div_ceil(sw))
+            })
+            .collect();
+        for c in 0..geo.channels {
+            let channel = &image.values[c * image.channel_step..];
+            // Padded row `r + ph` is row `i` of row phase `ry`.
+            let (mut ry, mut i) = (ph % sh, ph / sh);
+            for r in 0..h {
+                let row = &channel[r * image.row_step..][..w];
+                let row_at = (c * sh + ry) * sw * plane + i * self.wh;
+                for (rx, &(first_j, first_col, count)) in runs.iter().enumerate() {
+                    if count == 0 {
                         continue;
                     }
+                    let dst = &mut phases[row_at + rx * plane + first_j..][..count];
                     let values = &row[first_col..];
-                    let count = values.len().div_ceil(sw);
-                    let dst = &mut phases[at + first_j..][..count];
                     if SW == 0 {
                         for (d, &v) in dst.iter_mut().zip(values.iter().step_by(sw)) {
                             *d = v;
@@ -188,6 +195,10 @@ impl Layout {
                     if let Some(&l) = last.first() {
                         dst[count - 1] = l;
                     }
+                }
+                ry += 1;
+                if ry == sh {
+                    (ry, i) = (0, i + 1);
                 }
             }
         }
@@ -209,64 +220,153 @@ fn pack_weight(w: &[f32], out_ch: usize, taps: usize, ot: usize) -> Vec<f32> {
     packed
 }
 
+/// One image's input to a layer: channel `c`'s row `r` starts at
+/// `values[c channel_step + r row_step]`.
+#[derive(Clone, Copy)]
+struct Planes<'a> {
+    values: &'a [f32],
+    channel_step: usize,
+    row_step: usize,
+}
+
+/// One convolution of a chain, its weight `[O, C kh kw]` and epilogue.
+pub(super) struct Layer<'a> {
+    pub geo: Geometry,
+    pub weight: &'a [f32],
+    pub epilogue: Epilogue<'a>,
+}
+
+/// A layer prepared for the kernels: its layouts, taps and packed weight.
+struct Plan<'a> {
+    geo: Geometry,
+    layout: Layout,
+    taps: Vec<usize>,
+    packed: Vec<f32>,
+    epilogue: Epilogue<'a>,
+}
+
+impl<'a> Plan<'a> {
+    fn new(isa: Isa, layer: &Layer<'a>) -> Self {
+        let layout = Layout::new(&layer.geo, isa.block());
+        let taps = layout.taps(&layer.geo);
+        let packed = pack_weight(
+            layer.weight,
+            layer.geo.out_channels,
+            taps.len(),
+            isa.channels(),
+        );
+        Plan {
+            geo: layer.geo,
+            layout,
+            taps,
+            packed,
+            epilogue: layer.epilogue,
+        }
+    }
+
+    /// This layer on one image: `input` into `phases`, the kernel's
+    /// virtual outputs `[O, padded_len]` into `virt`, the epilogue on them.
+    fn run(&self, isa: Isa, input: Planes, phases: &mut Vec<f32>, virt: &mut Vec<f32>) {
+        phases.clear();
+        phases.resize(self.layout.phases_len, 0.0);
+        self.layout.split(isa, &self.geo, input, phases);
+        // Every value is written by the kernel: no zeroing.
+        let virt_len = self.geo.out_channels * self.layout.padded_len;
+        if virt.len() < virt_len {
+            virt.resize(virt_len, 0.0);
+        }
+        let virt = &mut virt[..virt_len];
+        let image = Image {
+            phases,
+            taps: &self.taps,
+            packed: &self.packed,
+            padded_len: self.layout.padded_len,
+        };
+        image.run(isa, virt);
+        // On whole channels (vectorised), the dropped columns too, rather
+        // than on rows of 10-50 outputs.
+        self.epilogue.apply(virt, self.layout.padded_len);
+    }
+
+    /// The layer's virtual outputs `virt` as the next layer's input.
+    fn as_input<'v>(&self, virt: &'v [f32]) -> Planes<'v> {
+        Planes {
+            values: virt,
+            channel_step: self.layout.padded_len,
+            row_step: self.layout.wh,
+        }
+    }
+
+    /// The valid columns of `virt` into `y` `[O, Ho, Wo]`.
+    fn copy_out(&self, virt: &[f32], y: &mut [f32]) {
+        let [ho, wo] = self.geo.out_hw;
+        let (padded_len, wh) = (self.layout.padded_len, self.layout.wh);
+        for (dst, src) in y
+            .chunks_exact_mut(ho * wo)
+            .zip(virt.chunks_exact(padded_len))
+        {
+            for (row, src) in dst.chunks_exact_mut(wo).zip(src.chunks(wh)) {
+                row.copy_from_slice(&src[..wo]);
+            }
+        }
+    }
+}
+
 thread_local! {
-    /// A thread's phase planes and virtual output of one image.
-    static SCRATCH: RefCell<(Vec<f32>, Vec<f32>)> = const { RefCell::new((Vec::new(), Vec::new())) };
+    /// A thread's phase planes and two virtual outputs (a layer's input
+    /// and output) of one image.
+    static SCRATCH: RefCell<[Vec<f32>; 3]> = const { RefCell::new([Vec::new(), Vec::new(), Vec::new()]) };
 }
 
 /// `Y [B, O, Ho, Wo]` of images `xs` `[B, C, H, W]` and weight `w`
 /// `[O, C kh kw]`, then `epilogue`; one image a task. The caller checks
-/// [`applies`] (only the kernel's instruction set is required here).
+/// [`applies`].
 pub(super) fn forward(geo: &Geometry, xs: &[f32], w: &[f32], out: &mut [f32], epilogue: Epilogue) {
+    let layer = Layer {
+        geo: *geo,
+        weight: w,
+        epilogue,
+    };
+    chain(std::slice::from_ref(&layer), xs, out)
+}
+
+/// `layers` one after the other on images `xs` `[B, C, H, W]` into `out`
+/// (the last layer's `[B, O, Ho, Wo]`): one image a task through every
+/// layer, so that its maps stay in one core's cache from layer to layer
+/// (a frame CNN layer's maps of 8 frames are more than a core's L2). The
+/// caller checks [`applies`] for each layer, and that each layer's input
+/// is the previous one's output.
+pub(super) fn chain(layers: &[Layer], xs: &[f32], out: &mut [f32]) {
     let Some(isa) = Isa::detect() else {
         unreachable!("the direct convolution needs AVX2 or AVX-512 (checked by `applies`)");
     };
-    forward_on(isa, geo, xs, w, out, epilogue)
+    chain_on(isa, layers, xs, out)
 }
 
-fn forward_on(
-    isa: Isa,
-    geo: &Geometry,
-    xs: &[f32],
-    w: &[f32],
-    out: &mut [f32],
-    epilogue: Epilogue,
-) {
-    let layout = Layout::new(geo, isa.block());
-    let taps = layout.taps(geo);
-    let packed = pack_weight(w, geo.out_channels, taps.len(), isa.channels());
-    let (image_len, positions) = (geo.channels * geo.height * geo.width, geo.positions());
-    out.par_chunks_mut(geo.out_channels * positions)
+fn chain_on(isa: Isa, layers: &[Layer], xs: &[f32], out: &mut [f32]) {
+    let (Some(first), Some(last)) = (layers.first().map(|l| l.geo), layers.last().map(|l| l.geo))
+    else {
+        return;
+    };
+    let plans: Vec<Plan> = layers.iter().map(|l| Plan::new(isa, l)).collect();
+    let (h, w) = (first.height, first.width);
+    let image_len = first.channels * h * w;
+    out.par_chunks_mut(last.out_channels * last.positions())
         .enumerate()
         .for_each(|(b, y)| {
-            SCRATCH.with_borrow_mut(|(phases, virt)| {
-                phases.clear();
-                phases.resize(layout.phases_len, 0.0);
-                layout.split(isa, geo, &xs[b * image_len..][..image_len], phases);
-                // Every value is written by the kernel: no zeroing.
-                let virt_len = geo.out_channels * layout.padded_len;
-                if virt.len() < virt_len {
-                    virt.resize(virt_len, 0.0);
-                }
-                let virt = &mut virt[..virt_len];
-                let image = Image {
-                    phases,
-                    taps: &taps,
-                    packed: &packed,
-                    padded_len: layout.padded_len,
+            SCRATCH.with_borrow_mut(|[phases, here, next]| {
+                let image = Planes {
+                    values: &xs[b * image_len..][..image_len],
+                    channel_step: h * w,
+                    row_step: w,
                 };
-                image.run(isa, virt);
-                // On whole channels (vectorised), the dropped columns too,
-                // rather than on rows of 10-50 outputs.
-                epilogue.apply(virt, layout.padded_len);
-                let [ho, wo] = geo.out_hw;
-                for (dst, src) in y
-                    .chunks_exact_mut(positions)
-                    .zip(virt.chunks_exact(layout.padded_len))
-                {
-                    for (row, src) in dst.chunks_exact_mut(wo).zip(src.chunks(layout.wh)).take(ho) {
-                        row.copy_from_slice(&src[..wo]);
-                    }
+                plans[0].run(isa, image, phases, here);
+                for pair in plans.windows(2) {
+                    pair[1].run(isa, pair[0].as_input(here), phases, next);
+                    std::mem::swap(here, next);
+                }
+                if let Some(plan) = plans.last() {
+                    plan.copy_out(here, y);
                 }
             });
         });
@@ -497,9 +597,14 @@ mod tests {
     /// for the frame CNNs' 3x3 stride 2, a 7x7 stride-2 stem, unequal
     /// strides (2, 3), stride 5, no padding and padding wider than the
     /// image, odd sizes, and output channels that are not whole tiles (the
-    /// one-channel remainder).
+    /// one-channel remainder). The thread's buffers start as NaN, so a
+    /// padding value not written fails the test.
     #[test]
     fn equals_a_direct_reference() {
+        let one_thread = rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .build()
+            .expect("a thread pool");
         let mut isas = Vec::new();
         #[cfg(target_arch = "x86_64")]
         {
@@ -568,7 +673,19 @@ mod tests {
                     .map(|i| value(i * 31 + 3))
                     .collect();
                 let mut ours = vec![f32::NAN; batch * out_channels * geo.positions()];
-                forward_on(isa, &geo, &xs, &w, &mut ours, Epilogue::NONE);
+                // On one thread whose buffers hold NaN from a larger
+                // image: every value the outputs read must be written anew.
+                one_thread.install(|| {
+                    SCRATCH.with_borrow_mut(|buffers| {
+                        buffers.fill_with(|| vec![f32::NAN; 1 << 16]);
+                    });
+                    let layer = Layer {
+                        geo,
+                        weight: &w,
+                        epilogue: Epilogue::NONE,
+                    };
+                    chain_on(isa, &[layer], &xs, &mut ours);
+                });
                 let expected = reference(&geo, &xs, &w);
                 for (i, (p, q)) in ours.iter().zip(&expected).enumerate() {
                     assert!(
