@@ -55,22 +55,47 @@ pub(crate) fn non_negative(x: &FlexTensor) -> FlexTensor {
 /// a product that is zero to f32's precision).
 #[inline(always)]
 pub(crate) fn exp_nonpositive(u: f32) -> f32 {
+    exp_nonpositive_by::<false>(u)
+}
+
+/// `a b + c`, one rounding where `FUSED` (a kernel compiled for FMA: an
+/// unfused polynomial costs twice the instructions), two otherwise (without
+/// FMA hardware `mul_add` is a library call).
+#[inline(always)]
+pub(crate) fn mul_add_by<const FUSED: bool>(a: f32, b: f32, c: f32) -> f32 {
+    if FUSED {
+        a.mul_add(b, c)
+    } else {
+        a * b + c
+    }
+}
+
+/// [`exp_nonpositive`] with its polynomial's steps fused where `FUSED`.
+#[inline(always)]
+pub(crate) fn exp_nonpositive_by<const FUSED: bool>(u: f32) -> f32 {
+    let fma = mul_add_by::<FUSED>;
     // 1.5 * 2^23: adding and subtracting it rounds to the nearest integer.
     const ROUND: f32 = 12_582_912.0;
     // ln 2 split so that k * LN2_HI is exact for |k| < 2^11.
     const LN2_HI: f32 = 0.693_145_75;
     const LN2_LO: f32 = 1.428_606_8e-6;
     let u = u.max(-87.0);
-    let shifted = u * std::f32::consts::LOG2_E + ROUND;
+    let shifted = fma(u, std::f32::consts::LOG2_E, ROUND);
     let k = shifted - ROUND;
-    let r = u - k * LN2_HI - k * LN2_LO;
+    let r = fma(-k, LN2_LO, fma(-k, LN2_HI, u));
     // e^r for |r| <= ln 2 / 2, Taylor to r^7 (remainder below 6e-9).
-    let p = 1.0
-        + r * (1.0
-            + r * (0.5
-                + r * (1.0 / 6.0
-                    + r * (1.0 / 24.0
-                        + r * (1.0 / 120.0 + r * (1.0 / 720.0 + r * (1.0 / 5040.0)))))));
+    let mut p = 1.0 / 5040.0;
+    for c in [
+        1.0 / 720.0,
+        1.0 / 120.0,
+        1.0 / 24.0,
+        1.0 / 6.0,
+        0.5,
+        1.0,
+        1.0,
+    ] {
+        p = fma(p, r, c);
+    }
     // 2^k from k's integer bits, which the rounding left in the low
     // mantissa of `shifted`; wrapping integer ops (no float-to-int cast,
     // no overflow check) keep the loop vectorisable.

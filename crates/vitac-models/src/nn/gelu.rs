@@ -13,6 +13,9 @@
 //! `exp(-x^2 / 2)`, which it needs and the gradient's density reuses, a
 //! Cody-Waite range reduction with a degree-7 Taylor polynomial: both
 //! branch-free, so the loops vectorise (AVX-512 or AVX2 chosen at run time).
+//! Where they are compiled for AVX-512 or AVX2 the polynomials' steps are
+//! fused multiply-adds (Rust never fuses `a * b + c` itself, and unfused
+//! they were twice the instructions); without FMA, two roundings.
 //!
 //! Other backends, and dtypes other than f32, get Burn's own GELU.
 
@@ -119,7 +122,7 @@ fn for_chunks(out: &mut [f32], kernel: impl Fn(std::ops::Range<usize>, &mut [f32
 /// The element-wise functions, compiled once for each instruction set and
 /// chosen at run time.
 mod kernels {
-    use crate::cpu::exp_nonpositive;
+    use crate::cpu::{exp_nonpositive_by, mul_add_by};
 
     /// `out = gelu(x)`.
     pub fn gelu(x: &[f32], out: &mut [f32]) {
@@ -136,7 +139,7 @@ mod kernels {
                 return unsafe { gelu_avx2(x, out) };
             }
         }
-        gelu_portable(x, out)
+        gelu_portable::<false>(x, out)
     }
 
     /// `x = gelu(x + shift)`.
@@ -154,7 +157,7 @@ mod kernels {
                 return unsafe { shift_gelu_avx2(x, shift) };
             }
         }
-        shift_gelu_portable(x, shift)
+        shift_gelu_portable::<false>(x, shift)
     }
 
     /// `out = grad * gelu'(x)`.
@@ -172,81 +175,85 @@ mod kernels {
                 return unsafe { gelu_grad_avx2(x, grad, out) };
             }
         }
-        gelu_grad_portable(x, grad, out)
+        gelu_grad_portable::<false>(x, grad, out)
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx512f")]
     unsafe fn gelu_avx512(x: &[f32], out: &mut [f32]) {
-        gelu_portable(x, out)
+        gelu_portable::<true>(x, out)
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
     unsafe fn gelu_avx2(x: &[f32], out: &mut [f32]) {
-        gelu_portable(x, out)
+        gelu_portable::<true>(x, out)
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx512f")]
     unsafe fn shift_gelu_avx512(x: &mut [f32], shift: f32) {
-        shift_gelu_portable(x, shift)
+        shift_gelu_portable::<true>(x, shift)
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
     unsafe fn shift_gelu_avx2(x: &mut [f32], shift: f32) {
-        shift_gelu_portable(x, shift)
+        shift_gelu_portable::<true>(x, shift)
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx512f")]
     unsafe fn gelu_grad_avx512(x: &[f32], grad: &[f32], out: &mut [f32]) {
-        gelu_grad_portable(x, grad, out)
+        gelu_grad_portable::<true>(x, grad, out)
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
     unsafe fn gelu_grad_avx2(x: &[f32], grad: &[f32], out: &mut [f32]) {
-        gelu_grad_portable(x, grad, out)
+        gelu_grad_portable::<true>(x, grad, out)
     }
 
     #[inline(always)]
-    fn gelu_portable(x: &[f32], out: &mut [f32]) {
+    fn gelu_portable<const FUSED: bool>(x: &[f32], out: &mut [f32]) {
         for (o, &v) in out.iter_mut().zip(x) {
-            let (cdf, _) = cdf_and_density(v);
+            let (cdf, _) = cdf_and_density_by::<FUSED>(v);
             *o = v * cdf;
         }
     }
 
     #[inline(always)]
-    fn shift_gelu_portable(x: &mut [f32], shift: f32) {
+    fn shift_gelu_portable<const FUSED: bool>(x: &mut [f32], shift: f32) {
         for v in x {
             let u = *v + shift;
-            *v = u * cdf_and_density(u).0;
+            *v = u * cdf_and_density_by::<FUSED>(u).0;
         }
     }
 
     #[inline(always)]
-    fn gelu_grad_portable(x: &[f32], grad: &[f32], out: &mut [f32]) {
+    fn gelu_grad_portable<const FUSED: bool>(x: &[f32], grad: &[f32], out: &mut [f32]) {
         for ((o, &v), &g) in out.iter_mut().zip(x).zip(grad) {
-            let (cdf, density) = cdf_and_density(v);
-            *o = g * (cdf + v * density);
+            let (cdf, density) = cdf_and_density_by::<FUSED>(v);
+            *o = g * mul_add_by::<FUSED>(v, density, cdf);
         }
     }
 
     const FRAC_1_SQRT_2PI: f32 = 0.398_942_3;
 
-    /// (Φ(x), φ(x)) of the standard normal.
+    /// (Φ(x), φ(x)) of the standard normal, with the polynomials' steps
+    /// fused where `FUSED`.
     #[inline(always)]
-    pub(super) fn cdf_and_density(x: f32) -> (f32, f32) {
+    pub(super) fn cdf_and_density_by<const FUSED: bool>(x: f32) -> (f32, f32) {
+        let fma = mul_add_by::<FUSED>;
         // erf(z) with z = |x| / sqrt 2 (A&S 7.1.26), and exp(-z^2) = exp(-x^2 / 2).
         let z = x.abs() * std::f32::consts::FRAC_1_SQRT_2;
-        let t = 1.0 / (1.0 + 0.327_591_1 * z);
-        let poly = t
-            * (0.254_829_6
-                + t * (-0.284_496_74 + t * (1.421_413_8 + t * (-1.453_152 + t * 1.061_405_4))));
-        let gauss = exp_nonpositive(-0.5 * x * x);
+        let t = 1.0 / fma(0.327_591_1, z, 1.0);
+        let mut poly = 1.061_405_4;
+        for c in [-1.453_152, 1.421_413_8, -0.284_496_74, 0.254_829_6] {
+            poly = fma(poly, t, c);
+        }
+        let poly = poly * t;
+        let gauss = exp_nonpositive_by::<FUSED>(-0.5 * x * x);
         // 1 - erf(z) = poly * gauss: the lower tail without cancellation.
         let tail = 0.5 * poly * gauss;
         let cdf = if x < 0.0 { tail } else { 1.0 - tail };
@@ -261,35 +268,45 @@ mod tests {
     use burn::tensor::{Device, Distribution};
 
     /// Φ, φ and exp against f64 references over the range GELU meets, with
-    /// the tails where Φ reaches 0 and 1.
+    /// the tails where Φ reaches 0 and 1: unfused (the kernels without FMA)
+    /// and fused (with it).
     #[test]
     fn cdf_and_exp_are_accurate() {
-        let mut worst_cdf = 0.0f64;
-        let mut worst_exp = 0.0f64;
-        for i in -20_000i32..=20_000 {
-            let x = i as f32 * 1e-3; // -20 .. 20
-            let (cdf, density) = kernels::cdf_and_density(x);
-            let xd = x as f64;
-            let exact = 0.5 * libm::erfc(-xd / std::f64::consts::SQRT_2);
-            worst_cdf = worst_cdf.max((cdf as f64 - exact).abs());
-            // The density's exponent as f32 computes it (its rounding is not
-            // the kernel's error).
-            let u = -0.5 * x * x;
-            let dens = (u as f64).exp() / (2.0 * std::f64::consts::PI).sqrt();
-            if u > -87.0 {
-                assert!((density as f64 - dens).abs() <= 5e-7 * dens, "φ({x})");
+        check::<false>();
+        check::<true>();
+        fn check<const FUSED: bool>() {
+            let cdf_and_density = kernels::cdf_and_density_by::<FUSED>;
+            let mut worst_cdf = 0.0f64;
+            let mut worst_exp = 0.0f64;
+            for i in -20_000i32..=20_000 {
+                let x = i as f32 * 1e-3; // -20 .. 20
+                let (cdf, density) = cdf_and_density(x);
+                let xd = x as f64;
+                let exact = 0.5 * libm::erfc(-xd / std::f64::consts::SQRT_2);
+                worst_cdf = worst_cdf.max((cdf as f64 - exact).abs());
+                // The density's exponent as f32 computes it (its rounding is not
+                // the kernel's error).
+                let u = -0.5 * x * x;
+                let dens = (u as f64).exp() / (2.0 * std::f64::consts::PI).sqrt();
+                if u > -87.0 {
+                    assert!((density as f64 - dens).abs() <= 5e-7 * dens, "φ({x})");
+                }
+                let u = -(i.abs() as f32) * 4.3e-3; // 0 .. -86
+                let e = (u as f64).exp();
+                let ours = crate::cpu::exp_nonpositive_by::<FUSED>(u) as f64;
+                worst_exp = worst_exp.max((ours - e).abs() / e);
             }
-            let u = -(i.abs() as f32) * 4.3e-3; // 0 .. -86
-            let e = (u as f64).exp();
-            worst_exp = worst_exp.max((crate::cpu::exp_nonpositive(u) as f64 - e).abs() / e);
+            // A&S 7.1.26 bounds erf's error by 1.5e-7, Φ's by half of it; f32
+            // arithmetic adds about as much again.
+            assert!(worst_cdf < 3e-7, "Φ off by {worst_cdf} (fused: {FUSED})");
+            assert!(
+                worst_exp < 5e-7,
+                "exp off by {worst_exp} (relative; fused: {FUSED})"
+            );
+            // exp is clamped at exp(-87): the far tail is a denormal, not 0.
+            assert!(cdf_and_density(-30.0).0 < 1e-37);
+            assert_eq!(cdf_and_density(30.0).0, 1.0);
         }
-        // A&S 7.1.26 bounds erf's error by 1.5e-7, Φ's by half of it; f32
-        // arithmetic adds about as much again.
-        assert!(worst_cdf < 3e-7, "Φ off by {worst_cdf}");
-        assert!(worst_exp < 5e-7, "exp off by {worst_exp} (relative)");
-        // exp is clamped at exp(-87): the far tail is a denormal, not 0.
-        assert!(kernels::cdf_and_density(-30.0).0 < 1e-37);
-        assert_eq!(kernels::cdf_and_density(30.0).0, 1.0);
     }
 
     /// Equal to Burn's GELU in value on a tensor large enough to run in

@@ -188,13 +188,7 @@ impl Layout {
                         }
                         continue;
                     }
-                    let (steps, last) = values.as_chunks::<SW>();
-                    for (d, step) in dst.iter_mut().zip(steps) {
-                        *d = step[0];
-                    }
-                    if let Some(&l) = last.first() {
-                        dst[count - 1] = l;
-                    }
+                    every_nth::<SW>(values, dst);
                 }
                 ry += 1;
                 if ry == sh {
@@ -203,6 +197,37 @@ impl Layout {
             }
         }
     }
+}
+
+/// Values a block of [`every_nth`].
+const NTH_BLOCK: usize = 8;
+
+/// `dst[j] = values[S j]` for the `ceil(len / S)` values of `dst`: in
+/// blocks of 8, the last one ending at `dst`'s end and overlapping the one
+/// before, so that a row of 10-50 values has no scalar remainder (that
+/// remainder was most of a compiled loop's time here).
+#[inline(always)]
+fn every_nth<const S: usize>(values: &[f32], dst: &mut [f32]) {
+    let n = dst.len();
+    debug_assert_eq!(n, values.len().div_ceil(S));
+    let block = |dst: &mut [f32], at: usize| {
+        let out: &mut [f32; NTH_BLOCK] =
+            (&mut dst[at..at + NTH_BLOCK]).try_into().expect("8 values");
+        let src = &values[at * S..][..(NTH_BLOCK - 1) * S + 1];
+        for (l, o) in out.iter_mut().enumerate() {
+            *o = src[l * S];
+        }
+    };
+    if n < NTH_BLOCK {
+        for (j, d) in dst.iter_mut().enumerate() {
+            *d = values[j * S];
+        }
+        return;
+    }
+    for at in (0..n - NTH_BLOCK).step_by(NTH_BLOCK) {
+        block(dst, at);
+    }
+    block(dst, n - NTH_BLOCK);
 }
 
 /// The weight `[O, K]` as tiles of `ot` channels, each `[K, ot]` (a tap's
@@ -637,6 +662,8 @@ mod tests {
             case([2, 11], [3, 5], [2, 3], [1, 2], [2, 13, 19]),
             case([4, 9], [3, 3], [2, 2], [0, 0], [2, 9, 7]),
             case([2, 3], [2, 2], [3, 3], [3, 3], [2, 5, 4]),
+            // Rows of 70 (vectorised gathers before the remainder).
+            case([3, 8], [3, 3], [2, 2], [1, 1], [1, 5, 70]),
             // Stride 5: the run-time stride's split.
             case([2, 4], [5, 5], [5, 5], [2, 2], [2, 17, 23]),
             // Padding beyond a phase's first input column (none of it lands in some phases).
