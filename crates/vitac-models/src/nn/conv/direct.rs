@@ -65,11 +65,11 @@ impl Isa {
         }
     }
 
-    /// Outputs a register tile's block spans: 2 vectors of 16, or 3 of 8.
-    fn block(self) -> usize {
+    /// Lanes of a vector: a channel's virtual outputs are whole vectors.
+    fn lanes(self) -> usize {
         match self {
-            Isa::Avx512 => 32,
-            Isa::Avx2 => 24,
+            Isa::Avx512 => 16,
+            Isa::Avx2 => 8,
         }
     }
 }
@@ -81,18 +81,18 @@ struct Layout {
     /// `ceil((W + 2 pw) / sw)`.
     hh: usize,
     wh: usize,
-    /// Virtual outputs of a channel, `Ho Wh` rounded up to whole blocks.
+    /// Virtual outputs of a channel, `Ho Wh` rounded up to whole vectors.
     padded_len: usize,
     /// Values of the phase buffer, with room for the last block's reads.
     phases_len: usize,
 }
 
 impl Layout {
-    fn new(geo: &Geometry, block: usize) -> Self {
+    fn new(geo: &Geometry, lanes: usize) -> Self {
         let [sh, sw] = geo.stride;
         let hh = (geo.height + 2 * geo.padding[0]).div_ceil(sh);
         let wh = (geo.width + 2 * geo.padding[1]).div_ceil(sw);
-        let padded_len = (geo.out_hw[0] * wh).next_multiple_of(block);
+        let padded_len = (geo.out_hw[0] * wh).next_multiple_of(lanes);
         let reach = (geo.kernel[0] - 1) / sh * wh + (geo.kernel[1] - 1) / sw;
         Layout {
             hh,
@@ -272,7 +272,7 @@ struct Plan<'a> {
 
 impl<'a> Plan<'a> {
     fn new(isa: Isa, layer: &Layer<'a>) -> Self {
-        let layout = Layout::new(&layer.geo, isa.block());
+        let layout = Layout::new(&layer.geo, isa.lanes());
         let taps = layout.taps(&layer.geo);
         let packed = pack_weight(
             layer.weight,
@@ -461,49 +461,70 @@ impl Image<'_> {
     }
 
     /// `OT` channels' virtual outputs `[OT, padded_len]` with weights
-    /// `[K, OT]`, block by block of `NV` vectors: `OT x NV` accumulators in
-    /// registers, each tap one load a vector and one broadcast a channel.
+    /// `[K, OT]`: blocks of `NV` vectors, then the vectors left one by one
+    /// (rather than a last block mostly past the outputs).
     ///
     /// # Safety
-    /// As [`tiles`](Self::tiles); `padded_len` is whole blocks.
+    /// As [`tiles`](Self::tiles); `padded_len` is whole vectors.
     #[inline(always)]
     unsafe fn tile<V: Lanes, const OT: usize, const NV: usize>(
         &self,
         weights: &[f32],
         out: &mut [f32],
     ) {
-        let block = V::WIDTH * NV;
         debug_assert!(
-            self.padded_len.is_multiple_of(block) && weights.len() == OT * self.taps.len()
+            self.padded_len.is_multiple_of(V::WIDTH) && weights.len() == OT * self.taps.len()
         );
         debug_assert!(out.len() == OT * self.padded_len);
-        let (src, dst) = (self.phases.as_ptr(), out.as_mut_ptr());
-        for q in (0..self.padded_len).step_by(block) {
-            // SAFETY: every read is below a tap's offset plus `padded_len`
-            // (checked in `run`), every write below `OT padded_len`; the
-            // caller vouches for the CPU. Pointer offsets, not index sums,
-            // so that no overflow check sits in the loop.
-            unsafe {
-                let (src, dst) = (src.add(q), dst.add(q));
-                let mut acc = [[V::zero(); NV]; OT];
-                for (&tap, wk) in self.taps.iter().zip(weights.chunks_exact(OT)) {
-                    let at = src.add(tap);
-                    let mut v = [V::zero(); NV];
-                    for (n, v) in v.iter_mut().enumerate() {
-                        *v = V::load(at.add(n * V::WIDTH));
-                    }
-                    for (acc_o, &w) in acc.iter_mut().zip(wk) {
-                        let w = V::splat(w);
-                        for (a, &v) in acc_o.iter_mut().zip(&v) {
-                            *a = a.mul_add(w, v);
-                        }
+        let whole = self.padded_len / (V::WIDTH * NV) * (V::WIDTH * NV);
+        for q in (0..whole).step_by(V::WIDTH * NV) {
+            // SAFETY: the caller's.
+            unsafe { self.block::<V, OT, NV>(weights, out, q) };
+        }
+        for q in (whole..self.padded_len).step_by(V::WIDTH) {
+            // SAFETY: the caller's.
+            unsafe { self.block::<V, OT, 1>(weights, out, q) };
+        }
+    }
+
+    /// The `NV` vectors of outputs from `q` of `OT` channels: `OT x NV`
+    /// accumulators in registers, each tap one load a vector and one
+    /// broadcast a channel.
+    ///
+    /// # Safety
+    /// As [`tile`](Self::tile); `q + NV WIDTH <= padded_len`.
+    #[inline(always)]
+    unsafe fn block<V: Lanes, const OT: usize, const NV: usize>(
+        &self,
+        weights: &[f32],
+        out: &mut [f32],
+        q: usize,
+    ) {
+        debug_assert!(q + NV * V::WIDTH <= self.padded_len);
+        // SAFETY: every read is below a tap's offset plus `padded_len`
+        // (checked in `run`), every write below `OT padded_len`; the
+        // caller vouches for the CPU. Pointer offsets, not index sums, so
+        // that no overflow check sits in the loop.
+        unsafe {
+            let (src, dst) = (self.phases.as_ptr().add(q), out.as_mut_ptr().add(q));
+            let mut acc = [[V::zero(); NV]; OT];
+            for (&tap, wk) in self.taps.iter().zip(weights.chunks_exact(OT)) {
+                let at = src.add(tap);
+                let mut v = [V::zero(); NV];
+                for (n, v) in v.iter_mut().enumerate() {
+                    *v = V::load(at.add(n * V::WIDTH));
+                }
+                for (acc_o, &w) in acc.iter_mut().zip(wk) {
+                    let w = V::splat(w);
+                    for (a, &v) in acc_o.iter_mut().zip(&v) {
+                        *a = a.mul_add(w, v);
                     }
                 }
-                for (o, acc_o) in acc.iter().enumerate() {
-                    let row = dst.add(o * self.padded_len);
-                    for (n, a) in acc_o.iter().enumerate() {
-                        a.store(row.add(n * V::WIDTH));
-                    }
+            }
+            for (o, acc_o) in acc.iter().enumerate() {
+                let row = dst.add(o * self.padded_len);
+                for (n, a) in acc_o.iter().enumerate() {
+                    a.store(row.add(n * V::WIDTH));
                 }
             }
         }
