@@ -13,12 +13,15 @@
 //! is one contiguous run. A block of outputs is a register tile of `OT`
 //! output channels by `NV` vectors of positions, accumulated over all
 //! `C kh kw` taps with one load a vector and one broadcast weight a
-//! channel; the virtual columns past `Wo` are dropped when the rows are
-//! copied out, and the epilogue (bias, GELU) runs on them in cache.
+//! channel; the epilogue (bias, GELU) runs on the virtual outputs in
+//! cache, and their columns past `Wo` are dropped when the rows are copied
+//! out. [`chain`] takes an image through several such layers on one
+//! thread, each layer's virtual outputs the next one's input.
 //!
 //! The tile is 8 channels by 2 vectors of 16 where the CPU has AVX-512 (16
-//! of its 32 registers: 24 spilled), 4 channels by 3 vectors of 8 with AVX2 (12 of 16);
-//! without either the im2col path runs instead ([`applies`]).
+//! accumulators of its 32 registers; 8 by 3 and 16 by 1 were no faster),
+//! 4 channels by 3 vectors of 8 with AVX2 (12 of 16); without either the
+//! im2col path runs instead ([`applies`]).
 
 use std::cell::RefCell;
 
