@@ -31,9 +31,11 @@ use super::{Epilogue, Geometry};
 
 /// Whether the direct path is the faster one for `geo` on this CPU: both
 /// strides 2 or more (where im2col gathers), no dilation, and kernels of
-/// at most 1024 taps a channel group (a block's runs stay in L1/L2).
+/// at most 1024 taps a channel group (a block's runs stay in L1/L2); and
+/// something to compute (an image larger than the kernel's reach).
 pub(super) fn applies(geo: &Geometry) -> bool {
-    geo.dilation == [1, 1]
+    geo.positions() * geo.out_channels * geo.patch_len() > 0
+        && geo.dilation == [1, 1]
         && geo.stride.iter().all(|&s| s >= 2)
         && geo.patch_len() <= 1024
         && Isa::detect().is_some()
