@@ -28,6 +28,14 @@
 //! Pointwise unstrided unpadded kernels keep Burn's forward, which is
 //! already one GEMM on the NCHW data. Other backends, dtypes, grouped
 //! convolutions and asymmetric padding get Burn's convolution.
+//!
+//! At inference (nothing recorded for a backward pass), with an image for
+//! each thread, one image is a task from its columns to its output, so the
+//! columns are multiplied while in that core's cache; strided kernels skip
+//! im2col altogether ([`direct`]); the bias and a following GELU
+//! ([`conv2d_gelu`]) are applied to each image's output there, and a chain
+//! of strided layers ([`conv2d_gelu_chain`]) takes each image through all
+//! of them on one thread.
 
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::checkpoint::strategy::NoCheckpointing;
