@@ -41,6 +41,11 @@ pub(super) fn applies(geo: &Geometry) -> bool {
         && Isa::detect().is_some()
 }
 
+/// Output channels of a register tile with AVX-512 and with AVX2 (the
+/// weight is packed in tiles of as many).
+const AVX512_TILE_CHANNELS: usize = 8;
+const AVX2_TILE_CHANNELS: usize = 4;
+
 /// The instruction set the kernels are compiled for.
 #[derive(Clone, Copy, Debug, PartialEq)]
 enum Isa {
@@ -65,8 +70,8 @@ impl Isa {
     /// Output channels of a register tile.
     fn channels(self) -> usize {
         match self {
-            Isa::Avx512 => 8,
-            Isa::Avx2 => 4,
+            Isa::Avx512 => AVX512_TILE_CHANNELS,
+            Isa::Avx2 => AVX2_TILE_CHANNELS,
         }
     }
 
@@ -216,8 +221,7 @@ fn every_nth<const S: usize>(values: &[f32], dst: &mut [f32]) {
     let n = dst.len();
     debug_assert_eq!(n, values.len().div_ceil(S));
     let block = |dst: &mut [f32], at: usize| {
-        let out: &mut [f32; NTH_BLOCK] =
-            (&mut dst[at..at + NTH_BLOCK]).try_into().expect("8 values");
+        let out = &mut dst[at..].as_chunks_mut::<NTH_BLOCK>().0[0];
         let src = &values[at * S..][..(NTH_BLOCK - 1) * S + 1];
         for (l, o) in out.iter_mut().enumerate() {
             *o = src[l * S];
@@ -434,14 +438,14 @@ impl Image<'_> {
     #[target_feature(enable = "avx512f")]
     unsafe fn run_avx512(&self, virt: &mut [f32]) {
         // SAFETY: as `run`'s.
-        unsafe { self.tiles::<std::arch::x86_64::__m512, 8, 2>(virt) }
+        unsafe { self.tiles::<std::arch::x86_64::__m512, AVX512_TILE_CHANNELS, 2>(virt) }
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
     unsafe fn run_avx2(&self, virt: &mut [f32]) {
         // SAFETY: as `run`'s.
-        unsafe { self.tiles::<std::arch::x86_64::__m256, 4, 3>(virt) }
+        unsafe { self.tiles::<std::arch::x86_64::__m256, AVX2_TILE_CHANNELS, 3>(virt) }
     }
 
     /// Whole tiles of `OT` channels, then the rest one channel at a time.
